@@ -1,0 +1,515 @@
+"""Plane-curve geometry of the butterfly frame and of the ball-centre curve.
+
+Conventions (``shared/design/conventions.md``):
+
+* the frame edge is the polar profile ``delta(p) = r(p) (sin p, cos p)``; p is
+  measured from the frame's +y axis towards +x, so it runs clockwise;
+* ``t = delta'/|delta'|`` points along increasing p and the outward normal is
+  ``n = J t`` with ``J = [[0, -1], [1, 0]]``;
+* the signed curvature satisfies ``dt/ds = -kappa n``, so a convex arc has
+  ``kappa > 0``;
+* the ball centre runs on the offset curve ``rho = delta + R n``; s is the arc
+  length of rho (not of the edge) and ``phi = atan2(rho_x, rho_y)``.
+
+Everything is evaluated in closed form from ``r, r', r'', r'''``, so the only
+numerical steps are the arc-length integral (spectral, via FFT) and the
+inversion ``phi -> p`` (Newton's method from a tabulated first guess).
+
+Examples
+--------
+>>> import numpy as np
+>>> from butterfly_edu.geometry import Butterfly, BallCurve
+>>> curve = BallCurve(Butterfly(0.1095, 0.0405), rolling_radius=0.01085)
+>>> point = curve.at_phi(np.array([0.0, 0.5]))
+>>> point.rho.shape
+(2, 2)
+>>> bool(np.allclose(curve.phi_from_p(curve.p_from_phi(0.7)), 0.7))
+True
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import interpolate
+
+__all__ = [
+    "GeometryError",
+    "PolarProfile",
+    "CosineSeries",
+    "Butterfly",
+    "SampledContour",
+    "EdgePoint",
+    "CurvePoint",
+    "BallCurve",
+    "edge_geometry",
+]
+
+#: Number of samples per turn used for validation, tables and the FFT.
+_GRID = 4096
+
+
+class GeometryError(ValueError):
+    """A frame shape or rolling radius that gives no valid ball-centre curve."""
+
+
+def _as_float_array(value, name):
+    array = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(array)):
+        raise GeometryError(f"{name} must be finite, got {value!r}")
+    return array
+
+
+class PolarProfile:
+    """Base class of a frame edge ``r(p)``, ``2 pi``-periodic in p.
+
+    Subclasses implement :meth:`radius`, which returns the ``order``-th
+    derivative of r with respect to p for ``order`` in 0..3.
+    """
+
+    def radius(self, p, order=0):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def derivatives(self, p):
+        """Return ``(r, r', r'', r''')`` at p."""
+        return tuple(self.radius(p, k) for k in range(4))
+
+    def derivatives_scalar(self, p):
+        """The same four derivatives at one float p, as floats (simulator fast path)."""
+        return tuple(float(self.radius(p, k)) for k in range(4))
+
+    def edge_point(self, p):
+        """Edge point ``delta(p)`` in frame coordinates, shape ``(2,) + p.shape``."""
+        p = np.asarray(p, dtype=float)
+        r = self.radius(p)
+        return np.stack([r * np.sin(p), r * np.cos(p)])
+
+
+class CosineSeries(PolarProfile):
+    """Edge ``r(p) = sum_k c_k cos(2 k p)``: symmetric in x and y.
+
+    Parameters
+    ----------
+    coefficients : sequence of float
+        ``c_0, c_1, ...`` in metres. ``c_0`` is the mean radius.
+
+    Examples
+    --------
+    >>> CosineSeries([0.1095, -0.0405]).radius(0.0)
+    array(0.069)
+    """
+
+    def __init__(self, coefficients):
+        coefficients = _as_float_array(coefficients, "cosine coefficients")
+        if coefficients.ndim != 1 or coefficients.size == 0:
+            raise GeometryError(
+                f"cosine coefficients must be a non-empty 1-D sequence, got shape {coefficients.shape}"
+            )
+        self.coefficients = coefficients
+        self._frequencies = 2.0 * np.arange(coefficients.size)
+        self._terms = [(float(c), float(w)) for c, w in zip(coefficients, self._frequencies) if c != 0.0]
+
+    def radius(self, p, order=0):
+        p = np.asarray(p, dtype=float)
+        if order not in (0, 1, 2, 3):
+            raise ValueError(f"order must be 0..3, got {order}")
+        phase = np.multiply.outer(p, self._frequencies) + order * np.pi / 2
+        weights = self.coefficients * self._frequencies**order
+        return np.cos(phase) @ weights
+
+    def derivatives_scalar(self, p):
+        r = r1 = r2 = r3 = 0.0
+        for c, w in self._terms:
+            cosine, sine = math.cos(w * p), math.sin(w * p)
+            r += c * cosine
+            r1 -= c * w * sine
+            r2 -= c * w * w * cosine
+            r3 += c * w * w * w * sine
+        return r, r1, r2, r3
+
+    def __repr__(self):
+        return f"CosineSeries({self.coefficients.tolist()!r})"
+
+
+def Butterfly(a=0.1095, b=0.0405):
+    """The butterfly edge ``r(p) = a - b cos 2p`` (Surov et al., ICRA 2015).
+
+    Examples
+    --------
+    >>> float(Butterfly(0.1, 0.03).radius(np.pi / 2))
+    0.13
+    """
+    a = float(a)
+    b = float(b)
+    if not (np.isfinite(a) and np.isfinite(b)) or a <= abs(b):
+        raise GeometryError(f"butterfly needs a > |b| > = 0 for a positive radius, got a={a}, b={b}")
+    return CosineSeries([a, -b])
+
+
+class SampledContour(PolarProfile):
+    """A measured edge, given as points ``(x, y)`` in frame coordinates.
+
+    The points are turned into polar form ``r(p)`` and fitted by a periodic
+    quintic smoothing spline (``scipy.interpolate.splrep`` with ``per=1``),
+    whose third derivative is still continuous.
+
+    Parameters
+    ----------
+    x, y : array_like
+        Contour points in metres, in any order, star-shaped about the axis.
+    smoothing : float, optional
+        Mean squared radius residual allowed, in m^2; the spline's ``s`` is
+        ``smoothing * len(x)``. 0 interpolates.
+    """
+
+    def __init__(self, x, y, smoothing=1e-10):
+        x = _as_float_array(x, "contour x")
+        y = _as_float_array(y, "contour y")
+        if x.shape != y.shape or x.ndim != 1 or x.size < 16:
+            raise GeometryError(
+                f"contour needs two 1-D arrays of equal length >= 16, got shapes {x.shape} and {y.shape}"
+            )
+        p = np.mod(np.arctan2(x, y), 2 * np.pi)
+        r = np.hypot(x, y)
+        if np.any(r <= 0):
+            raise GeometryError("contour passes through the motor axis")
+        order = np.argsort(p)
+        p, r = p[order], r[order]
+        keep = np.concatenate([[True], np.diff(p) > 1e-9])
+        p, r = p[keep], r[keep]
+        # Close the period explicitly for splrep(per=1).
+        p = np.append(p, p[0] + 2 * np.pi)
+        r = np.append(r, r[0])
+        self._tck = interpolate.splrep(p, r, k=5, s=smoothing * p.size, per=1)
+
+    def radius(self, p, order=0):
+        p = np.asarray(p, dtype=float)
+        return np.asarray(interpolate.splev(np.mod(p, 2 * np.pi), self._tck, der=order))
+
+
+@dataclass(frozen=True)
+class EdgePoint:
+    """Geometry of the edge ``delta`` at parameter p (arrays broadcast over p)."""
+
+    p: np.ndarray
+    delta: np.ndarray  # (2, ...) edge point
+    tangent: np.ndarray  # (2, ...) unit tangent t, along increasing p
+    normal: np.ndarray  # (2, ...) outward unit normal n = J t
+    curvature: np.ndarray  # signed, dt/ds_edge = -kappa n
+    curvature_dp: np.ndarray  # d kappa / dp
+    speed: np.ndarray  # |d delta / dp|
+    speed_dp: np.ndarray  # d |d delta/dp| / dp
+
+
+def _edge_terms(r, r1, r2, r3, sin_p, cos_p, sqrt):
+    """Edge quantities from ``r`` and its p-derivatives, by plain arithmetic.
+
+    Works on floats (with ``math.sqrt``) and on arrays (with ``np.sqrt``), so
+    the simulator's scalar fast path and the vectorised maps share one formula.
+    Returns ``(delta_x, delta_y, t_x, t_y, kappa, kappa_p, speed, speed_p)``.
+    """
+    speed = sqrt(r * r + r1 * r1)
+    # t = (r' e_r + r e_p) / |delta'|, e_r = (sin p, cos p), e_p = (cos p, -sin p)
+    t_x = (r1 * sin_p + r * cos_p) / speed
+    t_y = (r1 * cos_p - r * sin_p) / speed
+    numerator = r * r + 2 * r1 * r1 - r * r2
+    kappa = numerator / speed**3
+    speed_p = r1 * (r + r2) / speed
+    numerator_p = 2 * r * r1 + 3 * r1 * r2 - r * r3
+    kappa_p = numerator_p / speed**3 - 3 * numerator * speed_p / speed**4
+    return r * sin_p, r * cos_p, t_x, t_y, kappa, kappa_p, speed, speed_p
+
+
+def edge_geometry(profile, p):
+    """Tangent, outward normal and signed curvature of the edge at p.
+
+    Parameters
+    ----------
+    profile : PolarProfile
+    p : array_like
+        Edge polar angles (rad).
+
+    Returns
+    -------
+    EdgePoint
+
+    Examples
+    --------
+    A circle of radius 0.1 has curvature 10 everywhere and outward normal
+    equal to the radial direction:
+
+    >>> e = edge_geometry(CosineSeries([0.1]), 0.3)
+    >>> round(float(e.curvature), 12)
+    10.0
+    >>> bool(np.allclose(e.normal, [np.sin(0.3), np.cos(0.3)]))
+    True
+    """
+    p = np.asarray(p, dtype=float)
+    r, r1, r2, r3 = profile.derivatives(p)
+    d_x, d_y, t_x, t_y, kappa, kappa_p, speed, speed_p = _edge_terms(r, r1, r2, r3, np.sin(p), np.cos(p), np.sqrt)
+    tangent = np.stack([t_x, t_y])
+    normal = np.stack([-t_y, t_x])
+    return EdgePoint(p, np.stack([d_x, d_y]), tangent, normal, kappa, kappa_p, speed, speed_p)
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    """Geometry of the ball-centre curve rho at a set of points.
+
+    All arrays broadcast over the shape of the query. Vectors have a leading
+    axis of length 2 (x, y in frame coordinates).
+
+    Attributes
+    ----------
+    p, phi, s : edge angle, ball-centre polar angle, arc length of rho
+    rho, tangent, normal : ball centre, unit tangent tau, outward normal n
+    curvature : signed curvature of rho, ``d tau/ds = -kappa n``
+    curvature_ds : ``d kappa / ds``
+    s_phi, s_phiphi : ``ds/dphi`` and ``d^2 s/dphi^2``
+    s_p, s_pp : ``ds/dp`` and ``d^2 s/dp^2``
+    """
+
+    p: np.ndarray
+    phi: np.ndarray
+    s: np.ndarray | None
+    rho: np.ndarray
+    tangent: np.ndarray
+    normal: np.ndarray
+    curvature: np.ndarray
+    curvature_ds: np.ndarray
+    s_p: np.ndarray
+    s_pp: np.ndarray
+    s_phi: np.ndarray
+    s_phiphi: np.ndarray
+
+    @property
+    def rho_dot_tangent(self):
+        """``rho . tau``."""
+        return self.rho[0] * self.tangent[0] + self.rho[1] * self.tangent[1]
+
+    @property
+    def rho_cross_tangent(self):
+        """``rho x tau = rho_x tau_y - rho_y tau_x`` (equals ``rho . n_in`` of the slides)."""
+        return self.rho[0] * self.tangent[1] - self.rho[1] * self.tangent[0]
+
+    @property
+    def rho_dot_normal(self):
+        """``rho . n``."""
+        return self.rho[0] * self.normal[0] + self.rho[1] * self.normal[1]
+
+    @property
+    def rho_squared(self):
+        """``|rho|^2``."""
+        return self.rho[0] ** 2 + self.rho[1] ** 2
+
+
+class BallCurve:
+    """The curve ``rho = delta + R n`` traced by the ball centre on a frame edge.
+
+    Parameters
+    ----------
+    profile : PolarProfile
+        The frame edge.
+    rolling_radius : float
+        R, the distance from the ball centre to the contact line (m). For the
+        two-edge contact of the rig this is ``sqrt(R_b^2 - r_f^2)``.
+
+    Raises
+    ------
+    GeometryError
+        If the edge radius is not positive, if R reaches the radius of
+        curvature of a concave part (the offset curve cusps there), or if the
+        offset curve is not star-shaped about the axis (phi not monotone).
+
+    Examples
+    --------
+    >>> curve = BallCurve(Butterfly(), 0.01085)
+    >>> round(curve.waist_radius_of_curvature(), 4)
+    0.0512
+    >>> BallCurve(Butterfly(), 0.06)
+    Traceback (most recent call last):
+    ...
+    butterfly_edu.geometry.GeometryError: rolling radius R = 0.06 m makes the ball-centre curve cusp: ...
+    """
+
+    def __init__(self, profile, rolling_radius):
+        if not isinstance(profile, PolarProfile):
+            raise GeometryError(f"profile must be a PolarProfile, got {type(profile).__name__}")
+        R = float(rolling_radius)
+        if not np.isfinite(R) or R < 0:
+            raise GeometryError(f"rolling radius must be finite and >= 0, got {rolling_radius!r}")
+        self.profile = profile
+        self.rolling_radius = R
+        self._validate_and_tabulate()
+
+    # -- construction ------------------------------------------------------
+    def _validate_and_tabulate(self):
+        R = self.rolling_radius
+        p = np.linspace(0.0, 2 * np.pi, _GRID, endpoint=False)
+        r = self.profile.radius(p)
+        if np.any(r <= 0) or not np.all(np.isfinite(r)):
+            bad = p[np.argmin(r)]
+            raise GeometryError(f"edge radius must be positive; r(p) = {r.min():.4g} m at p = {bad:.4f} rad")
+        edge = edge_geometry(self.profile, p)
+        stretch = 1 + R * edge.curvature
+        worst = int(np.argmin(edge.curvature))
+        if np.min(stretch) <= 1e-3:
+            p_bad = p[int(np.argmin(stretch))]
+            raise GeometryError(
+                f"rolling radius R = {R:.4g} m makes the ball-centre curve cusp: "
+                f"the concave part of the edge near p = {p_bad:.4f} rad "
+                f"(edge point {np.round(edge.delta[:, int(np.argmin(stretch))], 4).tolist()} m) has radius of curvature {1 / abs(edge.curvature[worst]):.4g} m, "
+                f"and R must stay below it"
+            )
+        rho = edge.delta + R * edge.normal
+        phi = np.unwrap(np.arctan2(rho[0], rho[1]))
+        dphi = np.diff(np.append(phi, phi[0] + 2 * np.pi))
+        if np.any(dphi <= 0):
+            p_bad = p[int(np.argmin(dphi))]
+            raise GeometryError(
+                f"the ball-centre curve is not star-shaped about the axis near p = {p_bad:.4f} rad "
+                "(its polar angle phi turns back), so phi cannot be used as a coordinate"
+            )
+        self._table_p = np.append(p, 2 * np.pi)
+        self._table_phi = np.append(phi, phi[0] + 2 * np.pi)
+        # Spectral arc length: s(p) = L p / 2 pi + periodic part, s(0) = 0.
+        s_p = edge.speed * stretch
+        coefficients = np.fft.rfft(s_p) / _GRID
+        mean = coefficients[0].real
+        k = np.arange(1, coefficients.size)
+        keep = np.abs(coefficients[1:]) > 1e-17 * max(mean, 1e-300)
+        self._arc_k = k[keep]
+        self._arc_c = 2 * coefficients[1:][keep]
+        self._arc_mean = mean
+        self.length = 2 * np.pi * mean
+        self.min_stretch = float(np.min(stretch))
+
+    # -- maps between p, s and phi ----------------------------------------------
+    def s_from_p(self, p):
+        """Arc length of rho from p = 0 to p (any real p, continues past a turn)."""
+        p = np.asarray(p, dtype=float)
+        phase = np.multiply.outer(p, self._arc_k)
+        periodic = (np.sin(phase) * self._arc_c.real + (np.cos(phase) - 1) * self._arc_c.imag) / self._arc_k
+        return self._arc_mean * p + periodic.sum(axis=-1)
+
+    def p_from_s(self, s, tolerance=1e-13):
+        """Inverse of :meth:`s_from_p` by Newton's method."""
+        s = np.asarray(s, dtype=float)
+        p = s / self._arc_mean
+        for _ in range(50):
+            step = (self.s_from_p(p) - s) / self._s_p(p)
+            p = p - step
+            if np.all(np.abs(step) < tolerance):
+                break
+        return p
+
+    def _s_p(self, p):
+        edge = edge_geometry(self.profile, p)
+        return edge.speed * (1 + self.rolling_radius * edge.curvature)
+
+    def rho_at_p(self, p):
+        """Ball centre ``rho(p)`` in frame coordinates."""
+        edge = edge_geometry(self.profile, p)
+        return edge.delta + self.rolling_radius * edge.normal
+
+    def phi_from_p(self, p):
+        """Polar angle of the ball centre, continuous in p (``phi(p + 2pi) = phi(p) + 2pi``)."""
+        p = np.asarray(p, dtype=float)
+        turns = np.floor(p / (2 * np.pi))
+        rho = self.rho_at_p(p)
+        phi = np.arctan2(rho[0], rho[1])
+        first_guess = np.interp(p - 2 * np.pi * turns, self._table_p, self._table_phi)
+        phi = phi + 2 * np.pi * np.round((first_guess - phi) / (2 * np.pi))
+        return phi + 2 * np.pi * turns
+
+    def p_from_phi(self, phi, tolerance=1e-14):
+        """Inverse of :meth:`phi_from_p`: the edge angle under the ball at phi."""
+        phi = np.asarray(phi, dtype=float)
+        phi0 = self._table_phi[0]
+        turns = np.floor((phi - phi0) / (2 * np.pi))
+        reduced = phi - 2 * np.pi * turns
+        p = np.interp(reduced, self._table_phi, self._table_p)
+        for _ in range(20):
+            point = self.at_p(p, with_s=False)
+            residual = np.angle(np.exp(1j * (point.phi - reduced)))
+            step = residual * point.s_phi / point.s_p
+            p = p - step
+            if np.all(np.abs(step) < tolerance):
+                break
+        return p + 2 * np.pi * turns
+
+    def s_from_phi(self, phi):
+        """Arc length of rho at polar angle phi."""
+        return self.s_from_p(self.p_from_phi(phi))
+
+    def phi_from_s(self, s):
+        """Polar angle of the ball centre at arc length s."""
+        return self.phi_from_p(self.p_from_s(s))
+
+    # -- local geometry ----------------------------------------------------
+    def at_p(self, p, with_s=True):
+        """All local quantities of rho at edge angles p. See :class:`CurvePoint`."""
+        p = np.asarray(p, dtype=float)
+        R = self.rolling_radius
+        edge = edge_geometry(self.profile, p)
+        stretch = 1 + R * edge.curvature
+        rho = edge.delta + R * edge.normal
+        s_p = edge.speed * stretch
+        s_pp = edge.speed_dp * stretch + edge.speed * R * edge.curvature_dp
+        curvature = edge.curvature / stretch
+        # d kappa_rho/ds = (d kappa_edge/dp) / (s_p * stretch^2)
+        curvature_ds = edge.curvature_dp / (s_p * stretch**2)
+        rho_dot_t = rho[0] * edge.tangent[0] + rho[1] * edge.tangent[1]
+        # c = t x rho > 0 for a star-shaped curve; phi_p = s_p c / |rho|^2.
+        c = edge.tangent[0] * rho[1] - edge.tangent[1] * rho[0]
+        rho_sq = rho[0] ** 2 + rho[1] ** 2
+        s_phi = rho_sq / c
+        # d/dp(|rho|^2 / c) / phi_p, with dc/dp = kappa_edge * speed * (rho . t).
+        s_phiphi = rho_sq * rho_dot_t * (2 * s_p * c - rho_sq * edge.curvature * edge.speed) / (s_p * c**3)
+        phi = self.phi_from_p(p)
+        s = self.s_from_p(p) if with_s else None
+        return CurvePoint(
+            p, phi, s, rho, edge.tangent, edge.normal, curvature, curvature_ds, s_p, s_pp, s_phi, s_phiphi
+        )
+
+    def terms_at_p_scalar(self, p):
+        """``(rho_x, rho_y, tau_x, tau_y, kappa, s_p, s_pp)`` at one float p.
+
+        The simulator's fast path: plain floats and ``math``, same formulas as
+        :meth:`at_p`.
+        """
+        R = self.rolling_radius
+        r, r1, r2, r3 = self.profile.derivatives_scalar(p)
+        d_x, d_y, t_x, t_y, kappa, kappa_p, speed, speed_p = _edge_terms(
+            r, r1, r2, r3, math.sin(p), math.cos(p), math.sqrt
+        )
+        stretch = 1 + R * kappa
+        return (
+            d_x - R * t_y,
+            d_y + R * t_x,
+            t_x,
+            t_y,
+            kappa / stretch,
+            speed * stretch,
+            speed_p * stretch + speed * R * kappa_p,
+        )
+
+    def at_phi(self, phi, with_s=False):
+        """Local quantities of rho at ball polar angles phi."""
+        return self.at_p(self.p_from_phi(phi), with_s=with_s)
+
+    def at_s(self, s):
+        """Local quantities of rho at arc lengths s."""
+        return self.at_p(self.p_from_s(s))
+
+    # -- diagnostics -------------------------------------------------------
+    def waist_radius_of_curvature(self):
+        """Smallest radius of curvature of a concave part of the edge (inf if convex)."""
+        p = self._table_p[:-1]
+        kappa = edge_geometry(self.profile, p).curvature
+        most_concave = kappa.min()
+        return float(1 / -most_concave) if most_concave < 0 else float("inf")
+
+    def __repr__(self):
+        return f"BallCurve({self.profile!r}, rolling_radius={self.rolling_radius!r})"

@@ -1,0 +1,282 @@
+"""Physical, sensor and actuator parameters of the butterfly rig, with presets.
+
+The presets follow ``shared/design/conventions.md``:
+
+* ``icra2015`` (default): Surov, Shiriaev, Freidovich, Gusev, Paramonov,
+  "Case study in non-prehensile manipulation: planning and orbital
+  stabilization of one-directional rollings for the butterfly robot",
+  ICRA 2015; the values as used in G. Often's NTNU MSc thesis code (2021).
+* ``ntnu2021``: G. Often, "Planning and Performing Dynamic Manipulations: A
+  Case Study of the Butterfly Robot", NTNU MSc thesis 2021, its code and its
+  rig logs (frame inertia and axle friction identified from torque steps).
+
+Examples
+--------
+>>> from butterfly_edu.parameters import preset
+>>> params = preset("icra2015")
+>>> round(params.rolling_radius * 1000, 3)    # mm, from the two-edge contact
+10.847
+>>> round(params.ball_inertia / (params.mass * params.rolling_radius**2), 2)
+1.55
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+from .geometry import Butterfly, CosineSeries, PolarProfile
+
+__all__ = [
+    "ParameterError",
+    "SensorSpec",
+    "ActuatorSpec",
+    "RobotParameters",
+    "preset",
+    "PRESETS",
+    "NTNU2021_WAIST_FIT",
+]
+
+
+class ParameterError(ValueError):
+    """An invalid physical parameter (names the field and the value)."""
+
+
+def _check_positive(name, value, allow_zero=False):
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise ParameterError(f"{name} must be a number, got {value!r}")
+    if math.isnan(value) or math.isinf(value):
+        raise ParameterError(f"{name} must be finite, got {value!r}")
+    if value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ParameterError(f"{name} must be {bound}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """What the rig measures, and how well.
+
+    Attributes
+    ----------
+    encoder_counts : int
+        Encoder counts per revolution of the frame.
+    camera_rate : float
+        Camera frames per second (Hz).
+    camera_accuracy : float
+        Standard deviation of the ball-position estimate (m).
+    camera_latency : tuple of float
+        Range (min, max) of the delay of a camera sample behind the encoder (s).
+    camera_drop_rate : tuple of float
+        Range of the fraction of camera frames that never arrive.
+    """
+
+    encoder_counts: int = 8192
+    camera_rate: float = 200.0
+    camera_accuracy: float = 20e-6
+    camera_latency: tuple = (0.5e-3, 0.5e-3)
+    camera_drop_rate: tuple = (0.0, 0.0)
+
+    def __post_init__(self):
+        if not isinstance(self.encoder_counts, int) or self.encoder_counts <= 0:
+            raise ParameterError(f"encoder_counts must be a positive integer, got {self.encoder_counts!r}")
+        _check_positive("camera_rate", self.camera_rate)
+        _check_positive("camera_accuracy", self.camera_accuracy, allow_zero=True)
+        for name in ("camera_latency", "camera_drop_rate"):
+            low, high = getattr(self, name)
+            _check_positive(f"{name}[0]", low, allow_zero=True)
+            _check_positive(f"{name}[1]", high, allow_zero=True)
+            if high < low:
+                raise ParameterError(f"{name} must be (min, max) with min <= max, got {(low, high)!r}")
+
+    @property
+    def encoder_resolution(self):
+        """Frame angle per encoder count (rad)."""
+        return 2 * math.pi / self.encoder_counts
+
+
+@dataclass(frozen=True)
+class ActuatorSpec:
+    """The motor that turns the frame (torque is the control input).
+
+    Attributes
+    ----------
+    torque_limit : float
+        Saturation of the torque command (N m).
+    coulomb_friction, viscous_friction : float
+        Axle friction: ``coulomb * sign(theta_d) + viscous * theta_d`` (N m, N m s).
+    current_loop_time_constant : float
+        First-order lag of the current (torque) loop (s).
+    control_period : float
+        Period of the rig's control loop (s).
+    """
+
+    torque_limit: float = 0.1
+    coulomb_friction: float = 0.0
+    viscous_friction: float = 0.0
+    current_loop_time_constant: float = 0.0
+    control_period: float = 1e-3
+
+    def __post_init__(self):
+        _check_positive("torque_limit", self.torque_limit)
+        _check_positive("coulomb_friction", self.coulomb_friction, allow_zero=True)
+        _check_positive("viscous_friction", self.viscous_friction, allow_zero=True)
+        _check_positive("current_loop_time_constant", self.current_loop_time_constant, allow_zero=True)
+        _check_positive("control_period", self.control_period)
+
+
+@dataclass(frozen=True)
+class RobotParameters:
+    """All parameters of the butterfly robot.
+
+    Attributes
+    ----------
+    shape : PolarProfile
+        The frame edge ``r(p)``.
+    ball_radius : float
+        ``R_b``, the ball's own radius (m).
+    rail_half_gap : float
+        ``r_f``, half the distance between the two plates (m).
+    mass : float
+        Ball mass m (kg).
+    frame_inertia : float
+        ``J_f``, inertia of the frame about the motor axis (kg m^2).
+    ball_inertia : float, optional
+        ``J_b`` (kg m^2). Defaults to a thin hollow ball, ``2/3 m R_b^2``.
+    friction_coefficient : float
+        Ball-plate friction mu (not published; acrylic on plastic is about
+        0.3-0.5, default 0.4).
+    gravity : float
+        g (m/s^2).
+    sensors : SensorSpec
+    actuator : ActuatorSpec
+    name : str
+        Preset name, for display.
+    """
+
+    shape: PolarProfile
+    ball_radius: float
+    rail_half_gap: float
+    mass: float
+    frame_inertia: float
+    ball_inertia: float | None = None
+    friction_coefficient: float = 0.4
+    gravity: float = 9.81
+    sensors: SensorSpec = field(default_factory=SensorSpec)
+    actuator: ActuatorSpec = field(default_factory=ActuatorSpec)
+    name: str = "custom"
+
+    def __post_init__(self):
+        if not isinstance(self.shape, PolarProfile):
+            raise ParameterError(f"shape must be a PolarProfile, got {type(self.shape).__name__}")
+        for name in ("ball_radius", "mass", "frame_inertia", "friction_coefficient", "gravity"):
+            _check_positive(name, getattr(self, name))
+        _check_positive("rail_half_gap", self.rail_half_gap, allow_zero=True)
+        if self.rail_half_gap >= self.ball_radius:
+            raise ParameterError(
+                f"rail_half_gap r_f = {self.rail_half_gap!r} m must be smaller than ball_radius "
+                f"R_b = {self.ball_radius!r} m, or the ball falls between the plates"
+            )
+        if self.ball_inertia is None:
+            object.__setattr__(self, "ball_inertia", 2.0 / 3.0 * self.mass * self.ball_radius**2)
+        _check_positive("ball_inertia", self.ball_inertia)
+
+    @property
+    def rolling_radius(self):
+        """``R = sqrt(R_b^2 - r_f^2)``: ball centre to the line through both edge contacts."""
+        return math.sqrt(self.ball_radius**2 - self.rail_half_gap**2)
+
+    @property
+    def effective_friction(self):
+        """``mu_eff = mu R_b / R`` for the planar model of the two-edge contact."""
+        return self.friction_coefficient * self.ball_radius / self.rolling_radius
+
+    def replace(self, **changes):
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def as_dict(self):
+        """Scalar parameters by name (shape and specs omitted)."""
+        skip = {"shape", "sensors", "actuator"}
+        values = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
+        values.update(rolling_radius=self.rolling_radius, effective_friction=self.effective_friction)
+        return values
+
+
+#: Cosine series ``r(p) = sum_k c_k cos(2 k p)`` (m) of the 2021 rig's edge: a
+#: 12-term least-squares fit to the digitised contour in which points within
+#: 0.35 rad of either waist weigh 50 times more, so that the waist's shallow
+#: dip keeps its radius of curvature (contour ~176 mm, this fit ~179 mm; the
+#: unweighted 5-term fit gives ~360 mm). Largest radius error 0.10 mm.
+#: ``tests/test_parameters.py`` refits it from ``../shared/data`` when present;
+#: the contour itself is not part of the package.
+NTNU2021_WAIST_FIT = (
+    1.148027e-01, -4.023419e-02, -1.517336e-03, 1.162100e-03,
+    8.220434e-04, 2.133254e-04, -1.139365e-04, -1.493046e-04,
+    -4.948678e-05, 3.842737e-05, 4.697730e-05, -2.055751e-05,
+)
+
+
+def _icra2015():
+    return RobotParameters(
+        shape=Butterfly(a=0.1095, b=0.0405),
+        ball_radius=16.55e-3,
+        rail_half_gap=12.5e-3,
+        mass=3.0e-3,
+        ball_inertia=5.48e-7,
+        frame_inertia=1.581e-3,
+        sensors=SensorSpec(
+            encoder_counts=8192,
+            camera_rate=200.0,
+            camera_accuracy=20e-6,
+            camera_latency=(0.5e-3, 0.5e-3),
+            camera_drop_rate=(0.0, 0.0),
+        ),
+        # The 2015 paper publishes no torque limit; the 2021 rig's +-0.1 N m is assumed.
+        actuator=ActuatorSpec(torque_limit=0.1, control_period=1e-3),
+        name="icra2015",
+    )
+
+
+def _ntnu2021():
+    return RobotParameters(
+        shape=CosineSeries(NTNU2021_WAIST_FIT),
+        ball_radius=16.6e-3,
+        rail_half_gap=13.5e-3,
+        mass=3.0e-3,
+        frame_inertia=8.56e-4,
+        sensors=SensorSpec(
+            encoder_counts=8192,
+            camera_rate=165.0,
+            # Not published; a camera of this class resolves ~0.1 mm.
+            camera_accuracy=1e-4,
+            camera_latency=(8.7e-3, 18e-3),
+            camera_drop_rate=(0.04, 0.07),
+        ),
+        actuator=ActuatorSpec(
+            torque_limit=0.1,
+            coulomb_friction=0.0021,
+            viscous_friction=5.6e-5,
+            current_loop_time_constant=1e-3,
+            control_period=1.08e-3,
+        ),
+        name="ntnu2021",
+    )
+
+
+PRESETS = {"icra2015": _icra2015, "ntnu2021": _ntnu2021}
+
+
+def preset(name="icra2015"):
+    """Parameters of a named rig.
+
+    Parameters
+    ----------
+    name : {"icra2015", "ntnu2021"}
+
+    Returns
+    -------
+    RobotParameters
+    """
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise ParameterError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}") from None

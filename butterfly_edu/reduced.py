@@ -1,0 +1,238 @@
+"""Reduced dynamics ``alpha phi_dd + beta phi_d^2 + gamma = 0`` of a servo constraint.
+
+Substituting ``theta = Theta(phi)``, ``theta_d = Theta' phi_d`` and
+``theta_dd = Theta' phi_dd + Theta'' phi_d^2`` into the unactuated row of the
+rolling model gives (``h = m rho x tau - J_b/R``, ``m_e = m + J_b/R^2``)::
+
+    alpha = s_phi (h Theta' + m_e s_phi)
+    beta  = s_phi (h Theta'' - m rho.tau Theta'^2 + m_e s_phiphi)
+    gamma = m g s_phi y^T T(Theta) tau
+
+With ``Y = phi_d^2`` the equation is linear, ``dY/dphi = -2 (beta Y + gamma)/alpha``,
+so ``I = Y E(phi) + int_{phi0}^{phi} 2 gamma/alpha E`` with
+``E = exp(int_{phi0}^{phi} 2 beta/alpha)`` is conserved: the integral of motion.
+
+Examples
+--------
+>>> import numpy as np, sympy as sp, butterfly_edu as be
+>>> robot = be.ButterflyRobot()
+>>> x = sp.Symbol("phi")
+>>> reduced = robot.reduced_dynamics(be.ServoConstraint.from_expression(x + 0.1 * sp.sin(2 * x), x))
+>>> alpha, beta, gamma = reduced.coefficients(np.linspace(0, np.pi, 5))
+>>> bool(np.all(alpha > 0))
+True
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicSpline
+
+from .servo import ServoConstraint, ServoConstraintError
+
+__all__ = ["alpha_beta_gamma", "ReducedDynamics", "SingularServoConstraintError"]
+
+
+class SingularServoConstraintError(ServoConstraintError):
+    """``alpha`` vanishes: the reduced dynamics are singular there.
+
+    Attributes
+    ----------
+    locations : numpy.ndarray
+        The phi values (rad) where alpha changes sign or vanishes.
+    """
+
+    def __init__(self, message, locations):
+        super().__init__(message)
+        self.locations = np.asarray(locations)
+
+
+def alpha_beta_gamma(robot, vhc, phi):
+    """``alpha, beta, gamma`` of the servo constraint ``vhc`` at phi (arrays).
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    vhc : ServoConstraint
+    phi : array_like
+    """
+    if not isinstance(vhc, ServoConstraint):
+        raise TypeError(f"vhc must be a ServoConstraint, got {type(vhc).__name__}")
+    phi = np.asarray(phi, dtype=float)
+    point = robot.curve.at_phi(phi)
+    Theta, Theta_1, Theta_2 = vhc.derivatives(phi)
+    params = robot.params
+    m = params.mass
+    h = m * point.rho_cross_tangent - params.ball_inertia / params.rolling_radius
+    m_e = m + params.ball_inertia / params.rolling_radius**2
+    s_phi = point.s_phi
+    alpha = s_phi * (h * Theta_1 + m_e * s_phi)
+    beta = s_phi * (h * Theta_2 - m * point.rho_dot_tangent * Theta_1**2 + m_e * point.s_phiphi)
+    gamma = m * params.gravity * s_phi * (np.sin(Theta) * point.tangent[0] + np.cos(Theta) * point.tangent[1])
+    return alpha, beta, gamma
+
+
+class ReducedDynamics:
+    """The motion generator of one servo constraint on one robot.
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    vhc : ServoConstraint
+    """
+
+    def __init__(self, robot, vhc):
+        self.robot = robot
+        self.vhc = vhc
+
+    def coefficients(self, phi):
+        """``(alpha, beta, gamma)`` at phi."""
+        return alpha_beta_gamma(self.robot, self.vhc, phi)
+
+    # -- singularity -------------------------------------------------------
+    def alpha_zeros(self, phi_min=0.0, phi_max=2 * np.pi, samples=4096):
+        """Phi values in ``[phi_min, phi_max]`` where alpha changes sign (refined by bisection)."""
+        phi = np.linspace(phi_min, phi_max, samples)
+        alpha = self.coefficients(phi)[0]
+        crossings = np.flatnonzero(np.sign(alpha[:-1]) * np.sign(alpha[1:]) <= 0)
+        zeros = []
+        for i in crossings:
+            low, high = phi[i], phi[i + 1]
+            f_low = alpha[i]
+            for _ in range(60):
+                mid = 0.5 * (low + high)
+                f_mid = self.coefficients(mid)[0]
+                if np.sign(f_mid) == np.sign(f_low) and f_mid != 0:
+                    low, f_low = mid, f_mid
+                else:
+                    high = mid
+            zeros.append(0.5 * (low + high))
+        return np.unique(np.round(zeros, 12))
+
+    def check_alpha(self, phi_min=0.0, phi_max=2 * np.pi, samples=4096, relative_margin=0.0):
+        """Raise :class:`SingularServoConstraintError` if alpha vanishes on the range.
+
+        ``relative_margin`` also rejects ``|alpha| < margin * max|alpha|``.
+        Returns ``min |alpha|`` otherwise.
+        """
+        zeros = self.alpha_zeros(phi_min, phi_max, samples)
+        if zeros.size:
+            shown = ", ".join(f"{z:.4f}" for z in zeros[:6])
+            raise SingularServoConstraintError(
+                f"alpha(phi) = 0 at phi = {shown} rad for {self.vhc.name}: the reduced dynamics "
+                "alpha phi_dd + beta phi_d^2 + gamma = 0 cannot be solved for phi_dd there "
+                "(Picard-Lindelof needs alpha != 0)",
+                zeros,
+            )
+        phi = np.linspace(phi_min, phi_max, samples)
+        alpha = np.abs(self.coefficients(phi)[0])
+        if relative_margin and alpha.min() < relative_margin * alpha.max():
+            where = phi[int(np.argmin(alpha))]
+            raise SingularServoConstraintError(
+                f"|alpha| = {alpha.min():.3g} at phi = {where:.4f} rad is below {relative_margin:g} of its maximum",
+                [where],
+            )
+        return float(alpha.min())
+
+    # -- motion along the constraint ----------------------------------------
+    def phi_dd(self, phi, phi_d):
+        """``phi_dd = -(beta phi_d^2 + gamma) / alpha``."""
+        alpha, beta, gamma = self.coefficients(phi)
+        return -(beta * np.asarray(phi_d) ** 2 + gamma) / alpha
+
+    def servo_state(self, phi, phi_d):
+        """``q, dq, ddq`` of the full model when the constraint holds exactly."""
+        phi = np.asarray(phi, dtype=float)
+        phi_d = np.asarray(phi_d, dtype=float)
+        phi, phi_d = np.broadcast_arrays(phi, phi_d)
+        Theta, Theta_1, Theta_2 = self.vhc.derivatives(phi)
+        phi_dd = self.phi_dd(phi, phi_d)
+        q = np.array([Theta, phi])
+        dq = np.array([Theta_1 * phi_d, phi_d])
+        ddq = np.array([Theta_1 * phi_dd + Theta_2 * phi_d**2, phi_dd])
+        return q, dq, ddq
+
+    def servo_torque(self, phi, phi_d):
+        """Nominal torque u that keeps ``theta = Theta(phi)`` at ``(phi, phi_d)``."""
+        q, dq, ddq = self.servo_state(phi, phi_d)
+        return self.robot.inverse_dynamics(q, dq, ddq)[0]
+
+    def contact_forces(self, phi, phi_d):
+        """``(F_n, F_t)`` along the constraint at ``(phi, phi_d)``."""
+        q, dq, ddq = self.servo_state(phi, phi_d)
+        return self.robot.contact_forces_from_acceleration(q, dq, ddq[0])
+
+    def forbidden_regions(self, phi, phi_d):
+        """Masks of the ``(phi, phi_d)`` plane where rolling under the constraint fails.
+
+        Parameters
+        ----------
+        phi, phi_d : array_like
+            Broadcast together; pass ``phi[:, None]`` and ``phi_d[None, :]``
+            for a grid (geometry is then evaluated once per phi).
+
+        Returns
+        -------
+        dict
+            ``contact_lost`` (``F_n <= 0``), ``slip`` (``|F_t| >= mu_eff F_n``),
+            ``forbidden`` (either), and the forces ``F_n``, ``F_t``.
+        """
+        F_n, F_t = self.contact_forces(phi, phi_d)
+        contact_lost = F_n <= 0
+        slip = np.abs(F_t) >= self.robot.params.effective_friction * F_n
+        return {"contact_lost": contact_lost, "slip": slip & ~contact_lost, "forbidden": contact_lost | slip,
+                "F_n": F_n, "F_t": F_t}
+
+    def integrate(self, phi0, phi_d0, t_final, rtol=1e-10, atol=1e-12, max_step=np.inf, t_eval=None):
+        """Solve the reduced dynamics from ``(phi0, phi_d0)`` over ``[0, t_final]``.
+
+        Stops early, with ``status == 1`` and a message, if alpha crosses zero.
+        """
+        def rhs(t, x):
+            return [x[1], float(self.phi_dd(x[0], x[1]))]
+
+        def alpha_event(t, x):
+            return float(self.coefficients(x[0])[0])
+
+        alpha_event.terminal = True
+        solution = solve_ivp(rhs, (0.0, float(t_final)), [float(phi0), float(phi_d0)], method="DOP853",
+                             rtol=rtol, atol=atol, max_step=max_step, t_eval=t_eval, events=alpha_event)
+        if solution.status == 1:
+            solution.message = f"alpha = 0 reached at phi = {solution.y_events[0][0][0]:.4f} rad"
+        return solution
+
+    # -- integral of motion --------------------------------------------------
+    def _tables(self, phi_low, phi_high, phi0):
+        n = int(max(2001, 600 * (phi_high - phi_low)))
+        grid = np.linspace(phi_low, phi_high, n)
+        alpha, beta, gamma = self.coefficients(grid)
+        if np.any(np.sign(alpha) != np.sign(alpha[0])) or np.any(alpha == 0):
+            zeros = self.alpha_zeros(phi_low, phi_high)
+            raise SingularServoConstraintError(
+                f"alpha vanishes at phi = {np.round(zeros, 4).tolist()} inside [{phi_low:.3f}, {phi_high:.3f}]; "
+                "the integral of motion is not defined across it",
+                zeros,
+            )
+        exponent = CubicSpline(grid, 2 * beta / alpha).antiderivative()
+        growth = np.exp(exponent(grid) - exponent(phi0))
+        source = CubicSpline(grid, 2 * gamma / alpha * growth).antiderivative()
+        return exponent, source
+
+    def integral_of_motion(self, phi, phi_d, phi0=0.0):
+        """``I(phi, phi_d)``, constant along solutions; equals ``phi_d^2`` at ``phi0``."""
+        phi = np.asarray(phi, dtype=float)
+        phi_d = np.asarray(phi_d, dtype=float)
+        low = min(float(np.min(phi)), phi0) - 1e-3
+        high = max(float(np.max(phi)), phi0) + 1e-3
+        exponent, source = self._tables(low, high, phi0)
+        growth = np.exp(exponent(phi) - exponent(phi0))
+        return phi_d**2 * growth + (source(phi) - source(phi0))
+
+    def phase_portrait(self, phi, phi_d, phi0=0.0):
+        """Integral of motion on a grid: its level sets are the phase curves.
+
+        Returns ``I`` with shape ``(len(phi), len(phi_d))``.
+        """
+        phi = np.asarray(phi, dtype=float)
+        phi_d = np.asarray(phi_d, dtype=float)
+        return self.integral_of_motion(phi[:, None], phi_d[None, :], phi0)

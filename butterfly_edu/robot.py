@@ -1,0 +1,304 @@
+"""The rolling butterfly robot in the measurable coordinates ``q = (theta, phi)``.
+
+With ``w = 0`` (contact) and ``psi = -s/R`` (no slip) imposed, the 4-DOF
+lecture model (:mod:`butterfly_edu.lecture_model`) reduces to two degrees of
+freedom. Reparametrised by any coordinate x of the ball-centre curve, with
+``s_x = ds/dx`` and ``s_xx = d^2 s/dx^2``, its Lagrange equations are::
+
+    M(x) q_dd + C(q, q_d) q_d + G(q) = (u, 0)
+
+    M = [[m |rho|^2 + J_b + J_f,  h s_x],
+         [h s_x,                  m_e s_x^2]],   h = m rho x tau - J_b / R,
+                                                  m_e = m + J_b / R^2
+
+with C from the Christoffel symbols and ``G = dU/dq``,
+``U = m g y^T T(theta) rho``. The exact contact force of the frame on the
+ball follows from the ball centre's acceleration (see :meth:`contact_forces`).
+
+Arrays broadcast: ``q`` and ``dq`` have a leading axis of length 2 and any
+trailing shape; matrices come back with shape ``(2, 2) + trailing``.
+
+Examples
+--------
+>>> import numpy as np
+>>> import butterfly_edu as be
+>>> robot = be.ButterflyRobot()
+>>> F_n, F_t = robot.contact_forces((0.0, 0.0), (0.0, 0.0), 0.0)
+>>> bool(np.isclose(F_n, robot.params.mass * robot.params.gravity))   # at rest on the waist
+True
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .geometry import BallCurve
+from .parameters import RobotParameters, preset
+
+__all__ = ["ButterflyRobot", "rolling_terms"]
+
+
+def rolling_terms(theta, theta_d, x_d, rho_x, rho_y, tau_x, tau_y, kappa, s_x, s_xx, params, sin=np.sin, cos=np.cos):
+    """Entries of M, C q_d and G of the rolling model in ``(theta, x)``.
+
+    Plain arithmetic, so floats (with ``math.sin``/``math.cos``) and arrays
+    both work. x is any coordinate of the ball-centre curve: phi
+    (``s_x = s_phi``), the edge angle p, or s itself (``s_x = 1, s_xx = 0``).
+
+    Returns
+    -------
+    tuple
+        ``(M11, M12, M22, c1, c2, G1, G2)`` where ``(c1, c2) = C(q, q_d) q_d``.
+    """
+    m = params.mass
+    J_b = params.ball_inertia
+    R = params.rolling_radius
+    g = params.gravity
+    rho_dot_tau = rho_x * tau_x + rho_y * tau_y
+    rho_cross_tau = rho_x * tau_y - rho_y * tau_x
+    h = m * rho_cross_tau - J_b / R
+    m_e = m + J_b / (R * R)
+    M11 = m * (rho_x * rho_x + rho_y * rho_y) + J_b + params.frame_inertia
+    M12 = h * s_x
+    M22 = m_e * s_x * s_x
+    # Christoffel symbols; M depends on x only (dM11/dx = 2 m rho.tau s_x,
+    # dh/dx = -m kappa rho.tau s_x).
+    a = m * s_x * rho_dot_tau
+    C12_x = -m * kappa * rho_dot_tau * s_x * s_x + h * s_xx
+    c1 = a * theta_d * x_d + (a * theta_d + C12_x * x_d) * x_d
+    c2 = -a * theta_d * theta_d + m_e * s_x * s_xx * x_d * x_d
+    sin_t, cos_t = sin(theta), cos(theta)
+    G1 = m * g * (cos_t * rho_x - sin_t * rho_y)
+    G2 = m * g * s_x * (sin_t * tau_x + cos_t * tau_y)
+    return M11, M12, M22, c1, c2, G1, G2
+
+
+def _solve_2x2(M11, M12, M22, b1, b2):
+    det = M11 * M22 - M12 * M12
+    return (M22 * b1 - M12 * b2) / det, (M11 * b2 - M12 * b1) / det
+
+
+def contact_force_terms(theta, theta_d, theta_dd, s_d, rho_x, rho_y, tau_x, tau_y, kappa, params, sin=np.sin, cos=np.cos):
+    """Exact ``(F_n, F_t)`` from the frame's acceleration and the state.
+
+    ``F_n = m (rho.tau theta_dd - rho.n theta_d^2 + 2 theta_d s_d - kappa s_d^2 + g y^T T n)``
+    is the normal part of ``m r_dd - m g_vec``; ``F_t`` follows from the same
+    balance along tau together with the ball's spin balance
+    ``J_b (theta_dd + psi_dd) = R F_t`` and ``psi = -s/R``.
+    """
+    m = params.mass
+    J_b = params.ball_inertia
+    R = params.rolling_radius
+    g = params.gravity
+    sin_t, cos_t = sin(theta), cos(theta)
+    rho_dot_tau = rho_x * tau_x + rho_y * tau_y
+    rho_cross_tau = rho_x * tau_y - rho_y * tau_x
+    # n = J tau = (-tau_y, tau_x), so rho.n = -rho x tau.
+    gravity_n = sin_t * (-tau_y) + cos_t * tau_x
+    gravity_t = sin_t * tau_x + cos_t * tau_y
+    F_n = m * (
+        rho_dot_tau * theta_dd
+        + rho_cross_tau * theta_d * theta_d
+        + 2 * theta_d * s_d
+        - kappa * s_d * s_d
+        + g * gravity_n
+    )
+    F_t = (
+        J_b * m * ((rho_cross_tau + R) * theta_dd - rho_dot_tau * theta_d * theta_d + g * gravity_t)
+        / (J_b + m * R * R)
+    )
+    return F_n, F_t
+
+
+def _pair(value, name, what):
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0 or array.shape[0] != 2:
+        raise ValueError(f"{name} must have shape (2, ...) holding {what}, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} contains non-finite values (NaN or inf)")
+    return array[0], array[1]
+
+
+class ButterflyRobot:
+    """The ball rolling without slip on the butterfly frame.
+
+    Parameters
+    ----------
+    params : RobotParameters, optional
+        Defaults to the ``icra2015`` preset.
+
+    Attributes
+    ----------
+    params : RobotParameters
+    curve : BallCurve
+        The ball-centre curve for the preset's rolling radius.
+
+    Examples
+    --------
+    >>> robot = ButterflyRobot.preset("ntnu2021")
+    >>> robot.M((0.0, 0.3)).shape
+    (2, 2)
+    """
+
+    def __init__(self, params: RobotParameters | None = None):
+        self.params = preset("icra2015") if params is None else params
+        if not isinstance(self.params, RobotParameters):
+            raise TypeError(f"params must be RobotParameters, got {type(self.params).__name__}")
+        self.curve = BallCurve(self.params.shape, self.params.rolling_radius)
+
+    @classmethod
+    def preset(cls, name="icra2015"):
+        """A robot with the named parameter preset (``icra2015`` or ``ntnu2021``)."""
+        return cls(preset(name))
+
+    def __repr__(self):
+        return f"ButterflyRobot(preset={self.params.name!r})"
+
+    # -- internal ---------------------------------------------------------
+    def _terms(self, q, dq):
+        theta, phi = _pair(q, "q", "(theta, phi)")
+        theta_d, phi_d = _pair(dq, "dq", "(theta_d, phi_d)")
+        point = self.curve.at_phi(phi)
+        terms = rolling_terms(
+            theta, theta_d, phi_d, point.rho[0], point.rho[1], point.tangent[0], point.tangent[1],
+            point.curvature, point.s_phi, point.s_phiphi, self.params,
+        )
+        return (theta, phi, theta_d, phi_d, point), terms
+
+    # -- Lagrange equations ------------------------------------------------
+    def M(self, q):
+        """Inertia matrix in ``(theta, phi)``, shape ``(2, 2, ...)``."""
+        q = np.asarray(q, dtype=float)
+        _, (M11, M12, M22, *_rest) = self._terms(q, np.zeros_like(q))
+        return np.array([[M11, M12], [M12, M22]])
+
+    def C(self, q, dq):
+        """Coriolis/centrifugal matrix from the Christoffel symbols, ``C(q, dq) dq``-ready."""
+        (theta, phi, theta_d, phi_d, point), _ = self._terms(q, dq)
+        p = self.params
+        a = p.mass * point.s_phi * point.rho_dot_tangent
+        h = p.mass * point.rho_cross_tangent - p.ball_inertia / p.rolling_radius
+        m_e = p.mass + p.ball_inertia / p.rolling_radius**2
+        C12 = a * theta_d + (-p.mass * point.curvature * point.rho_dot_tangent * point.s_phi**2 + h * point.s_phiphi) * phi_d
+        return np.array([[a * phi_d, C12], [-a * theta_d, m_e * point.s_phi * point.s_phiphi * phi_d]])
+
+    def G(self, q):
+        """Gravity vector ``dU/dq``, shape ``(2, ...)``."""
+        q = np.asarray(q, dtype=float)
+        _, (*_rest, G1, G2) = self._terms(q, np.zeros_like(q))
+        return np.array([G1, G2])
+
+    def forward_dynamics(self, q, dq, u):
+        """Accelerations ``(theta_dd, phi_dd)`` under the frame torque u (N m)."""
+        _, (M11, M12, M22, c1, c2, G1, G2) = self._terms(q, dq)
+        return np.array(_solve_2x2(M11, M12, M22, np.asarray(u, dtype=float) - c1 - G1, -c2 - G2))
+
+    def inverse_dynamics(self, q, dq, ddq):
+        """Torque u and residual of the unactuated row for given accelerations.
+
+        Returns
+        -------
+        u, residual : arrays
+            ``residual`` is zero iff ``ddq`` is reachable (the second row of
+            the Lagrange equations holds).
+        """
+        _, (M11, M12, M22, c1, c2, G1, G2) = self._terms(q, dq)
+        theta_dd, phi_dd = _pair(ddq, "ddq", "(theta_dd, phi_dd)")
+        return M11 * theta_dd + M12 * phi_dd + c1 + G1, M12 * theta_dd + M22 * phi_dd + c2 + G2
+
+    # -- energy and kinematics ------------------------------------------------
+    def kinetic_energy(self, q, dq):
+        """``K = 1/2 dq^T M dq`` (the slides drop the 1/2, erratum 1)."""
+        (theta, phi, theta_d, phi_d, _), (M11, M12, M22, *_r) = self._terms(q, dq)
+        return 0.5 * (M11 * theta_d**2 + 2 * M12 * theta_d * phi_d + M22 * phi_d**2)
+
+    def potential_energy(self, q):
+        """``U = m g y^T T(theta) rho(phi)``, zero at the axis height."""
+        return self.params.mass * self.params.gravity * self.ball_position(q)[1]
+
+    def energy(self, q, dq):
+        """Total mechanical energy ``K + U`` (J)."""
+        return self.kinetic_energy(q, dq) + self.potential_energy(q)
+
+    def ball_position(self, q):
+        """Ball centre ``T(theta) rho(phi)`` in world coordinates, shape ``(2, ...)``."""
+        theta, phi = _pair(q, "q", "(theta, phi)")
+        rho = self.curve.rho_at_p(self.curve.p_from_phi(phi))
+        c, s = np.cos(theta), np.sin(theta)
+        return np.array([c * rho[0] - s * rho[1], s * rho[0] + c * rho[1]])
+
+    def ball_angle(self, q):
+        """Absolute spin angle of the ball, ``theta + psi`` with ``psi = -s/R`` (0 at phi = 0)."""
+        theta, phi = _pair(q, "q", "(theta, phi)")
+        return theta - self.curve.s_from_phi(phi) / self.params.rolling_radius
+
+    # -- contact forces ------------------------------------------------------
+    def contact_forces(self, q, dq, u):
+        """Exact normal and tangential force of the frame on the ball (N).
+
+        ``F_n > 0`` when the frame pushes the ball outwards; ``F_t`` is along
+        increasing phi. Both come from the true ``theta_dd`` under torque u.
+        """
+        (theta, phi, theta_d, phi_d, point), (M11, M12, M22, c1, c2, G1, G2) = self._terms(q, dq)
+        theta_dd, _ = _solve_2x2(M11, M12, M22, np.asarray(u, dtype=float) - c1 - G1, -c2 - G2)
+        return self._forces(theta, theta_d, theta_dd, phi_d, point)
+
+    def contact_forces_approx(self, q, dq, u):
+        """APPROXIMATION of the slides: ``theta_dd ~ u / J_f`` (heavy frame).
+
+        Only valid when the frame inertia dominates; use :meth:`contact_forces`
+        for exact values.
+        """
+        theta, phi = _pair(q, "q", "(theta, phi)")
+        theta_d, phi_d = _pair(dq, "dq", "(theta_d, phi_d)")
+        point = self.curve.at_phi(phi)
+        theta_dd = np.asarray(u, dtype=float) / self.params.frame_inertia
+        return self._forces(theta, theta_d, theta_dd, phi_d, point)
+
+    def contact_forces_from_acceleration(self, q, dq, theta_dd):
+        """``(F_n, F_t)`` for a known frame acceleration (e.g. along a servo constraint)."""
+        theta, phi = _pair(q, "q", "(theta, phi)")
+        theta_d, phi_d = _pair(dq, "dq", "(theta_d, phi_d)")
+        point = self.curve.at_phi(phi)
+        return self._forces(theta, theta_d, np.asarray(theta_dd, dtype=float), phi_d, point)
+
+    def _forces(self, theta, theta_d, theta_dd, phi_d, point):
+        return contact_force_terms(
+            theta, theta_d, theta_dd, point.s_phi * phi_d, point.rho[0], point.rho[1],
+            point.tangent[0], point.tangent[1], point.curvature, self.params,
+        )
+
+    def friction_usage(self, F_n, F_t):
+        """``|F_t| / (mu_eff F_n)``: below 1 means no slip (inf where ``F_n <= 0``)."""
+        F_n = np.asarray(F_n, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            usage = np.abs(F_t) / (self.params.effective_friction * F_n)
+        return np.where(F_n > 0, usage, np.inf)
+
+    def is_feasible(self, q, dq, u):
+        """True where rolling holds: ``F_n > 0`` and ``|F_t| < mu_eff F_n``."""
+        F_n, F_t = self.contact_forces(q, dq, u)
+        return (F_n > 0) & (np.abs(F_t) < self.params.effective_friction * F_n)
+
+    # -- servo constraints ---------------------------------------------------
+    def alpha_beta_gamma(self, vhc, phi):
+        """Coefficients of ``alpha phi_dd + beta phi_d^2 + gamma = 0`` for ``theta = Theta(phi)``."""
+        from .reduced import alpha_beta_gamma
+
+        return alpha_beta_gamma(self, vhc, phi)
+
+    def reduced_dynamics(self, vhc):
+        """The :class:`~butterfly_edu.reduced.ReducedDynamics` of a servo constraint."""
+        from .reduced import ReducedDynamics
+
+        return ReducedDynamics(self, vhc)
+
+    # -- fast scalar path for the simulator (edge angle p as coordinate) -----
+    def _rhs_p(self, theta, p, theta_d, p_d, u):
+        rho_x, rho_y, tau_x, tau_y, kappa, s_p, s_pp = self.curve.terms_at_p_scalar(p)
+        M11, M12, M22, c1, c2, G1, G2 = rolling_terms(
+            theta, theta_d, p_d, rho_x, rho_y, tau_x, tau_y, kappa, s_p, s_pp, self.params, math.sin, math.cos
+        )
+        theta_dd, p_dd = _solve_2x2(M11, M12, M22, u - c1 - G1, -c2 - G2)
+        return theta_dd, p_dd, (rho_x, rho_y, tau_x, tau_y, kappa, s_p)
