@@ -1,0 +1,245 @@
+"""Simulation of the rolling model under a feedback torque, with contact events.
+
+The integrator works in the edge angle p (no inversion ``phi -> p`` per step)
+and reports the measurable state ``x = (theta, phi, theta_d, phi_d)``. The run
+stops, with the reason, when the contact is lost (``F_n <= 0``) or when the
+ball would slip (``|F_t| >= mu_eff F_n``): past either event the rolling
+model no longer describes the ball.
+
+Examples
+--------
+>>> import butterfly_edu as be
+>>> robot = be.ButterflyRobot()
+>>> result = simulate(robot, None, (0.0, 0.2, 0.0, 0.0), 1.0)
+>>> result.status
+'completed'
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .robot import contact_force_terms
+
+__all__ = ["simulate", "SimulationResult", "SimulationError"]
+
+
+class SimulationError(RuntimeError):
+    """The controller or the integrator failed; the message says when and where."""
+
+
+@dataclass
+class SimulationResult:
+    """A simulated run.
+
+    Attributes
+    ----------
+    t : ndarray
+    theta, phi, theta_d, phi_d : ndarray
+        The measurable state at each time.
+    torque : ndarray
+        The torque applied (after saturation).
+    F_n, F_t : ndarray
+        Exact contact forces.
+    status : str
+        ``"completed"``, ``"contact lost"`` or ``"slip"``.
+    message : str
+    event_time : float or None
+    """
+
+    t: np.ndarray
+    theta: np.ndarray
+    phi: np.ndarray
+    theta_d: np.ndarray
+    phi_d: np.ndarray
+    torque: np.ndarray
+    F_n: np.ndarray
+    F_t: np.ndarray
+    status: str
+    message: str
+    event_time: float | None = None
+    p: np.ndarray = field(default=None, repr=False)
+
+    @property
+    def states(self):
+        """``(4, N)`` array ``(theta, phi, theta_d, phi_d)``."""
+        return np.array([self.theta, self.phi, self.theta_d, self.phi_d])
+
+    @property
+    def q(self):
+        return np.array([self.theta, self.phi])
+
+    @property
+    def dq(self):
+        return np.array([self.theta_d, self.phi_d])
+
+
+def _controller_function(controller):
+    if controller is None:
+        return None
+    if callable(controller):
+        return controller
+    value = float(controller)
+    return lambda t, x: value
+
+
+class _RollingSystem:
+    """Scalar right-hand side in ``y = (theta, p, theta_d, p_d)``."""
+
+    def __init__(self, robot, controller, torque_limit):
+        self.robot = robot
+        self.params = robot.params
+        self.controller = _controller_function(controller)
+        self.torque_limit = torque_limit
+        self.mu_eff = robot.params.effective_friction
+
+    def measurable(self, y, geometry):
+        theta, p, theta_d, p_d = y
+        rho_x, rho_y, tau_x, tau_y, _, s_p = geometry[:6]
+        phi = p + math.remainder(math.atan2(rho_x, rho_y) - p, 2 * math.pi)
+        # phi_p = s_p (tau x rho... ) = s_p c / |rho|^2 with c = t x rho
+        c = tau_x * rho_y - tau_y * rho_x
+        phi_d = p_d * s_p * c / (rho_x * rho_x + rho_y * rho_y)
+        return theta, phi, theta_d, phi_d
+
+    def torque(self, t, y, geometry):
+        if self.controller is None:
+            return 0.0
+        x = self.measurable(y, geometry)
+        try:
+            u = float(self.controller(t, np.array(x)))
+        except Exception as error:  # report where the student's controller failed
+            raise SimulationError(
+                f"controller raised {type(error).__name__} at t = {t:.4f} s, "
+                f"x = {np.round(x, 4).tolist()}: {error}"
+            ) from error
+        if not math.isfinite(u):
+            raise SimulationError(f"controller returned {u} at t = {t:.4f} s, x = {np.round(x, 4).tolist()}")
+        if self.torque_limit is not None:
+            u = min(max(u, -self.torque_limit), self.torque_limit)
+        return u
+
+    def evaluate(self, t, y):
+        theta, p, theta_d, p_d = y
+        geometry = self.robot.curve.terms_at_p_scalar(p)
+        u = self.torque(t, y, geometry)
+        rhs = self.robot._rhs_p(theta, p, theta_d, p_d, u)
+        return rhs[0], rhs[1], u, geometry
+
+    def __call__(self, t, y):
+        theta_dd, p_dd, _, _ = self.evaluate(t, y)
+        return [y[2], y[3], theta_dd, p_dd]
+
+    def forces(self, t, y):
+        theta_dd, _, u, geometry = self.evaluate(t, y)
+        rho_x, rho_y, tau_x, tau_y, kappa, s_p = geometry[:6]
+        return contact_force_terms(
+            y[0], y[2], theta_dd, s_p * y[3], rho_x, rho_y, tau_x, tau_y, kappa, self.params, math.sin, math.cos
+        )
+
+    def contact_margin(self, t, y):
+        return self.forces(t, y)[0]
+
+    def friction_margin(self, t, y):
+        F_n, F_t = self.forces(t, y)
+        return self.mu_eff * F_n - abs(F_t)
+
+
+def simulate(robot, controller, initial_state, t_final, *, t_eval=None, method="DOP853", rtol=1e-9,
+             atol=1e-11, max_step=np.inf, torque_limit=None, stop_on_contact_loss=True, stop_on_slip=True):
+    """Simulate the rolling model from ``(theta, phi, theta_d, phi_d)``.
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    controller : callable ``u(t, x)``, float or None
+        Feedback torque (N m); ``x = (theta, phi, theta_d, phi_d)``. None is 0.
+    initial_state : sequence of 4 floats
+    t_final : float
+        End time (s).
+    t_eval : array_like, optional
+        Output times; by default the integrator's own steps.
+    method, rtol, atol, max_step
+        Passed to :func:`scipy.integrate.solve_ivp`.
+    torque_limit : float, optional
+        Saturate the torque to ``+-torque_limit``.
+    stop_on_contact_loss, stop_on_slip : bool
+        Stop at the event (the default), or run past it (the model is then
+        no longer valid; useful for plots only).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    state = np.asarray(initial_state, dtype=float)
+    if state.shape != (4,) or not np.all(np.isfinite(state)):
+        raise ValueError(f"initial_state must be 4 finite numbers (theta, phi, theta_d, phi_d), got {initial_state!r}")
+    t_final = float(t_final)
+    if not t_final > 0:
+        raise ValueError(f"t_final must be > 0, got {t_final}")
+    system = _RollingSystem(robot, controller, torque_limit)
+    theta0, phi0, theta_d0, phi_d0 = state
+    point = robot.curve.at_phi(phi0)
+    p0 = float(point.p)
+    y0 = [theta0, p0, theta_d0, phi_d0 * float(point.s_phi / point.s_p)]
+
+    events = []
+    names = []
+    if stop_on_contact_loss:
+        events.append(_event(system.contact_margin))
+        names.append("contact lost")
+    if stop_on_slip:
+        events.append(_event(system.friction_margin))
+        names.append("slip")
+
+    initial_forces = system.forces(0.0, y0)
+    for name, margin in zip(("contact lost", "slip"), (initial_forces[0],
+                                                         system.mu_eff * initial_forces[0] - abs(initial_forces[1]))):
+        if name in names and margin <= 0:
+            return _result(system, np.array([0.0]), np.array(y0)[:, None], name,
+                           f"{name} at the initial state (F_n = {initial_forces[0]:.4g} N, F_t = {initial_forces[1]:.4g} N)",
+                           0.0)
+
+    solution = solve_ivp(system, (0.0, t_final), y0, method=method, t_eval=t_eval, rtol=rtol, atol=atol,
+                         max_step=max_step, events=events or None)
+    if solution.status == -1:
+        raise SimulationError(f"integration failed: {solution.message}")
+    status, message, event_time = "completed", f"ran to t = {t_final:g} s", None
+    t, y = solution.t, solution.y
+    if solution.status == 1:
+        for name, t_events, y_events in zip(names, solution.t_events, solution.y_events):
+            if len(t_events):
+                event_time = float(t_events[0])
+                phi_event = system.measurable(y_events[0], robot.curve.terms_at_p_scalar(y_events[0][1]))[1]
+                status = name
+                message = f"{name} at t = {event_time:.4f} s, phi = {phi_event:.4f} rad"
+                if t.size == 0 or t[-1] < event_time:
+                    t = np.append(t, event_time)
+                    y = np.column_stack([y, y_events[0]])
+                break
+    return _result(system, t, y, status, message, event_time)
+
+
+def _event(function):
+    def event(t, y):
+        return function(t, y)
+
+    event.terminal = True
+    event.direction = -1
+    return event
+
+
+def _result(system, t, y, status, message, event_time):
+    samples = t.size
+    theta, phi, theta_d, phi_d = (np.empty(samples) for _ in range(4))
+    torque, F_n, F_t = np.empty(samples), np.empty(samples), np.empty(samples)
+    for i in range(samples):
+        yi = y[:, i]
+        geometry = system.robot.curve.terms_at_p_scalar(yi[1])
+        theta[i], phi[i], theta_d[i], phi_d[i] = system.measurable(yi, geometry)
+        torque[i] = system.torque(t[i], yi, geometry)
+        F_n[i], F_t[i] = system.forces(t[i], yi)
+    return SimulationResult(t, theta, phi, theta_d, phi_d, torque, F_n, F_t, status, message, event_time, p=y[1])
