@@ -96,8 +96,8 @@ class CosineSeries(PolarProfile):
 
     Examples
     --------
-    >>> CosineSeries([0.1095, -0.0405]).radius(0.0)
-    array(0.069)
+    >>> round(float(CosineSeries([0.1095, -0.0405]).radius(0.0)), 6)
+    0.069
     """
 
     def __init__(self, coefficients):
@@ -117,6 +117,14 @@ class CosineSeries(PolarProfile):
         phase = np.multiply.outer(p, self._frequencies) + order * np.pi / 2
         weights = self.coefficients * self._frequencies**order
         return np.cos(phase) @ weights
+
+    def derivatives(self, p):
+        # One phase matrix for all four derivatives (the hot path of every map).
+        p = np.asarray(p, dtype=float)
+        phase = np.multiply.outer(p, self._frequencies)
+        cosine, sine = np.cos(phase), np.sin(phase)
+        c, w = self.coefficients, self._frequencies
+        return cosine @ c, -(sine @ (c * w)), -(cosine @ (c * w * w)), sine @ (c * w**3)
 
     def derivatives_scalar(self, p):
         r = r1 = r2 = r3 = 0.0
@@ -416,8 +424,10 @@ class BallCurve:
     def phi_from_p(self, p):
         """Polar angle of the ball centre, continuous in p (``phi(p + 2pi) = phi(p) + 2pi``)."""
         p = np.asarray(p, dtype=float)
+        return self._phi_from_rho(p, self.rho_at_p(p))
+
+    def _phi_from_rho(self, p, rho):
         turns = np.floor(p / (2 * np.pi))
-        rho = self.rho_at_p(p)
         phi = np.arctan2(rho[0], rho[1])
         first_guess = np.interp(p - 2 * np.pi * turns, self._table_p, self._table_phi)
         phi = phi + 2 * np.pi * np.round((first_guess - phi) / (2 * np.pi))
@@ -425,19 +435,38 @@ class BallCurve:
 
     def p_from_phi(self, phi, tolerance=1e-14):
         """Inverse of :meth:`phi_from_p`: the edge angle under the ball at phi."""
+        if np.ndim(phi) == 0:
+            return self._p_from_phi_scalar(float(phi), tolerance)
         phi = np.asarray(phi, dtype=float)
         phi0 = self._table_phi[0]
         turns = np.floor((phi - phi0) / (2 * np.pi))
         reduced = phi - 2 * np.pi * turns
         p = np.interp(reduced, self._table_phi, self._table_p)
+        R = self.rolling_radius
         for _ in range(20):
-            point = self.at_p(p, with_s=False)
-            residual = np.angle(np.exp(1j * (point.phi - reduced)))
-            step = residual * point.s_phi / point.s_p
+            r, r1, r2, r3 = self.profile.derivatives(p)
+            d_x, d_y, t_x, t_y, kappa, _, speed, _ = _edge_terms(r, r1, r2, r3, np.sin(p), np.cos(p), np.sqrt)
+            rho_x, rho_y = d_x - R * t_y, d_y + R * t_x
+            residual = np.remainder(np.arctan2(rho_x, rho_y) - reduced + np.pi, 2 * np.pi) - np.pi
+            # dphi/dp = s_p (t x rho) / |rho|^2
+            step = residual * (rho_x**2 + rho_y**2) / ((t_x * rho_y - t_y * rho_x) * speed * (1 + R * kappa))
             p = p - step
             if np.all(np.abs(step) < tolerance):
                 break
         return p + 2 * np.pi * turns
+
+    def _p_from_phi_scalar(self, phi, tolerance):
+        turns = math.floor((phi - self._table_phi[0]) / (2 * math.pi))
+        reduced = phi - 2 * math.pi * turns
+        p = float(np.interp(reduced, self._table_phi, self._table_p))
+        for _ in range(20):
+            rho_x, rho_y, t_x, t_y, _, s_p, _ = self.terms_at_p_scalar(p)
+            residual = math.remainder(math.atan2(rho_x, rho_y) - reduced, 2 * math.pi)
+            step = residual * (rho_x * rho_x + rho_y * rho_y) / ((t_x * rho_y - t_y * rho_x) * s_p)
+            p -= step
+            if abs(step) < tolerance:
+                break
+        return p + 2 * math.pi * turns
 
     def s_from_phi(self, phi):
         """Arc length of rho at polar angle phi."""
@@ -467,11 +496,21 @@ class BallCurve:
         s_phi = rho_sq / c
         # d/dp(|rho|^2 / c) / phi_p, with dc/dp = kappa_edge * speed * (rho . t).
         s_phiphi = rho_sq * rho_dot_t * (2 * s_p * c - rho_sq * edge.curvature * edge.speed) / (s_p * c**3)
-        phi = self.phi_from_p(p)
+        phi = self._phi_from_rho(p, rho)
         s = self.s_from_p(p) if with_s else None
         return CurvePoint(
             p, phi, s, rho, edge.tangent, edge.normal, curvature, curvature_ds, s_p, s_pp, s_phi, s_phiphi
         )
+
+    def terms_at_phi_scalar(self, phi):
+        """``(rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi)`` at one float phi."""
+        rho_x, rho_y, t_x, t_y, kappa, s_p, _ = self.terms_at_p_scalar(self._p_from_phi_scalar(phi, 1e-14))
+        rho_sq = rho_x * rho_x + rho_y * rho_y
+        c = t_x * rho_y - t_y * rho_x
+        s_phi = rho_sq / c
+        # kappa_edge * |delta'| = kappa_rho * s_p, so s_p cancels from at_p's formula.
+        s_phiphi = rho_sq * (rho_x * t_x + rho_y * t_y) * (2 * c - rho_sq * kappa) / c**3
+        return rho_x, rho_y, t_x, t_y, kappa, s_phi, s_phiphi
 
     def terms_at_p_scalar(self, p):
         """``(rho_x, rho_y, tau_x, tau_y, kappa, s_p, s_pp)`` at one float p.

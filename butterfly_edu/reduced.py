@@ -24,6 +24,8 @@ True
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
@@ -58,17 +60,26 @@ def alpha_beta_gamma(robot, vhc, phi):
     """
     if not isinstance(vhc, ServoConstraint):
         raise TypeError(f"vhc must be a ServoConstraint, got {type(vhc).__name__}")
-    phi = np.asarray(phi, dtype=float)
-    point = robot.curve.at_phi(phi)
-    Theta, Theta_1, Theta_2 = vhc.derivatives(phi)
     params = robot.params
+    if np.ndim(phi) == 0:  # scalar fast path (the reduced-dynamics integrator)
+        phi = float(phi)
+        rho_x, rho_y, tau_x, tau_y, _, s_phi, s_phiphi = robot.curve.terms_at_phi_scalar(phi)
+        Theta, Theta_1, Theta_2 = (float(f(phi)) for f in vhc._functions)
+        sin, cos = math.sin, math.cos
+    else:
+        phi = np.asarray(phi, dtype=float)
+        point = robot.curve.at_phi(phi)
+        rho_x, rho_y = point.rho
+        tau_x, tau_y = point.tangent
+        s_phi, s_phiphi = point.s_phi, point.s_phiphi
+        Theta, Theta_1, Theta_2 = vhc.derivatives(phi)
+        sin, cos = np.sin, np.cos
     m = params.mass
-    h = m * point.rho_cross_tangent - params.ball_inertia / params.rolling_radius
+    h = m * (rho_x * tau_y - rho_y * tau_x) - params.ball_inertia / params.rolling_radius
     m_e = m + params.ball_inertia / params.rolling_radius**2
-    s_phi = point.s_phi
     alpha = s_phi * (h * Theta_1 + m_e * s_phi)
-    beta = s_phi * (h * Theta_2 - m * point.rho_dot_tangent * Theta_1**2 + m_e * point.s_phiphi)
-    gamma = m * params.gravity * s_phi * (np.sin(Theta) * point.tangent[0] + np.cos(Theta) * point.tangent[1])
+    beta = s_phi * (h * Theta_2 - m * (rho_x * tau_x + rho_y * tau_y) * Theta_1**2 + m_e * s_phiphi)
+    gamma = m * params.gravity * s_phi * (sin(Theta) * tau_x + cos(Theta) * tau_y)
     return alpha, beta, gamma
 
 
@@ -183,22 +194,31 @@ class ReducedDynamics:
         return {"contact_lost": contact_lost, "slip": slip & ~contact_lost, "forbidden": contact_lost | slip,
                 "F_n": F_n, "F_t": F_t}
 
-    def integrate(self, phi0, phi_d0, t_final, rtol=1e-10, atol=1e-12, max_step=np.inf, t_eval=None):
+    def integrate(self, phi0, phi_d0, t_final, rtol=1e-10, atol=1e-12, max_step=np.inf, t_eval=None,
+                  singular_fraction=1e-4):
         """Solve the reduced dynamics from ``(phi0, phi_d0)`` over ``[0, t_final]``.
 
-        Stops early, with ``status == 1`` and a message, if alpha crosses zero.
+        Stops early, with ``status == 1`` and a message, where ``|alpha|``
+        falls below ``singular_fraction`` of its largest value on a turn:
+        ``phi_dd`` grows without bound as alpha approaches zero.
         """
+        scale = float(np.max(np.abs(self.coefficients(np.linspace(0, 2 * np.pi, 721))[0])))
+
         def rhs(t, x):
-            return [x[1], float(self.phi_dd(x[0], x[1]))]
+            alpha, beta, gamma = self.coefficients(float(x[0]))
+            return [x[1], -(beta * x[1] * x[1] + gamma) / alpha]
 
-        def alpha_event(t, x):
-            return float(self.coefficients(x[0])[0])
+        def near_singular(t, x):
+            return abs(self.coefficients(float(x[0]))[0]) / scale - singular_fraction
 
-        alpha_event.terminal = True
+        near_singular.terminal = True
         solution = solve_ivp(rhs, (0.0, float(t_final)), [float(phi0), float(phi_d0)], method="DOP853",
-                             rtol=rtol, atol=atol, max_step=max_step, t_eval=t_eval, events=alpha_event)
+                             rtol=rtol, atol=atol, max_step=max_step, t_eval=t_eval, events=near_singular)
         if solution.status == 1:
-            solution.message = f"alpha = 0 reached at phi = {solution.y_events[0][0][0]:.4f} rad"
+            solution.message = (
+                f"alpha = 0 reached: |alpha| fell to {singular_fraction:g} of its maximum at "
+                f"phi = {solution.y_events[0][0][0]:.4f} rad, t = {solution.t_events[0][0]:.4f} s"
+            )
         return solution
 
     # -- integral of motion --------------------------------------------------

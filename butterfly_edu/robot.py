@@ -112,12 +112,17 @@ def contact_force_terms(theta, theta_d, theta_dd, s_d, rho_x, rho_y, tau_x, tau_
 
 
 def _pair(value, name, what):
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0 or array.shape[0] != 2:
-        raise ValueError(f"{name} must have shape (2, ...) holding {what}, got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
+    """Split a ``(2, ...)`` state into its two broadcast components, or say what is wrong."""
+    if isinstance(value, (tuple, list)) and len(value) == 2:
+        first, second = np.broadcast_arrays(np.asarray(value[0], dtype=float), np.asarray(value[1], dtype=float))
+    else:
+        array = np.asarray(value, dtype=float)
+        if array.ndim == 0 or array.shape[0] != 2:
+            raise ValueError(f"{name} must have shape (2, ...) holding {what}, got shape {array.shape}")
+        first, second = array[0], array[1]
+    if not (np.all(np.isfinite(first)) and np.all(np.isfinite(second))):
         raise ValueError(f"{name} contains non-finite values (NaN or inf)")
-    return array[0], array[1]
+    return first, second
 
 
 class ButterflyRobot:
@@ -156,9 +161,10 @@ class ButterflyRobot:
         return f"ButterflyRobot(preset={self.params.name!r})"
 
     # -- internal ---------------------------------------------------------
-    def _terms(self, q, dq):
+    def _terms(self, q, dq=None):
         theta, phi = _pair(q, "q", "(theta, phi)")
-        theta_d, phi_d = _pair(dq, "dq", "(theta_d, phi_d)")
+        theta_d, phi_d = (0.0, 0.0) if dq is None else _pair(dq, "dq", "(theta_d, phi_d)")
+        theta, phi, theta_d, phi_d = np.broadcast_arrays(theta, phi, theta_d, phi_d)
         point = self.curve.at_phi(phi)
         terms = rolling_terms(
             theta, theta_d, phi_d, point.rho[0], point.rho[1], point.tangent[0], point.tangent[1],
@@ -169,8 +175,7 @@ class ButterflyRobot:
     # -- Lagrange equations ------------------------------------------------
     def M(self, q):
         """Inertia matrix in ``(theta, phi)``, shape ``(2, 2, ...)``."""
-        q = np.asarray(q, dtype=float)
-        _, (M11, M12, M22, *_rest) = self._terms(q, np.zeros_like(q))
+        _, (M11, M12, M22, *_rest) = self._terms(q)
         return np.array([[M11, M12], [M12, M22]])
 
     def C(self, q, dq):
@@ -185,8 +190,7 @@ class ButterflyRobot:
 
     def G(self, q):
         """Gravity vector ``dU/dq``, shape ``(2, ...)``."""
-        q = np.asarray(q, dtype=float)
-        _, (*_rest, G1, G2) = self._terms(q, np.zeros_like(q))
+        _, (*_rest, G1, G2) = self._terms(q)
         return np.array([G1, G2])
 
     def forward_dynamics(self, q, dq, u):

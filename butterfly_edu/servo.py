@@ -9,8 +9,8 @@ Examples
 >>> import sympy as sp
 >>> phi = sp.Symbol("phi")
 >>> vhc = ServoConstraint.from_expression(phi + sp.Rational(1, 10) * sp.sin(2 * phi), phi)
->>> [round(float(v), 6) for v in vhc.derivatives(0.0)]
-[0.0, 1.2, 0.0]
+>>> [round(float(v), 6) for v in vhc.derivatives(np.pi / 4)]
+[0.885398, 1.0, -0.4]
 """
 from __future__ import annotations
 

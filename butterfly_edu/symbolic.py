@@ -153,8 +153,8 @@ def christoffel_matrix(M, coordinates, velocities, derivative=sp.diff):
     >>> th, r, thd, rd, m = sp.symbols("theta r theta_d r_d m")
     >>> christoffel_matrix(sp.diag(m * r**2, m), (th, r), (thd, rd))
     Matrix([
-    [m*r*r_d, m*r*theta_d],
-    [-m*r*theta_d,       0]])
+    [     m*r*r_d, m*r*theta_d],
+    [-m*r*theta_d,           0]])
     """
     n = len(coordinates)
     dM = [M.applyfunc(lambda e, q=q: derivative(e, q)) for q in coordinates]
