@@ -23,6 +23,7 @@ from .parameters import ActuatorSpec, ParameterError, RobotParameters, SensorSpe
 from .reduced import ReducedDynamics, SingularServoConstraintError, alpha_beta_gamma
 from .robot import ButterflyRobot
 from .servo import ServoConstraint, ServoConstraintError
+from .simulation import SimulationError, SimulationResult, simulate
 
 __version__ = "0.1.0"
 
@@ -41,7 +42,10 @@ __all__ = [
     "SensorSpec",
     "ServoConstraint",
     "ServoConstraintError",
+    "SimulationError",
+    "SimulationResult",
     "SingularServoConstraintError",
     "alpha_beta_gamma",
     "preset",
+    "simulate",
 ]

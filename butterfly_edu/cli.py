@@ -176,7 +176,8 @@ def lab_command(port=None, no_browser=False):
     Returns
     -------
     argv : list of str
-        ``jupyter lab ...``, with the ``jupyter`` of this Python environment.
+        ``jupyter lab ...``, with the ``jupyter`` of this Python environment
+        (and ``--allow-root`` when run as root).
     cwd : pathlib.Path
         The repository's ``lectures/`` folder.
 
@@ -204,6 +205,8 @@ def lab_command(port=None, no_browser=False):
         argv.append(f"--port={port}")
     if no_browser:
         argv.append("--no-browser")
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        argv.append("--allow-root")  # Jupyter refuses root otherwise (containers, CI, the rig PC)
     return argv, lectures
 
 

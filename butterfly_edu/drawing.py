@@ -255,6 +255,7 @@ class RobotAnimation(FuncAnimation):
     >>> ball = anim.show_frame(3)[2]         # frame, rho, ball, mark, label
     >>> bool(np.allclose(ball.center, robot.ball_position((anim.theta[3], anim.phi[3]))))
     True
+    >>> anim.figure.canvas.draw()            # a first render starts the animation
     """
 
     def __init__(self, fig, update, frame_times, theta, phi, artists, interval):
@@ -340,6 +341,7 @@ def animate(robot, result, fps=25, duration=None, ax=None, max_frames=250):
     >>> anim = animate(robot, run, fps=20)
     >>> len(anim.frame_times)
     21
+    >>> anim.figure.canvas.draw()            # a first render starts the animation
     """
     t, theta, phi = _check_result(result)
     fps = float(fps)
@@ -438,15 +440,17 @@ def _signed_sqrt(values):
 
 def _sub_intervals(low, high, zeros):
     """Pieces of ``[low, high]`` between zeros of alpha, kept clear of them."""
-    edges = np.concatenate([[low], np.asarray(zeros, dtype=float), [high]])
+    zeros = np.asarray(zeros, dtype=float)
+    edges = np.concatenate([[low], zeros, [high]])
+    singular = np.concatenate([[np.any(zeros == low)], np.ones(zeros.size, bool), [np.any(zeros == high)]])
     pieces = []
-    for a, b in zip(edges[:-1], edges[1:]):
+    for a, b, at_zero_a, at_zero_b in zip(edges[:-1], edges[1:], singular[:-1], singular[1:]):
         # ReducedDynamics tabulates 1e-3 rad beyond the requested phi, so stay
-        # more than that away from each zero (and never beyond the range).
-        margin_a = max(2e-3, 0.01 * (b - a)) if a > low else 0.0
-        margin_b = max(2e-3, 0.01 * (b - a)) if b < high else 0.0
-        if b - a > margin_a + margin_b:
-            pieces.append((a + margin_a, b - margin_b))
+        # more than that away from each zero.
+        margin = max(2e-3, 0.01 * (b - a))
+        a, b = a + margin * at_zero_a, b - margin * at_zero_b
+        if b > a:
+            pieces.append((a, b))
     return pieces
 
 

@@ -202,16 +202,17 @@ class RobotParameters:
 
 
 #: Cosine series ``r(p) = sum_k c_k cos(2 k p)`` (m) of the 2021 rig's edge: a
-#: 12-term least-squares fit to the digitised contour in which points within
+#: 16-term least-squares fit to the digitised contour in which points within
 #: 0.35 rad of either waist weigh 50 times more, so that the waist's shallow
-#: dip keeps its radius of curvature (contour ~176 mm, this fit ~179 mm; the
-#: unweighted 5-term fit gives ~360 mm). Largest radius error 0.10 mm.
-#: ``tests/test_parameters.py`` refits it from ``../shared/data`` when present;
-#: the contour itself is not part of the package.
+#: dip keeps its radius of curvature (contour 166-180 mm across the dip, this
+#: fit 166-178 mm; the unweighted 5-term fit gives ~360 mm). Largest radius
+#: error 0.03 mm. ``tests/test_parameters.py`` refits it from
+#: ``../shared/data`` when present; the contour itself is not in the package.
 NTNU2021_WAIST_FIT = (
-    1.148027e-01, -4.023419e-02, -1.517336e-03, 1.162100e-03,
-    8.220434e-04, 2.133254e-04, -1.139365e-04, -1.493046e-04,
-    -4.948678e-05, 3.842737e-05, 4.697730e-05, -2.055751e-05,
+    1.148034e-01, -4.023382e-02, -1.519265e-03, 1.159432e-03,
+    8.218544e-04, 2.174648e-04, -1.077463e-04, -1.472593e-04,
+    -5.717845e-05, 2.353233e-05, 4.218564e-05, 1.783409e-05,
+    -8.798480e-06, -1.471425e-05, -3.713420e-06, 6.946335e-06,
 )
 
 

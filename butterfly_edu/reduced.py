@@ -30,6 +30,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
+from .robot import contact_force_terms
 from .servo import ServoConstraint, ServoConstraintError
 
 __all__ = ["alpha_beta_gamma", "ReducedDynamics", "SingularServoConstraintError"]
@@ -169,9 +170,24 @@ class ReducedDynamics:
         return self.robot.inverse_dynamics(q, dq, ddq)[0]
 
     def contact_forces(self, phi, phi_d):
-        """``(F_n, F_t)`` along the constraint at ``(phi, phi_d)``."""
-        q, dq, ddq = self.servo_state(phi, phi_d)
-        return self.robot.contact_forces_from_acceleration(q, dq, ddq[0])
+        """``(F_n, F_t)`` along the constraint at ``(phi, phi_d)``.
+
+        Geometry and coefficients are evaluated on phi's own shape and then
+        broadcast against phi_d, so a ``phi[:, None]`` by ``phi_d[None, :]``
+        grid costs one geometry evaluation per phi.
+        """
+        phi = np.asarray(phi, dtype=float)
+        phi_d = np.asarray(phi_d, dtype=float)
+        point = self.robot.curve.at_phi(phi)
+        Theta, Theta_1, Theta_2 = self.vhc.derivatives(phi)
+        alpha, beta, gamma = self.coefficients(phi)
+        phi_dd = -(beta * phi_d**2 + gamma) / alpha
+        theta_d = Theta_1 * phi_d
+        theta_dd = Theta_1 * phi_dd + Theta_2 * phi_d**2
+        return contact_force_terms(
+            Theta, theta_d, theta_dd, point.s_phi * phi_d, point.rho[0], point.rho[1],
+            point.tangent[0], point.tangent[1], point.curvature, self.robot.params,
+        )
 
     def forbidden_regions(self, phi, phi_d):
         """Masks of the ``(phi, phi_d)`` plane where rolling under the constraint fails.
