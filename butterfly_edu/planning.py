@@ -1,0 +1,383 @@
+"""Motion planning: servo-constraint families and the periodic one-directional orbit.
+
+For a servo constraint with ``Theta(phi + pi) = Theta(phi) + pi`` the
+coefficients of ``alpha phi_dd + beta phi_d^2 + gamma = 0`` are pi-periodic.
+With ``Y = phi_d^2`` the motion generator is linear in Y::
+
+    dY/dphi = a(phi) Y + b(phi),   a = -2 beta/alpha,   b = -2 gamma/alpha
+
+so ``Y(phi) = E(phi) (Y0 + int_0^phi b/E)`` with ``E = exp(int_0^phi a)``, and
+the periodic solution has ``Y0 = E(pi) int_0^pi b/E / (1 - E(pi))``: unique
+when ``E(pi) != 1``. It is a one-directional rolling when ``Y > 0``
+everywhere. The reduced dynamics are time-reversible, so the same orbit is
+travelled either way (``phi_d = +sqrt(Y)`` or ``-sqrt(Y)``) with the same
+torque and forces; "forward" here means ``phi_d > 0``.
+
+Examples
+--------
+>>> import butterfly_edu as be
+>>> robot = be.ButterflyRobot()
+>>> orbit = periodic_orbit(robot, nearly_level_constraint(robot, -0.03), mean_speed=2.0)
+>>> bool(orbit.phi_d.min() > 0)
+True
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+from scipy.optimize import brentq
+
+from .reduced import ReducedDynamics, SingularServoConstraintError
+from .servo import ServoConstraint
+
+__all__ = [
+    "sinusoidal_constraint",
+    "fourier_constraint",
+    "nearly_level_constraint",
+    "tangent_angle",
+    "PeriodicOrbit",
+    "NoPeriodicOrbitError",
+    "periodic_orbit",
+    "orbit_margins",
+]
+
+
+class NoPeriodicOrbitError(ValueError):
+    """The servo constraint has no valid one-directional periodic orbit (says why)."""
+
+
+# -- constraint families -----------------------------------------------------
+def sinusoidal_constraint(c):
+    """``Theta(phi) = phi + c sin 2phi``.
+
+    Examples
+    --------
+    >>> vhc = sinusoidal_constraint(0.1)
+    >>> [round(float(v), 4) for v in vhc.derivatives(0.0)]
+    [0.0, 1.2, 0.0]
+    """
+    return fourier_constraint([c], name=f"phi + {c:g} sin 2phi")
+
+
+def fourier_constraint(coefficients, name=None):
+    """``Theta(phi) = phi + sum_k c_k sin(2 k phi)``: the odd, pi-symmetric Fourier family.
+
+    Parameters
+    ----------
+    coefficients : sequence of float
+        ``c_1, c_2, ...``.
+
+    Examples
+    --------
+    >>> vhc = fourier_constraint([0.1, 0.02])
+    >>> round(float(vhc(1.0 + np.pi) - vhc(1.0)), 12) == round(np.pi, 12)
+    True
+    """
+    c = np.asarray(coefficients, dtype=float)
+    if c.ndim != 1 or c.size == 0 or not np.all(np.isfinite(c)):
+        raise ValueError(f"coefficients must be a non-empty 1-D sequence of finite numbers, got {coefficients!r}")
+    k = 2.0 * np.arange(1, c.size + 1)
+
+    def theta(phi):
+        phi = np.asarray(phi, dtype=float)
+        return phi + np.sin(np.multiply.outer(phi, k)) @ c
+
+    def theta_1(phi):
+        phi = np.asarray(phi, dtype=float)
+        return 1.0 + np.cos(np.multiply.outer(phi, k)) @ (c * k)
+
+    def theta_2(phi):
+        phi = np.asarray(phi, dtype=float)
+        return -(np.sin(np.multiply.outer(phi, k)) @ (c * k * k))
+
+    label = name or "phi + " + " + ".join(f"{v:g} sin {int(w)}phi" for v, w in zip(c, k))
+    vhc = ServoConstraint(theta, theta_1, theta_2, name=label)
+    vhc.parameters = tuple(c.tolist())
+    return vhc
+
+
+def tangent_angle(curve, phi):
+    """Angle zeta of the ball-centre curve's tangent in frame coordinates, continuous in phi.
+
+    The tangent turns clockwise with phi, so ``zeta ~ -phi``; the result is
+    the branch with ``|zeta + phi| < pi``.
+    """
+    phi = np.asarray(phi, dtype=float)
+    tangent = curve.at_phi(phi).tangent
+    raw = np.arctan2(tangent[1], tangent[0])
+    return -phi + np.remainder(raw + phi + np.pi, 2 * np.pi) - np.pi
+
+
+def nearly_level_constraint(robot, c):
+    """The 2015 constraint: the frame's tangent at the contact is inclined ``atan(c sin 2phi)``.
+
+    The world tangent ``T(theta) tau`` has angle ``theta + zeta(phi)``, so
+    ``Theta(phi) = atan(c sin 2phi) - zeta(phi)``, with
+    ``zeta' = -kappa s_phi`` and ``zeta'' = -(kappa_s s_phi^2 + kappa s_phiphi)``.
+    With ``c = 0`` the contact tangent is level and gamma vanishes identically.
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    c : float
+        Amplitude of the tangent's slope; ``|c| ~ 0.03`` in the 2015 paper.
+    """
+    curve = robot.curve
+    c = float(c)
+
+    def theta(phi):
+        phi = np.asarray(phi, dtype=float)
+        return np.arctan(c * np.sin(2 * phi)) - tangent_angle(curve, phi)
+
+    def theta_1(phi):
+        phi = np.asarray(phi, dtype=float)
+        point = curve.at_phi(phi)
+        slope = c * np.sin(2 * phi)
+        return 2 * c * np.cos(2 * phi) / (1 + slope**2) + point.curvature * point.s_phi
+
+    def theta_2(phi):
+        phi = np.asarray(phi, dtype=float)
+        point = curve.at_phi(phi)
+        slope = c * np.sin(2 * phi)
+        d_slope = 2 * c * np.cos(2 * phi)
+        dd_slope = -4 * c * np.sin(2 * phi)
+        d_atan = (dd_slope * (1 + slope**2) - 2 * slope * d_slope**2) / (1 + slope**2) ** 2
+        return d_atan + point.curvature_ds * point.s_phi**2 + point.curvature * point.s_phiphi
+
+    vhc = ServoConstraint(theta, theta_1, theta_2, name=f"nearly level, c = {c:g}")
+    vhc.parameters = (c,)
+    return vhc
+
+
+# -- the periodic orbit ------------------------------------------------------
+@dataclass
+class PeriodicOrbit:
+    """The periodic one-directional solution of a servo constraint's reduced dynamics.
+
+    Attributes
+    ----------
+    vhc : ServoConstraint
+    phi, phi_d : ndarray
+        A grid over one period ``[0, phi_period]`` and ``phi_d = sqrt(Y) > 0`` on it.
+    Y : ndarray
+        ``phi_d^2`` on the grid.
+    phi_period : float
+        Period in phi (pi for pi-symmetric constraints).
+    period : float
+        Time (s) for phi to advance by ``phi_period``.
+    t, theta_t, phi_t, theta_d_t, phi_d_t, torque_t : ndarray
+        Uniform time samples over one period of the nominal motion.
+    F_n, F_t : ndarray
+        Contact forces on the phi grid.
+    torque : ndarray
+        Nominal torque ``u*`` on the phi grid.
+    margins : dict
+        See :func:`orbit_margins`.
+    closure_error : float
+        ``|Y(period) - Y(0)| / Y(0)`` before the grid was closed.
+    conservative : bool
+        True when every nearby solution is periodic too (``E(period) = 1``).
+    """
+
+    vhc: ServoConstraint
+    phi: np.ndarray
+    phi_d: np.ndarray
+    Y: np.ndarray
+    phi_period: float
+    period: float
+    time_of_phi: np.ndarray
+    t: np.ndarray
+    theta_t: np.ndarray
+    phi_t: np.ndarray
+    theta_d_t: np.ndarray
+    phi_d_t: np.ndarray
+    torque_t: np.ndarray
+    F_n: np.ndarray
+    F_t: np.ndarray
+    torque: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    gamma: np.ndarray
+    margins: dict = field(default_factory=dict)
+    closure_error: float = 0.0
+    conservative: bool = False
+
+    @property
+    def mean_speed(self):
+        """Mean ``phi_d`` over a period (rad/s)."""
+        return self.phi_period / self.period
+
+    def Y_spline(self):
+        """Periodic cubic spline of ``Y(phi)``."""
+        return CubicSpline(self.phi, self.Y, bc_type="periodic")
+
+    def phi_d_at(self, phi):
+        """Nominal ``phi_d`` at any phi (periodic extension)."""
+        reduced = np.mod(np.asarray(phi, dtype=float), self.phi_period)
+        return np.sqrt(self.Y_spline()(reduced))
+
+
+def orbit_margins(robot, phi, F_n, F_t, torque, alpha):
+    """Constraint margins along an orbit.
+
+    Returns
+    -------
+    dict
+        ``min_normal_force`` (N), ``min_normal_force_ratio`` (``F_n / m g``),
+        ``max_friction_usage`` (``|F_t| / mu_eff F_n``), ``max_torque`` (N m),
+        ``torque_limit``, ``min_abs_alpha_ratio`` (``min|alpha| / max|alpha|``),
+        and the phi where each binds (``*_at``).
+    """
+    params = robot.params
+    usage = robot.friction_usage(F_n, F_t)
+    weight = params.mass * params.gravity
+    i_n, i_t, i_u, i_a = (int(np.argmin(F_n)), int(np.argmax(usage)), int(np.argmax(np.abs(torque))),
+                          int(np.argmin(np.abs(alpha))))
+    return {
+        "min_normal_force": float(F_n[i_n]),
+        "min_normal_force_ratio": float(F_n[i_n] / weight),
+        "min_normal_force_at": float(phi[i_n]),
+        "max_friction_usage": float(usage[i_t]),
+        "max_friction_usage_at": float(phi[i_t]),
+        "max_torque": float(np.abs(torque[i_u])),
+        "max_torque_at": float(phi[i_u]),
+        "torque_limit": float(params.actuator.torque_limit),
+        "min_abs_alpha_ratio": float(np.abs(alpha[i_a]) / np.max(np.abs(alpha))),
+        "min_abs_alpha_at": float(phi[i_a]),
+    }
+
+
+def _monodromy(reduced, phi_period, samples):
+    phi = np.linspace(0.0, phi_period, samples)
+    alpha, beta, gamma = reduced.coefficients(phi)
+    if np.any(np.sign(alpha) != np.sign(alpha[0])) or np.any(alpha == 0):
+        zeros = reduced.alpha_zeros(0.0, phi_period)
+        raise NoPeriodicOrbitError(
+            f"alpha(phi) vanishes at phi = {np.round(zeros, 4).tolist()} rad for {reduced.vhc.name}, so the "
+            "reduced dynamics are singular there and no orbit passes through"
+        ) from SingularServoConstraintError("alpha = 0", zeros)
+    E = np.exp(CubicSpline(phi, -2 * beta / alpha).antiderivative()(phi))
+    S = CubicSpline(phi, -2 * gamma / alpha / E).antiderivative()(phi)
+    return phi, alpha, beta, gamma, E, S
+
+
+def periodic_orbit(robot, vhc, mean_speed=None, phi_d0=None, phi_period=np.pi, samples=2001, time_samples=1001):
+    """The periodic solution ``Y(phi)`` of the reduced dynamics, if it is one-directional.
+
+    Two cases, told apart by the monodromy factor ``E(period)``:
+
+    * ``E(period) != 1``: the periodic orbit is unique, ``Y0 = E S / (1 - E)``
+      at the period's end (``S = int b/E``); ``mean_speed`` and ``phi_d0``
+      must then be None.
+    * ``E(period) = 1`` and ``S(period) = 0``: every solution is periodic (a
+      conservative family, e.g. any odd ``Theta - phi`` on a frame that is
+      symmetric about its y axis). Pick one with ``phi_d0`` (``phi_d`` at
+      ``phi = 0``) or ``mean_speed``.
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    vhc : ServoConstraint
+        Must satisfy ``Theta(phi + phi_period) = Theta(phi) + phi_period``.
+    mean_speed : float, optional
+        Target mean ``phi_d`` (rad/s) for the conservative case.
+    phi_d0 : float, optional
+        ``phi_d`` at ``phi = 0`` for the conservative case.
+    phi_period : float
+        Period of the coefficients in phi: pi for the butterfly (default), or
+        2 pi for frames without the pi-symmetry.
+    samples : int
+        Grid points over one period.
+
+    Returns
+    -------
+    PeriodicOrbit
+
+    Raises
+    ------
+    NoPeriodicOrbitError
+        If alpha vanishes, if no periodic solution exists, if it is not
+        positive everywhere (not one-directional), or if the conservative
+        case is given no speed; the message says which and where.
+    """
+    reduced = ReducedDynamics(robot, vhc)
+    phi, alpha, beta, gamma, E, S = _monodromy(reduced, phi_period, samples)
+    E_end, S_end = E[-1], S[-1]
+    conservative = abs(1 - E_end) < 1e-7
+    if not conservative:
+        if mean_speed is not None or phi_d0 is not None:
+            raise ValueError(
+                f"{vhc.name} has a unique periodic orbit (E(period) = {E_end:.6g}); its speed cannot be chosen, "
+                "so pass neither mean_speed nor phi_d0"
+            )
+        Y0 = E_end * S_end / (1 - E_end)
+    else:
+        if abs(S_end) > 1e-6 * max(1.0, np.max(np.abs(S))):
+            raise NoPeriodicOrbitError(
+                f"no periodic orbit for {vhc.name}: E(period) = 1 but each period adds {S_end * E_end:.4g} "
+                "rad^2/s^2 to phi_d^2, so the speed drifts"
+            )
+        Y_min = -np.min(S)  # Y = E (Y0 + S) > 0 needs Y0 > -min S
+        if phi_d0 is not None:
+            Y0 = float(phi_d0) ** 2
+        elif mean_speed is not None:
+            Y0 = _Y0_for_mean_speed(phi, E, S, float(mean_speed), phi_period, Y_min, vhc)
+        else:
+            raise NoPeriodicOrbitError(
+                f"{vhc.name} has a family of periodic orbits (E(period) = 1): choose one with mean_speed or "
+                f"phi_d0 (phi_d at phi = 0 must exceed {math.sqrt(max(Y_min, 0.0)):.4g} rad/s)"
+            )
+    Y = E * (Y0 + S)
+    closure = abs(Y[-1] - Y[0]) / abs(Y[0])
+    if closure > 1e-6:
+        raise NoPeriodicOrbitError(f"the periodic solution for {vhc.name} does not close: relative error {closure:.3g}")
+    Y[-1] = Y[0]  # exactly periodic for the splines; the closure error is kept on the orbit
+    if np.min(Y) <= 0:
+        i = int(np.argmin(Y))
+        raise NoPeriodicOrbitError(
+            f"no one-directional orbit for {vhc.name}: the periodic solution has phi_d^2 = {Y[i]:.4g} "
+            f"<= 0 at phi = {phi[i]:.4f} rad (the ball would stop and roll back)"
+        )
+    orbit = _build_orbit(robot, reduced, phi, alpha, beta, gamma, Y, phi_period, time_samples)
+    orbit.closure_error = float(closure)
+    orbit.conservative = bool(conservative)
+    return orbit
+
+
+def _Y0_for_mean_speed(phi, E, S, mean_speed, phi_period, Y_min, vhc):
+    def speed(Y0):
+        return phi_period / np.trapezoid(1.0 / np.sqrt(E * (Y0 + S)), phi)
+
+    low = max(Y_min, 0.0) * (1 + 1e-9) + 1e-12
+    slowest = speed(low)
+    if mean_speed <= slowest:
+        raise NoPeriodicOrbitError(
+            f"{vhc.name} cannot roll as slowly as {mean_speed:g} rad/s: its slowest one-directional orbit "
+            f"has mean speed {slowest:.4g} rad/s"
+        )
+    high = max(4 * mean_speed**2, 2 * low)
+    while speed(high) < mean_speed:
+        high *= 4
+    return float(brentq(lambda Y0: speed(Y0) - mean_speed, low, high, xtol=1e-14, rtol=1e-13))
+
+
+def _build_orbit(robot, reduced, phi, alpha, beta, gamma, Y, phi_period, time_samples):
+    vhc = reduced.vhc
+    phi_d = np.sqrt(Y)
+    time_of_phi = CubicSpline(phi, 1.0 / phi_d).antiderivative()(phi)
+    period = float(time_of_phi[-1])
+    # Nominal signals on the phi grid, then resampled uniformly in time.
+    q, dq, ddq = reduced.servo_state(phi, phi_d)
+    torque = robot.inverse_dynamics(q, dq, ddq)[0]
+    F_n, F_t = robot.contact_forces_from_acceleration(q, dq, ddq[0])
+    t = np.linspace(0.0, period, time_samples)
+    phi_t = CubicSpline(time_of_phi, phi)(t)
+    phi_d_t = np.sqrt(CubicSpline(phi, Y, bc_type="periodic")(phi_t))
+    Theta, Theta_1, _ = vhc.derivatives(phi_t)
+    torque_t = reduced.servo_torque(phi_t, phi_d_t)
+    margins = orbit_margins(robot, phi, F_n, F_t, torque, alpha)
+    return PeriodicOrbit(vhc, phi, phi_d, Y, float(phi_period), period, time_of_phi, t, Theta, phi_t,
+                         Theta_1 * phi_d_t, phi_d_t, torque_t, F_n, F_t, torque, alpha, beta, gamma, margins)
