@@ -151,7 +151,7 @@ def Butterfly(a=0.1095, b=0.0405):
     a = float(a)
     b = float(b)
     if not (np.isfinite(a) and np.isfinite(b)) or a <= abs(b):
-        raise GeometryError(f"butterfly needs a > |b| > = 0 for a positive radius, got a={a}, b={b}")
+        raise GeometryError(f"butterfly needs a > |b| for a positive radius, got a={a}, b={b}")
     return CosineSeries([a, -b])
 
 
@@ -168,10 +168,11 @@ class SampledContour(PolarProfile):
         Contour points in metres, in any order, star-shaped about the axis.
     smoothing : float, optional
         Mean squared radius residual allowed, in m^2; the spline's ``s`` is
-        ``smoothing * len(x)``. 0 interpolates.
+        ``smoothing * len(x)``. 0 interpolates. The default (1 um rms) keeps
+        the 2021 rig's waist curvature (a 1e-10 m^2 setting bends it by 10 %).
     """
 
-    def __init__(self, x, y, smoothing=1e-10):
+    def __init__(self, x, y, smoothing=1e-12):
         x = _as_float_array(x, "contour x")
         y = _as_float_array(y, "contour y")
         if x.shape != y.shape or x.ndim != 1 or x.size < 16:

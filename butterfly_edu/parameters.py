@@ -202,12 +202,13 @@ class RobotParameters:
 
 
 #: Cosine series ``r(p) = sum_k c_k cos(2 k p)`` (m) of the 2021 rig's edge: a
-#: 16-term least-squares fit to the digitised contour in which points within
-#: 0.35 rad of either waist weigh 50 times more, so that the waist's shallow
-#: dip keeps its radius of curvature (contour 166-180 mm across the dip, this
-#: fit 166-178 mm; the unweighted 5-term fit gives ~360 mm). Largest radius
-#: error 0.03 mm. ``tests/test_parameters.py`` refits it from
-#: ``../shared/data`` when present; the contour itself is not in the package.
+#: 16-term least-squares fit to the digitised contour in which the residuals
+#: of points within 0.35 rad of either waist are scaled by 50 (their squares
+#: weigh 2500 times more), so that the waist's shallow dip keeps its radius of
+#: curvature: the contour's is 174-178 mm over the dip, this fit's 166-178 mm
+#: (the unweighted 5-term fit gives ~360 mm). Largest radius error 0.03 mm.
+#: ``tests/test_parameters.py`` refits it from ``../shared/data`` when present;
+#: the contour itself is not in the package.
 NTNU2021_WAIST_FIT = (
     1.148034e-01, -4.023382e-02, -1.519265e-03, 1.159432e-03,
     8.218544e-04, 2.174648e-04, -1.077463e-04, -1.472593e-04,

@@ -42,6 +42,11 @@ __all__ = [
     "NoPeriodicOrbitError",
     "periodic_orbit",
     "orbit_margins",
+    "PlanningError",
+    "PlanRequirements",
+    "Plan",
+    "plan_orbit",
+    "FAMILIES",
 ]
 
 
@@ -381,3 +386,158 @@ def _build_orbit(robot, reduced, phi, alpha, beta, gamma, Y, phi_period, time_sa
     margins = orbit_margins(robot, phi, F_n, F_t, torque, alpha)
     return PeriodicOrbit(vhc, phi, phi_d, Y, float(phi_period), period, time_of_phi, t, Theta, phi_t,
                          Theta_1 * phi_d_t, phi_d_t, torque_t, F_n, F_t, torque, alpha, beta, gamma, margins)
+
+
+# -- the planner ---------------------------------------------------------------
+class PlanningError(ValueError):
+    """No feasible orbit in the family; the message names the binding constraint and where."""
+
+
+@dataclass(frozen=True)
+class PlanRequirements:
+    """What a feasible orbit must satisfy.
+
+    Attributes
+    ----------
+    mean_speed : float
+        Target mean ``phi_d`` (rad/s); alternatively give ``period``.
+    period : float or None
+        Target time per half turn of the ball relative to the frame (s).
+    min_normal_force_ratio : float
+        ``F_n >= ratio * m g`` everywhere (0.2 by default).
+    max_friction_usage : float
+        ``|F_t| <= usage * mu_eff F_n`` everywhere (0.7 by default).
+    min_alpha_ratio : float
+        ``|alpha| >= ratio * max|alpha|`` (bounded away from 0).
+    torque_limit : float or None
+        Defaults to the preset's actuator limit.
+    """
+
+    mean_speed: float | None = 2.0
+    period: float | None = None
+    min_normal_force_ratio: float = 0.2
+    max_friction_usage: float = 0.7
+    min_alpha_ratio: float = 0.1
+    torque_limit: float | None = None
+
+    def target_speed(self):
+        if self.period is not None:
+            if not self.period > 0:
+                raise PlanningError(f"period must be > 0, got {self.period}")
+            return np.pi / self.period
+        if self.mean_speed is None or not self.mean_speed > 0:
+            raise PlanningError(f"mean_speed must be > 0, got {self.mean_speed}")
+        return float(self.mean_speed)
+
+    def slacks(self, orbit, robot):
+        """Normalised slack of each requirement (>= 0 is satisfied) and where it binds."""
+        m = orbit.margins
+        limit = self.torque_limit if self.torque_limit is not None else robot.params.actuator.torque_limit
+        return {
+            "normal force": ((m["min_normal_force_ratio"] - self.min_normal_force_ratio), m["min_normal_force_at"]),
+            "friction": ((self.max_friction_usage - m["max_friction_usage"]) / self.max_friction_usage,
+                         m["max_friction_usage_at"]),
+            "torque": ((limit - m["max_torque"]) / limit, m["max_torque_at"]),
+            "alpha": ((m["min_abs_alpha_ratio"] - self.min_alpha_ratio), m["min_abs_alpha_at"]),
+        }
+
+
+FAMILIES = {
+    "nearly_level": lambda robot, p: nearly_level_constraint(robot, p[0]),
+    "sinusoidal": lambda robot, p: sinusoidal_constraint(p[0]),
+    "fourier": lambda robot, p: fourier_constraint(p),
+}
+
+
+@dataclass
+class Plan:
+    """A feasible orbit with the family and parameters that produced it."""
+
+    family: str
+    parameters: tuple
+    orbit: PeriodicOrbit
+    requirements: PlanRequirements
+    slacks: dict
+
+
+def _evaluate(robot, family, parameters, speed, requirements):
+    try:
+        orbit = periodic_orbit(robot, FAMILIES[family](robot, parameters), mean_speed=speed)
+    except (NoPeriodicOrbitError, ValueError) as error:
+        return None, {"orbit": (-1.0, float("nan"))}, str(error)
+    slacks = requirements.slacks(orbit, robot)
+    return orbit, slacks, None
+
+
+#: Default search range of each family's first parameter.
+DEFAULT_BOUNDS = {"nearly_level": (-0.15, 0.15), "sinusoidal": (-0.7, 0.7), "fourier": (-0.7, 0.7)}
+
+
+def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, terms=2, scan=61):
+    """Search a constraint family for a feasible one-directional orbit.
+
+    The orbit's speed is set to the target (these families are conservative:
+    every orbit is periodic, see :func:`periodic_orbit`); the family's
+    parameters are chosen to maximise the smallest normalised slack of the
+    requirements. One-parameter families are scanned and then refined;
+    ``fourier`` starts from the best sinusoidal ``c_1`` and adds ``terms - 1``
+    harmonics by Nelder-Mead.
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    family : {"nearly_level", "sinusoidal", "fourier"}
+    requirements : PlanRequirements, optional
+    bounds : (float, float), optional
+        Range of the first parameter (:data:`DEFAULT_BOUNDS` by family).
+
+    Returns
+    -------
+    Plan
+
+    Raises
+    ------
+    PlanningError
+        If no parameter satisfies every requirement; the message names the
+        requirement that binds at the best candidate and the phi where it does.
+    """
+    from scipy.optimize import minimize, minimize_scalar
+
+    requirements = requirements or PlanRequirements()
+    if family not in FAMILIES:
+        raise PlanningError(f"unknown family {family!r}; choose one of {sorted(FAMILIES)}")
+    speed = requirements.target_speed()
+    bounds = bounds or DEFAULT_BOUNDS[family]
+
+    def worst(parameters):
+        _, slacks, _ = _evaluate(robot, family if family != "fourier" else "fourier", parameters, speed, requirements)
+        return min(v[0] for v in slacks.values())
+
+    first = "sinusoidal" if family == "fourier" else family
+    grid = np.linspace(bounds[0], bounds[1], scan)
+    scores = [min(v[0] for v in _evaluate(robot, first, (c,), speed, requirements)[1].values()) for c in grid]
+    best = int(np.argmax(scores))
+    low, high = grid[max(best - 1, 0)], grid[min(best + 1, scan - 1)]
+    refined = minimize_scalar(lambda c: -min(v[0] for v in _evaluate(robot, first, (c,), speed, requirements)[1].values()),
+                              bounds=(low, high), method="bounded", options={"xatol": 1e-5})
+    parameters = (float(refined.x),) if -refined.fun >= scores[best] else (float(grid[best]),)
+    if family == "fourier" and terms > 1:
+        start = np.concatenate([parameters, np.zeros(terms - 1)])
+        result = minimize(lambda p: -worst(tuple(p)), start, method="Nelder-Mead",
+                          options={"xatol": 1e-5, "fatol": 1e-6, "maxiter": 400, "initial_simplex": None})
+        if -result.fun > worst(tuple(start)):
+            parameters = tuple(float(v) for v in result.x)
+        else:
+            parameters = tuple(float(v) for v in start)
+    orbit, slacks, error = _evaluate(robot, family, parameters, speed, requirements)
+    if orbit is None or min(v[0] for v in slacks.values()) < 0:
+        if orbit is None:
+            raise PlanningError(f"no {family} constraint gives a periodic orbit at {speed:g} rad/s: {error}")
+        name, (slack, where) = min(slacks.items(), key=lambda item: item[1][0])
+        raise PlanningError(
+            f"no feasible {family} orbit at mean speed {speed:g} rad/s: the best parameters "
+            f"{np.round(parameters, 5).tolist()} still violate the {name} requirement "
+            f"(normalised slack {slack:.3g}) at phi = {where:.3f} rad; margins: "
+            + ", ".join(f"{k} = {v:.3g}" for k, v in orbit.margins.items() if not k.endswith("_at"))
+        )
+    return Plan(family, tuple(parameters), orbit, requirements, slacks)
