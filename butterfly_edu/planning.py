@@ -61,8 +61,8 @@ def sinusoidal_constraint(c):
     Examples
     --------
     >>> vhc = sinusoidal_constraint(0.1)
-    >>> [round(float(v), 4) for v in vhc.derivatives(0.0)]
-    [0.0, 1.2, 0.0]
+    >>> [round(float(v), 4) for v in vhc.derivatives(np.pi / 4)]
+    [0.8854, 1.0, -0.4]
     """
     return fourier_constraint([c], name=f"phi + {c:g} sin 2phi")
 
