@@ -45,9 +45,15 @@ PROG = "butterfly-edu"
 #: Subcommand groups implemented in other modules: name -> importable module path.
 #: The module must define ``main(argv) -> int``; for example
 #: ``COMMAND_MODULES["rig"] = "butterfly_edu.rig.cli"``.
-COMMAND_MODULES: dict[str, str] = {}
+COMMAND_MODULES: dict[str, str] = {
+    "plan": "butterfly_edu.plan_cli:plan_main",
+    "simulate": "butterfly_edu.plan_cli:simulate_main",
+}
 
-_COMMAND_HELP: dict[str, str] = {}
+_COMMAND_HELP: dict[str, str] = {
+    "plan": "plan a feasible rolling, design its controller, write the solution file",
+    "simulate": "run a solution file's closed loop in simulation and plot it",
+}
 
 
 class CLIError(Exception):
@@ -227,14 +233,16 @@ def _lab(args):
 
 # -- dispatch ----------------------------------------------------------------
 def _run_module(name, argv):
-    module_name = COMMAND_MODULES[name]
+    # "package.module" calls its main(argv); "package.module:function" calls that function.
+    module_name, _, function = COMMAND_MODULES[name].partition(":")
+    function = function or "main"
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise CLIError(f"'{PROG} {name}' is not available: cannot import {module_name} ({exc})") from None
-    entry = getattr(module, "main", None)
+    entry = getattr(module, function, None)
     if not callable(entry):
-        raise CLIError(f"'{PROG} {name}': {module_name} has no main(argv) function")
+        raise CLIError(f"'{PROG} {name}': {module_name} has no {function}(argv) function")
     code = entry(list(argv))
     return 0 if code is None else int(code)
 

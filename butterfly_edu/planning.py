@@ -533,7 +533,11 @@ def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, ter
     if orbit is None or min(v[0] for v in slacks.values()) < 0:
         if orbit is None:
             raise PlanningError(f"no {family} constraint gives a periodic orbit at {speed:g} rad/s: {error}")
-        name, (slack, where) = min(slacks.items(), key=lambda item: item[1][0])
+        # A lost contact also makes the friction use infinite: name the cause, not the symptom.
+        if slacks["normal force"][0] < 0:
+            name, (slack, where) = "normal force", slacks["normal force"]
+        else:
+            name, (slack, where) = min(slacks.items(), key=lambda item: item[1][0])
         raise PlanningError(
             f"no feasible {family} orbit at mean speed {speed:g} rad/s: the best parameters "
             f"{np.round(parameters, 5).tolist()} still violate the {name} requirement "

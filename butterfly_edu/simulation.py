@@ -24,7 +24,7 @@ from scipy.integrate import solve_ivp
 
 from .robot import contact_force_terms
 
-__all__ = ["simulate", "SimulationResult", "SimulationError"]
+__all__ = ["simulate", "simulate_sampled", "SimulationResult", "SimulationError"]
 
 
 class SimulationError(RuntimeError):
@@ -108,9 +108,11 @@ class _RollingSystem:
     def torque(self, t, y, geometry):
         if self.controller is None:
             return 0.0
-        x = self.measurable(y, geometry)
+        return self.torque_from(self.controller, t, self.measurable(y, geometry))
+
+    def torque_from(self, controller, t, x):
         try:
-            u = float(self.controller(t, np.array(x)))
+            u = float(controller(t, np.array(x)))
         except Exception as error:  # report where the student's controller failed
             raise SimulationError(
                 f"controller raised {type(error).__name__} at t = {t:.4f} s, "
@@ -135,6 +137,14 @@ class _RollingSystem:
 
     def forces(self, t, y):
         theta_dd, _, u, geometry = self.evaluate(t, y)
+        rho_x, rho_y, tau_x, tau_y, kappa, s_p = geometry[:6]
+        return contact_force_terms(
+            y[0], y[2], theta_dd, s_p * y[3], rho_x, rho_y, tau_x, tau_y, kappa, self.params, math.sin, math.cos
+        )
+
+    def forces_with(self, t, y, u):
+        """Exact forces at state y under a given (held) torque u."""
+        theta_dd, _, geometry = self.robot._rhs_p(y[0], y[1], y[2], y[3], u)
         rho_x, rho_y, tau_x, tau_y, kappa, s_p = geometry[:6]
         return contact_force_terms(
             y[0], y[2], theta_dd, s_p * y[3], rho_x, rho_y, tau_x, tau_y, kappa, self.params, math.sin, math.cos
@@ -243,3 +253,92 @@ def _result(system, t, y, status, message, event_time):
         torque[i] = system.torque(t[i], yi, geometry)
         F_n[i], F_t[i] = system.forces(t[i], yi)
     return SimulationResult(t, theta, phi, theta_d, phi_d, torque, F_n, F_t, status, message, event_time, p=y[1])
+
+
+def simulate_sampled(robot, controller, initial_state, duration, *, dt=None, substeps=2, measure=None,
+                     torque_limit=None, stop_on_contact_loss=True, stop_on_slip=True, record_every=1):
+    """Sampled-data simulation: the controller runs every ``dt`` with a zero-order hold.
+
+    This is how a digital controller meets the rig (1 kHz by default, the
+    preset's control period), and it stays fast when the torque is
+    discontinuous (quantized sensors), where an adaptive integrator would
+    crawl. The plant is integrated by classical Runge-Kutta with
+    ``substeps`` steps per control period; contact and friction are checked
+    after every step.
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    controller : callable ``u(t, x)`` or None
+    initial_state : sequence of 4 floats
+        ``(theta, phi, theta_d, phi_d)``.
+    duration : float
+        Simulated time (s).
+    dt : float, optional
+        Control period (s); the preset's ``actuator.control_period`` by default.
+    measure : callable ``x_measured = measure(t, x)``, optional
+        Sensor model and estimator between the plant and the controller.
+    record_every : int
+        Keep every k-th sample in the result.
+
+    Returns
+    -------
+    SimulationResult
+        ``torque`` is the torque held over the step that starts at ``t``.
+    """
+    state = np.asarray(initial_state, dtype=float)
+    if state.shape != (4,) or not np.all(np.isfinite(state)):
+        raise ValueError(f"initial_state must be 4 finite numbers (theta, phi, theta_d, phi_d), got {initial_state!r}")
+    dt = float(robot.params.actuator.control_period if dt is None else dt)
+    if not dt > 0 or not duration > 0:
+        raise ValueError(f"dt and duration must be > 0, got dt = {dt}, duration = {duration}")
+    system = _RollingSystem(robot, None, torque_limit)
+    law = _controller_function(controller)
+    point = robot.curve.at_phi(state[1])
+    y = [float(state[0]), float(point.p), float(state[2]), float(state[3] * point.s_phi / point.s_p)]
+    steps = int(round(duration / dt))
+    h = dt / substeps
+    rhs = robot._rhs_p
+    mu_eff = system.mu_eff
+    times, states, torques = [], [], []
+    status, message, event_time = "completed", f"ran to t = {steps * dt:g} s", None
+
+    def derivative(y, u):
+        theta_dd, p_dd, _ = rhs(y[0], y[1], y[2], y[3], u)
+        return (y[2], y[3], theta_dd, p_dd)
+
+    for step in range(steps + 1):
+        t = step * dt
+        x = system.measurable(y, robot.curve.terms_at_p_scalar(y[1]))
+        seen = x if measure is None else measure(t, np.array(x))
+        u = 0.0 if law is None else system.torque_from(law, t, seen)
+        if step % record_every == 0 or step == steps:
+            times.append(t)
+            states.append(list(y))
+            torques.append(u)
+        if step == steps:
+            break
+        for _ in range(substeps):
+            k1 = derivative(y, u)
+            k2 = derivative([a + 0.5 * h * b for a, b in zip(y, k1)], u)
+            k3 = derivative([a + 0.5 * h * b for a, b in zip(y, k2)], u)
+            k4 = derivative([a + h * b for a, b in zip(y, k3)], u)
+            y = [a + h / 6 * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(y, k1, k2, k3, k4)]
+        F_n, F_t = system.forces_with(t + dt, y, u)
+        lost = stop_on_contact_loss and F_n <= 0
+        slipped = stop_on_slip and abs(F_t) >= mu_eff * F_n
+        if lost or slipped:
+            status = "contact lost" if lost else "slip"
+            event_time = t + dt
+            phi = system.measurable(y, robot.curve.terms_at_p_scalar(y[1]))[1]
+            message = f"{status} at t = {event_time:.4f} s, phi = {phi:.4f} rad"
+            times.append(event_time)
+            states.append(list(y))
+            torques.append(u)
+            break
+    result = _result(system, np.array(times), np.array(states).T, status, message, event_time)
+    result.torque = np.array(torques)
+    # forces under the held torque, not under a re-evaluated controller
+    for i, (yi, ui) in enumerate(zip(states, torques)):
+        result.F_n[i], result.F_t[i] = system.forces_with(times[i], yi, ui)
+    return result

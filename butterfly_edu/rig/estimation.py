@@ -1,0 +1,218 @@
+"""State estimation from raw measurements: encoder counts and delayed camera frames.
+
+:class:`StateEstimator` turns :class:`~butterfly_edu.rig.base.Measurement`
+samples into ``(theta, phi, theta_d, phi_d)`` for the controller:
+
+* theta: the encoder count (middle of the count's cell); theta_d from a
+  constant-velocity Kalman filter (:class:`KalmanCV`) at the loop rate, whose
+  prediction uses the commanded torque over the frame inertia as known input;
+* phi: each new camera frame is turned into frame coordinates with the frame
+  angle *at the frame's capture time* (looked up in a short encoder history,
+  capture time = arrival time - nominal latency), ``(x_f, y_f) = T(theta)^T (x, y)``,
+  ``phi = atan2(x_f, y_f)``, unwrapped next to the prediction; a second
+  Kalman filter runs on these phi samples at their capture times (a missing
+  frame is simply a longer prediction);
+* latency compensation: the delayed phi estimate is propagated forward to
+  the present with the estimated velocity, ``phi(now) = phi_c + phi_d (now - t_c)``.
+
+Examples
+--------
+>>> import math
+>>> from butterfly_edu.rig.estimation import KalmanCV
+>>> kf = KalmanCV(position=0.0, velocity=0.0, position_var=1.0, velocity_var=100.0, accel_std=1.0)
+>>> for k in range(1, 50):
+...     kf.predict(0.01)
+...     kf.update(2.0 * 0.01 * k, 1e-6)
+>>> round(kf.velocity, 2)
+2.0
+"""
+from __future__ import annotations
+
+import math
+from bisect import bisect_left
+from collections import deque
+from dataclasses import dataclass
+
+__all__ = ["KalmanCV", "Estimate", "StateEstimator", "frame_polar_angle"]
+
+
+def frame_polar_angle(x, y, theta):
+    """Polar angle phi of a world point in frame coordinates: ``atan2(x_f, y_f)``, ``(x_f, y_f) = T(theta)^T (x, y)``.
+
+    In ``(-pi, pi]``; unwrap it against a reference.
+
+    Examples
+    --------
+    >>> round(frame_polar_angle(0.0, 0.1, 0.0), 6), round(frame_polar_angle(0.0, 0.1, 0.5), 6)
+    (0.0, 0.5)
+    """
+    c, s = math.cos(theta), math.sin(theta)
+    return math.atan2(c * x + s * y, -s * x + c * y)
+
+
+class KalmanCV:
+    """Constant-velocity Kalman filter of one angle, with variable time steps.
+
+    State ``(position, velocity)``; process noise is white acceleration of
+    standard deviation ``accel_std``; an optional known acceleration enters
+    the prediction.
+
+    Parameters
+    ----------
+    position, velocity : float
+        Initial state.
+    position_var, velocity_var : float
+        Initial variances.
+    accel_std : float
+        Process noise (rad/s^2).
+    """
+
+    __slots__ = ("position", "velocity", "P00", "P01", "P11", "q")
+
+    def __init__(self, position, velocity, position_var, velocity_var, accel_std):
+        self.position = float(position)
+        self.velocity = float(velocity)
+        self.P00, self.P01, self.P11 = float(position_var), 0.0, float(velocity_var)
+        self.q = float(accel_std) ** 2
+
+    def predict(self, dt, accel=0.0):
+        """Propagate by dt seconds (with a known acceleration)."""
+        if dt <= 0:
+            return
+        self.position += dt * self.velocity + 0.5 * dt * dt * accel
+        self.velocity += dt * accel
+        q = self.q
+        P00, P01, P11 = self.P00, self.P01, self.P11
+        self.P00 = P00 + dt * (2 * P01 + dt * P11) + q * dt**4 / 4
+        self.P01 = P01 + dt * P11 + q * dt**3 / 2
+        self.P11 = P11 + q * dt * dt
+
+    def update(self, measured_position, variance):
+        """Correct with a position measurement of the given variance."""
+        S = self.P00 + variance
+        k0, k1 = self.P00 / S, self.P01 / S
+        residual = measured_position - self.position
+        self.position += k0 * residual
+        self.velocity += k1 * residual
+        P00, P01, P11 = self.P00, self.P01, self.P11
+        self.P00 = (1 - k0) * P00
+        self.P01 = (1 - k0) * P01
+        self.P11 = P11 - k1 * P01
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """The estimated state at a time, and how old the ball information is.
+
+    Attributes
+    ----------
+    time : float
+    theta, phi, theta_d, phi_d : float
+    ball_age : float
+        Time since the capture of the last camera frame used (s); inf before the first.
+    new_frame : bool
+        True if this sample brought a new valid camera frame.
+    """
+
+    time: float
+    theta: float
+    phi: float
+    theta_d: float
+    phi_d: float
+    ball_age: float
+    new_frame: bool
+
+
+class StateEstimator:
+    """Estimator of ``(theta, phi, theta_d, phi_d)`` from raw rig measurements.
+
+    Parameters
+    ----------
+    spec : RigSpec
+        Encoder resolution and nominal camera latency.
+    frame_inertia : float
+        Inertia about the axis (kg m^2) for the torque-driven theta prediction;
+        None predicts without it.
+    camera_accuracy : float
+        Position noise of the camera (m).
+    ball_radius_guess : float
+        Typical distance of the ball from the axis (m), to turn the camera
+        noise into an angle.
+    theta_accel_std, phi_accel_std : float
+        Process noise of the two filters (rad/s^2).
+    latency : float, optional
+        Camera latency to compensate (s); defaults to ``spec.camera_latency``.
+    initial_phi_d : float
+        Prior ball speed (rad/s), e.g. the orbit's when starting on it.
+    """
+
+    def __init__(self, spec, frame_inertia=None, camera_accuracy=1e-4, ball_radius_guess=0.09,
+                 theta_accel_std=30.0, phi_accel_std=15.0, latency=None, initial_phi_d=0.0):
+        self.resolution = spec.encoder_resolution
+        self.latency = spec.camera_latency if latency is None else float(latency)
+        self.frame_inertia = frame_inertia
+        self.theta_var = self.resolution**2 / 12
+        self.phi_var = max((camera_accuracy / ball_radius_guess) ** 2, 1e-10)
+        self.theta_accel_std = theta_accel_std
+        self.phi_accel_std = phi_accel_std
+        self.initial_phi_d = float(initial_phi_d)
+        self._theta = None
+        self._phi = None
+        self._time = None
+        self._phi_time = None
+        self._camera_seq = 0
+        self._history_t = deque(maxlen=256)
+        self._history_theta = deque(maxlen=256)
+        self.frames_used = 0
+
+    def _theta_at(self, t):
+        """Encoder angle at an earlier time, linearly interpolated in the history."""
+        times, thetas = self._history_t, self._history_theta
+        if not times or t >= times[-1]:
+            return thetas[-1] if thetas else 0.0
+        if t <= times[0]:
+            return thetas[0]
+        i = bisect_left(times, t)
+        t0, t1 = times[i - 1], times[i]
+        w = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return thetas[i - 1] + w * (thetas[i] - thetas[i - 1])
+
+    def update(self, m, torque=0.0):
+        """Fold in one measurement; ``torque`` is the torque commanded since the previous one.
+
+        Returns
+        -------
+        Estimate
+        """
+        t = m.time
+        theta_measured = (m.encoder + 0.5) * self.resolution
+        if self._theta is None:
+            self._theta = KalmanCV(theta_measured, 0.0, self.theta_var, 1.0, self.theta_accel_std)
+        else:
+            accel = torque / self.frame_inertia if self.frame_inertia else 0.0
+            self._theta.predict(t - self._time, accel)
+            self._theta.update(theta_measured, self.theta_var)
+        self._time = t
+        self._history_t.append(t)
+        self._history_theta.append(theta_measured)
+
+        new_frame = False
+        if m.camera_seq != self._camera_seq:
+            self._camera_seq = m.camera_seq
+            if m.camera_valid and math.isfinite(m.camera_x) and math.isfinite(m.camera_y):
+                capture = m.camera_time - self.latency
+                raw = frame_polar_angle(m.camera_x, m.camera_y, self._theta_at(capture))
+                if self._phi is None:
+                    self._phi = KalmanCV(raw, self.initial_phi_d, self.phi_var, 1.0, self.phi_accel_std)
+                else:
+                    self._phi.predict(capture - self._phi_time)
+                    predicted = self._phi.position
+                    self._phi.update(predicted + math.remainder(raw - predicted, 2 * math.pi), self.phi_var)
+                self._phi_time = capture
+                self.frames_used += 1
+                new_frame = True
+        if self._phi is None:
+            return Estimate(t, self._theta.position, math.nan, self._theta.velocity, math.nan, math.inf, new_frame)
+        age = t - self._phi_time
+        phi = self._phi.position + self._phi.velocity * age  # latency compensation
+        return Estimate(t, self._theta.position, phi, self._theta.velocity, self._phi.velocity, age, new_frame)
