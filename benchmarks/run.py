@@ -139,6 +139,76 @@ def run(quick=False):
     return rows
 
 
+def run_control(quick=False):
+    """Planning and orbital stabilization: plan, periodic Riccati, one controller step."""
+    from butterfly_edu.planning import PlanRequirements, periodic_orbit, plan_orbit
+    from butterfly_edu.stabilization import OrbitalStabilizer, periodic_riccati, transverse_linearization
+
+    robot = be.ButterflyRobot()
+    rows = []
+    requirements = PlanRequirements(mean_speed=2.0)
+    start = time.perf_counter()
+    plan = plan_orbit(robot, "nearly_level", requirements)
+    planning = time.perf_counter() - start
+    vhc = plan.orbit.vhc
+    # Per orbit evaluation: closed form in Y = phi_d^2 against shooting the reduced ODE over a period.
+    ours = best_time(lambda: periodic_orbit(robot, vhc, mean_speed=2.0))
+    reduced = robot.reduced_dynamics(vhc)
+    base = best_time(lambda: reduced.integrate(0.0, plan.orbit.phi_d[0], plan.orbit.period, rtol=1e-10), 1)
+    rows.append(("one orbit (closed form vs shooting)", ours, base, None))
+    rows.append(("plan one feasible orbit (planner)", planning, planning, 10.0))
+
+    linearization = transverse_linearization(robot, plan.orbit)
+    ours = best_time(lambda: periodic_riccati(linearization), 1)
+    # Baseline: the same sweeps from a cold start P = Q instead of the frozen-time LQR.
+    import butterfly_edu.stabilization as stabilization
+
+    def cold():
+        original = stabilization.control.lqr
+        stabilization.control.lqr = lambda *a: (_ for _ in ()).throw(RuntimeError("cold start"))
+        try:
+            periodic_riccati(linearization)
+        finally:
+            stabilization.control.lqr = original
+
+    base = best_time(cold, 1)
+    rows.append(("periodic Riccati (warm vs cold start)", ours, base, 5.0))
+
+    controller = OrbitalStabilizer.design(robot, plan.orbit)
+    rng = np.random.default_rng(1)
+    states = rng.uniform([-3, -3, -3, 1], [3, 3, 3, 3], (2000 if quick else 20000, 4))
+    samples = []
+    for x in states:
+        start = time.perf_counter()
+        controller.torque(*x)
+        samples.append(time.perf_counter() - start)
+    samples = np.array(samples)
+
+    def numpy_step(x):  # the obvious implementation: array calls into the robot model
+        theta, phi, theta_d, phi_d = x
+        Theta, Theta_1, Theta_2 = vhc.derivatives(phi)
+        xi = phi_d**2 - plan.orbit.phi_d_at(phi) ** 2
+        v = -np.interp(np.mod(phi, np.pi), controller.phi, controller.gains[:, 0]) * xi
+        a0 = robot.forward_dynamics((theta, phi), (theta_d, phi_d), 0.0)
+        a1 = robot.forward_dynamics((theta, phi), (theta_d, phi_d), 1.0) - a0
+        return (v + Theta_2 * phi_d**2 - (a0[0] - Theta_1 * a0[1])) / (a1[0] - Theta_1 * a1[1])
+
+    base = best_time(lambda: [numpy_step(x) for x in states[:200]], 1) / 200
+    rows.append(("controller step p50", float(np.percentile(samples, 50)), base, None))
+    rows.append(("controller step p99", float(np.percentile(samples, 99)), base, 50e-6))
+    return rows
+
+
+def print_table(title, rows):
+    header = f"{title:40s} {'ours':>11s} {'baseline':>11s} {'speed-up':>9s} {'target':>11s}  met"
+    print(header)
+    print("-" * len(header))
+    for name, ours, base, target in rows:
+        met = "-" if target is None else ("yes" if ours <= target else "NO")
+        target_text = "-" if target is None else format_time(target)
+        print(f"{name:40s} {format_time(ours):>11s} {format_time(base):>11s} {base / ours:8.1f}x {target_text:>11s}  {met}")
+
+
 def format_time(seconds):
     if seconds < 1e-3:
         return f"{seconds * 1e6:8.1f} us"
@@ -152,15 +222,10 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="smaller baseline subsets")
     args = parser.parse_args(argv)
     rows = run(args.quick)
-    header = f"{'benchmark':36s} {'ours':>11s} {'baseline':>11s} {'speed-up':>9s} {'target':>11s}  met"
-    print(header)
-    print("-" * len(header))
-    for name, ours, base, target in rows:
-        met = "-" if target is None else ("yes" if ours <= target else "NO")
-        target_text = "-" if target is None else format_time(target)
-        print(f"{name:36s} {format_time(ours):>11s} {format_time(base):>11s} {base / ours:8.0f}x {target_text:>11s}  {met}")
+    print_table("physics (issue 2)", rows)
     realtime = [r for r in rows if r[0].startswith("10 s")][0]
-    print(f"\nsimulation runs {10.0 / realtime[1]:.0f}x faster than real time (target 50x)")
+    print(f"\nsimulation runs {10.0 / realtime[1]:.0f}x faster than real time (target 50x)\n")
+    print_table("planning and control (issue 3)", run_control(args.quick))
 
 
 if __name__ == "__main__":
