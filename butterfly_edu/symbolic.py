@@ -222,16 +222,7 @@ def lecture_model(symbols=None):
         (position.applyfunc(lambda e, q=q: derivative(e, q)) * qd for q, qd in zip(coordinates, velocities)),
         sp.zeros(2, 1),
     )
-    K = (
-        sp.Rational(1, 2) * c.m * (velocity.T * velocity)[0]
-        + sp.Rational(1, 2) * c.J_b * (c.theta_d + c.psi_d) ** 2
-        + sp.Rational(1, 2) * c.J_f * c.theta_d**2
-    )
-    U = c.m * c.g * position[1]
-    M = _simplify(inertia_matrix(sp.expand(K), velocities))
-    C = _simplify(christoffel_matrix(M, coordinates, velocities, derivative))
-    G = _simplify(gravity_vector(U, coordinates, derivative))
-    return SymbolicModel(coordinates, velocities, position, sp.trigsimp(sp.expand(K)), sp.trigsimp(U), M, C, G, c)
+    return _ball_on_frame_model(c, coordinates, velocities, position, velocity, c.psi_d, derivative)
 
 
 def rolling_model(symbols=None, coordinate="phi"):
@@ -258,7 +249,11 @@ def rolling_model(symbols=None, coordinate="phi"):
     position = rotation(c.theta) * c.rho
     # r_d = T' rho theta_d + T tau s_d, with s_d = s_x x_d.
     velocity = position.diff(c.theta) * c.theta_d + rotation(c.theta) * c.tangent * s_x * x_d
-    psi_d = -s_x * x_d / c.R
+    return _ball_on_frame_model(c, coordinates, velocities, position, velocity, -s_x * x_d / c.R, derivative)
+
+
+def _ball_on_frame_model(c, coordinates, velocities, position, velocity, psi_d, derivative):
+    """Energies and Lagrange terms from the ball centre's position and velocity and the spin rate."""
     K = (
         sp.Rational(1, 2) * c.m * (velocity.T * velocity)[0]
         + sp.Rational(1, 2) * c.J_b * (c.theta_d + psi_d) ** 2
@@ -299,13 +294,16 @@ def polar_rolling_model(radius, p, params=None):
     """
     theta, theta_d, p_d = sp.symbols("theta theta_d p_d", real=True)
     m, J_b, J_f, R, g = sp.symbols("m J_b J_f R g", positive=True)
-    delta = radius * sp.Matrix([sp.sin(p), sp.cos(p)])
+    # Derive with an undefined r(p), whose derivatives stay compact, and put the
+    # explicit edge in only at the end: same result, far less work for sympy.
+    r = sp.Function("r")(p)
+    delta = r * sp.Matrix([sp.sin(p), sp.cos(p)])
     delta_p = delta.diff(p)
     tangent = delta_p / sp.sqrt(delta_p.dot(delta_p))
     normal = sp.Matrix([-tangent[1], tangent[0]])
     rho = delta + R * normal
     rho_p = rho.diff(p)
-    s_p = sp.sqrt(sp.expand(rho_p.dot(rho_p)))
+    s_p = sp.sqrt(rho_p.dot(rho_p))
     position = rotation(theta) * rho
     velocity = position.diff(theta) * theta_d + position.diff(p) * p_d
     K = (
@@ -314,11 +312,17 @@ def polar_rolling_model(radius, p, params=None):
         + sp.Rational(1, 2) * J_f * theta_d**2
     )
     U = m * g * position[1]
-    if params:
-        names = {"m": m, "J_b": J_b, "J_f": J_f, "R": R, "g": g}
-        values = {names[k]: v for k, v in params.items()}
-        K, U = K.subs(values), U.subs(values)
     M = inertia_matrix(K, (theta_d, p_d))
     C = christoffel_matrix(M, (theta, p), (theta_d, p_d))
     G = gravity_vector(U, (theta, p))
+    values = {r: radius}
+    if params:
+        names = {"m": m, "J_b": J_b, "J_f": J_f, "R": R, "g": g}
+        values.update({names[k]: v for k, v in params.items()})
+
+    def concrete(expr):
+        return expr.subs(values).doit()
+
+    position, K, U = position.applyfunc(concrete), concrete(K), concrete(U)
+    M, C, G = M.applyfunc(concrete), C.applyfunc(concrete), G.applyfunc(concrete)
     return SymbolicModel((theta, p), (theta_d, p_d), position, K, U, M, C, G, None)

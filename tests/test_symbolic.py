@@ -282,7 +282,7 @@ def polar_fn():
     """polar_rolling_model for the icra2015 butterfly, lambdified, with the exact
     phi(p) = atan2(rho_x, rho_y) of its own ball-centre position and two p-derivatives.
 
-    The derivation itself takes ~15-25 s in sympy (see the report); it runs once."""
+    The derivation runs once per module."""
     p = sp.Symbol("p", real=True)
     params = ICRA.params
     a, b = sp.Float(0.1095, 30), sp.Float(0.0405, 30)
@@ -290,9 +290,8 @@ def polar_fn():
     model = polar_rolling_model(a - b * sp.cos(2 * p), p, params=numbers)
     theta = model.coordinates[0]
     args = (*model.coordinates, *model.velocities)
-    # model.position keeps R as a symbol even when params are given; substitute it here
-    R = next(x for x in model.position.free_symbols if x.name == "R")
-    rho = model.position.subs({theta: 0, R: params.rolling_radius})
+    rho = model.position.subs({theta: 0})
+    assert {x.name for x in rho.free_symbols} == {"p"}  # params reach the position too
     phi = sp.atan2(rho[0], rho[1])
     return {
         "MCG": sp.lambdify(args, [model.M, model.C, model.G], "numpy", cse=True),
