@@ -144,10 +144,18 @@ class StateEstimator:
         Camera latency to compensate (s); defaults to ``spec.camera_latency``.
     initial_phi_d : float
         Prior ball speed (rad/s), e.g. the orbit's when starting on it.
+    robot : ButterflyRobot, optional
+        With a model, both filters predict with the model's accelerations
+        under the commanded torque (and the axle friction) instead of the
+        rough ``torque / frame_inertia``; this removes most of the filters'
+        lag, which matters more to the orbit than noise. The process noise
+        then only covers the model error.
     """
 
     def __init__(self, spec, frame_inertia=None, camera_accuracy=1e-4, ball_radius_guess=0.09,
-                 theta_accel_std=30.0, phi_accel_std=15.0, latency=None, initial_phi_d=0.0):
+                 theta_accel_std=30.0, phi_accel_std=15.0, latency=None, initial_phi_d=0.0, robot=None):
+        self.robot = robot
+        self._phi_dd = 0.0
         self.resolution = spec.encoder_resolution
         self.latency = spec.camera_latency if latency is None else float(latency)
         self.frame_inertia = frame_inertia
@@ -189,7 +197,13 @@ class StateEstimator:
         if self._theta is None:
             self._theta = KalmanCV(theta_measured, 0.0, self.theta_var, 1.0, self.theta_accel_std)
         else:
-            accel = torque / self.frame_inertia if self.frame_inertia else 0.0
+            if self.robot is not None and self._phi is not None:
+                age = self._time - self._phi_time
+                accel, self._phi_dd = self._model_accel(
+                    self._theta.position, self._phi.position + self._phi.velocity * age, self._theta.velocity,
+                    self._phi.velocity + self._phi_dd * age, torque)
+            else:
+                accel = torque / self.frame_inertia if self.frame_inertia else 0.0
             self._theta.predict(t - self._time, accel)
             self._theta.update(theta_measured, self.theta_var)
         self._time = t
@@ -205,7 +219,7 @@ class StateEstimator:
                 if self._phi is None:
                     self._phi = KalmanCV(raw, self.initial_phi_d, self.phi_var, 1.0, self.phi_accel_std)
                 else:
-                    self._phi.predict(capture - self._phi_time)
+                    self._phi.predict(capture - self._phi_time, self._phi_dd)
                     predicted = self._phi.position
                     self._phi.update(predicted + math.remainder(raw - predicted, 2 * math.pi), self.phi_var)
                 self._phi_time = capture
@@ -214,5 +228,21 @@ class StateEstimator:
         if self._phi is None:
             return Estimate(t, self._theta.position, math.nan, self._theta.velocity, math.nan, math.inf, new_frame)
         age = t - self._phi_time
-        phi = self._phi.position + self._phi.velocity * age  # latency compensation
-        return Estimate(t, self._theta.position, phi, self._theta.velocity, self._phi.velocity, age, new_frame)
+        # Latency compensation: the delayed estimate propagated to now.
+        phi = self._phi.position + (self._phi.velocity + 0.5 * self._phi_dd * age) * age
+        phi_d = self._phi.velocity + self._phi_dd * age
+        return Estimate(t, self._theta.position, phi, self._theta.velocity, phi_d, age, new_frame)
+
+    def _model_accel(self, theta, phi, theta_d, phi_d, torque):
+        """``(theta_dd, phi_dd)`` of the rolling model (scalar fast path), with the axle friction."""
+        from ..robot import rolling_terms
+
+        params = self.robot.params
+        actuator = params.actuator
+        net = torque - actuator.coulomb_friction * max(-1.0, min(1.0, theta_d / 0.01)) - actuator.viscous_friction * theta_d
+        rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi = self.robot.curve.terms_at_phi_scalar(phi)
+        M11, M12, M22, c1, c2, G1, G2 = rolling_terms(theta, theta_d, phi_d, rho_x, rho_y, tau_x, tau_y, kappa,
+                                                      s_phi, s_phiphi, params, math.sin, math.cos)
+        det = M11 * M22 - M12 * M12
+        b1, b2 = net - c1 - G1, -c2 - G2
+        return (M22 * b1 - M12 * b2) / det, (M11 * b2 - M12 * b1) / det

@@ -23,10 +23,10 @@ Examples
 >>> from butterfly_edu.rig.sim import SimRig
 >>> from butterfly_edu.rig.loop import run_loop
 >>> rig = SimRig("icra2015", initial_state=(0.0, 0.0, 0.0, 0.0), seed=0)
->>> report = run_loop(rig, lambda theta, phi, theta_d, phi_d: 0.0, duration=0.2)
+>>> report = run_loop(rig, lambda theta, phi, theta_d, phi_d: 0.0, duration=0.2, deadline=0.05)
 >>> report.status, report.cycles
 ('completed', 200)
->>> report = run_loop(SimRig("icra2015"), lambda *x: 1 / 0, duration=0.2)
+>>> report = run_loop(SimRig("icra2015"), lambda *x: 1 / 0, duration=0.2, deadline=0.05)
 >>> report.status, report.reason
 ('stopped', 'controller raised ZeroDivisionError: division by zero')
 """
@@ -245,7 +245,7 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
         estimator = StateEstimator(
             spec, frame_inertia=robot.params.frame_inertia if robot is not None else None,
             camera_accuracy=robot.params.sensors.camera_accuracy if robot is not None else 1e-4,
-            initial_phi_d=prior)
+            theta_accel_std=5.0, phi_accel_std=5.0, initial_phi_d=prior, robot=robot)
     limits = limits or SafetyLimits(torque_limit=spec.torque_limit)
     supervisor = SafetySupervisor(limits, 1.0 / spec.camera_rate)
     guard = ControllerGuard(period if deadline is None else deadline)

@@ -30,6 +30,7 @@ Examples
 from __future__ import annotations
 
 import math
+import numbers
 import queue
 import signal
 import threading
@@ -89,10 +90,9 @@ class ControllerGuard:
             problem = f"controller missed its deadline ({self.last_call_time * 1e3:.3f} ms > {self.deadline * 1e3:.3f} ms)"
         if problem is not None:
             return 0.0, problem
-        try:
-            torque = float(value)
-        except (TypeError, ValueError):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
             return 0.0, f"controller returned {type(value).__name__} {value!r}, not a number"
+        torque = float(value)
         if not math.isfinite(torque):
             return 0.0, f"controller returned {torque}"
         return torque, None

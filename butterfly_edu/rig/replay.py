@@ -1,0 +1,139 @@
+"""Play back a recorded run as a lock-step rig, for offline estimator testing.
+
+:class:`ReplayRig` reads this package's own run logs (``.npz`` from
+:func:`~butterfly_edu.rig.loop.run_loop`) and the 2021 rig's text logs
+(terminal recordings with data lines like
+``[inf] t=4.10549,torque=0.1,theta=-3.17668,...,x=0.00712873,y=0.0850145``;
+everything else, build output and escape codes, is skipped line by line, and
+the backlog before ``t = 5 s`` is discarded). Each :meth:`~ReplayRig.advance`
+moves to the next recorded sample; :meth:`~ReplayRig.write` records the
+command without effect; :attr:`~ReplayRig.recorded_torque` is the torque of
+the recording at the current sample.
+
+Text-log conventions (established from the data, see the rig-logs README):
+``x, y`` are world coordinates of the ball centre; a camera frame is "new"
+when ``x, y`` change; the encoder counts are ``floor(theta / resolution)``.
+
+Examples
+--------
+>>> import tempfile, os
+>>> from butterfly_edu.rig.replay import parse_text_log, ReplayRig
+>>> path = os.path.join(tempfile.mkdtemp(), "log.txt")
+>>> lines = ["\\x1b[32mbuilding...\\x1b[0m"] + [
+...     f"[inf] t={5 + k * 0.001:.5f},torque=0.01,theta={k * 1e-3:.6f},phi=0,dtheta=1,dphi=0,"
+...     f"x={0.001 * (k // 6):.6f},y=0.085" for k in range(-3, 30)]
+>>> _ = open(path, "w").write("\\n".join(lines))
+>>> data = parse_text_log(path)
+>>> len(data["t"]), float(data["t"][0])
+(30, 5.0)
+>>> rig = ReplayRig.from_text_log(path)
+>>> rig.read().camera_seq, rig.samples
+(1, 30)
+"""
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .base import Measurement, Rig, RigError, RigSpec
+
+__all__ = ["ReplayRig", "parse_text_log", "TEXT_LOG_FIELDS"]
+
+TEXT_LOG_FIELDS = ("t", "torque", "theta", "phi", "dtheta", "dphi", "x", "y")
+_LINE = re.compile(r"\[inf\]\s*(t=[^\s\x1b]*)")
+_ESCAPE = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
+
+
+def parse_text_log(path, discard_before=5.0):
+    """Data lines of a 2021 text log as a dict of float arrays (``TEXT_LOG_FIELDS``), ``t >= discard_before``."""
+    rows = []
+    with open(path, encoding="utf-8", errors="replace") as handle:
+        for line in handle:
+            match = _LINE.search(_ESCAPE.sub("", line))
+            if not match:
+                continue
+            values = {}
+            for item in match.group(1).split(","):
+                key, _, value = item.partition("=")
+                try:
+                    values[key.strip()] = float(value)
+                except ValueError:
+                    break
+            if all(name in values for name in TEXT_LOG_FIELDS) and values["t"] >= discard_before:
+                rows.append([values[name] for name in TEXT_LOG_FIELDS])
+    if not rows:
+        raise RigError(f"{path}: no data lines '[inf] t=...,torque=...,x=...,y=...' at t >= {discard_before} s")
+    table = np.array(rows)
+    return {name: table[:, i] for i, name in enumerate(TEXT_LOG_FIELDS)}
+
+
+class ReplayRig(Rig):
+    """A recording played back sample by sample (lock-step).
+
+    Parameters
+    ----------
+    t, encoder, camera_seq, camera_valid, camera_x, camera_y, camera_time, torque : arrays
+        The recorded raw measurements.
+    spec : RigSpec
+    """
+
+    def __init__(self, t, encoder, camera_seq, camera_valid, camera_x, camera_y, camera_time, torque, spec):
+        super().__init__(spec)
+        self._columns = [np.asarray(c) for c in (t, encoder, camera_seq, camera_valid, camera_x, camera_y,
+                                                 camera_time, torque)]
+        self.samples = len(self._columns[0])
+        self.index = 0
+        self.commands = []
+
+    @classmethod
+    def from_text_log(cls, path, preset="ntnu2021", discard_before=5.0):
+        """From a 2021 text log."""
+        from ..parameters import preset as get_preset
+
+        data = parse_text_log(path, discard_before)
+        params = get_preset(preset)
+        resolution = params.sensors.encoder_resolution
+        x, y = data["x"], data["y"]
+        changed = np.r_[True, (np.diff(x) != 0) | (np.diff(y) != 0)]
+        camera_seq = np.cumsum(changed)
+        s = params.sensors
+        spec = RigSpec(f"replay:{Path(path).name}", params.actuator.control_period, params.actuator.torque_limit,
+                       s.encoder_counts, s.camera_rate, 0.5 * sum(s.camera_latency), False)
+        frame_time = data["t"][np.flatnonzero(changed)][camera_seq - 1]
+        return cls(data["t"], np.floor(data["theta"] / resolution).astype(np.int64), camera_seq,
+                   np.isfinite(x) & np.isfinite(y), x, y, frame_time, data["torque"], spec)
+
+    @classmethod
+    def from_run_log(cls, path):
+        """From a log of :func:`~butterfly_edu.rig.loop.run_loop`."""
+        from .loop import load_log
+
+        a, meta = load_log(path)
+        spec = RigSpec(f"replay:{Path(path).name}", 1.0 / meta["rate"], meta["torque_limit"], meta["encoder_counts"],
+                       200.0, meta["camera_latency"], False)
+        return cls(a["t"], a["encoder"], a["camera_seq"], a["camera_valid"], a["camera_x"], a["camera_y"],
+                   a["camera_time"], a["command"], spec)
+
+    @property
+    def recorded_torque(self):
+        """The recording's torque at the current sample (N m)."""
+        return float(self._columns[7][min(self.index, self.samples - 1)])
+
+    def now(self):
+        return float(self._columns[0][min(self.index, self.samples - 1)])
+
+    def read(self):
+        i = min(self.index, self.samples - 1)
+        t, enc, cseq, valid, x, y, ct, torque = (c[i] for c in self._columns)
+        return Measurement(i + 1, float(t), int(enc), int(cseq), bool(valid), float(x), float(y), float(ct),
+                           float(torque) if math.isfinite(torque) else math.nan, 0)
+
+    def _send(self, torque):
+        self.commands.append(torque)
+
+    def advance(self, dt=None):
+        """Move to the next recorded sample (``dt`` is ignored: the recording sets the time)."""
+        self.index += 1
