@@ -73,6 +73,16 @@ def plan_main(argv=None):
     return 0
 
 
+def _quantized(controller, resolution):
+    """The controller behind an encoder: theta reaches it in steps of ``resolution``."""
+    def law(t, x):
+        quantized = np.array(x, dtype=float)
+        quantized[0] = np.round(quantized[0] / resolution) * resolution
+        return controller(t, quantized)
+
+    return law
+
+
 def simulate_main(argv=None):
     """``butterfly-edu simulate plan.json --duration 30 --noise --out run.png``."""
     import matplotlib
@@ -88,7 +98,8 @@ def simulate_main(argv=None):
     parser.add_argument("solution")
     parser.add_argument("--duration", type=float, default=30.0)
     parser.add_argument("--noise", action="store_true",
-                        help="start off the orbit (0.05 rad, +20 %% speed) and add encoder quantization")
+                        help="start off the orbit (0.05 rad, +20 %% speed) and quantize theta like the encoder "
+                             "(for the full sensor models use 'butterfly-edu rig run --rig sim')")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="run.png")
     try:
@@ -108,12 +119,7 @@ def simulate_main(argv=None):
     law = controller
     if args.noise:
         x0 = x0 + np.array([0.05, 0.0, 0.0, 0.2 * phi_d0])
-        resolution = robot.params.sensors.encoder_resolution
-
-        def law(t, x):  # the encoder quantizes theta
-            quantized = np.array(x, dtype=float)
-            quantized[0] = np.round(quantized[0] / resolution) * resolution
-            return controller(t, quantized)
+        law = _quantized(controller, robot.params.sensors.encoder_resolution)
 
     # Sampled at the rig's control period with a zero-order hold, as a digital controller runs.
     result = simulate_sampled(robot, law, x0, args.duration, record_every=5)

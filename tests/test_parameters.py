@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from butterfly_edu.geometry import Butterfly, CosineSeries, PolarProfile, edge_geometry
+from butterfly_edu.geometry import Butterfly, CosineSeries, edge_geometry
 from butterfly_edu.parameters import (
     NTNU2021_WAIST_FIT,
     PRESETS,

@@ -12,11 +12,9 @@ import numpy as np
 import pytest
 
 import butterfly_edu as be
-from butterfly_edu.planning import PlanRequirements, plan_orbit
 from butterfly_edu.rig import Fault, SimRig, load_log, orbit_start_state, run_loop
 from butterfly_edu.rig.replay import ReplayRig, parse_text_log
 from butterfly_edu.rig.sensors import CameraModel, Encoder
-from butterfly_edu.solution import Solution, load_solution
 
 LOGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "rig-logs"
 RELAXED = 0.05  # controller deadline for tests that are not about deadlines (CI machines get preempted)

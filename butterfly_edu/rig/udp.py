@@ -21,7 +21,6 @@ Examples
 """
 from __future__ import annotations
 
-import math
 import socket
 import time
 from collections import Counter
