@@ -1,0 +1,158 @@
+"""The catalogue of common mistakes, as data.
+
+Each :class:`Mistake` names the item it affects, a function that turns the
+correct answer into the wrong one, and the message the student sees when the
+answer matches it. The checks recognise a mistake by comparing the answer with
+``produce(reference)``; the mutation tests submit ``produce(master answer)``
+and expect exactly that item to lose its points and show the message.
+Messages say what is wrong and where to look, never the correct expression.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import sympy as sp
+
+from . import reference as ref
+
+
+@dataclass(frozen=True)
+class Mistake:
+    """One recognised mistake.
+
+    Attributes
+    ----------
+    id : str
+        ``<assignment>.<short name>``.
+    item : str
+        Name of the graded answer (the notebook variable) it affects.
+    produce : callable
+        ``produce(right, S)``: the wrong answer from the right one; ``S`` holds
+        the reference symbols by name (unused for functions and numbers).
+    message : str
+    """
+
+    id: str
+    item: str
+    produce: Callable
+    message: str
+
+    @property
+    def assignment(self):
+        return self.id.split(".")[0]
+
+
+def _negate_entries(matrix, entries):
+    wrong = sp.Matrix(matrix)
+    for i, j in entries:
+        wrong[i, j] = -wrong[i, j]
+    return wrong
+
+
+def _set_entries(matrix, entries, value):
+    wrong = sp.Matrix(matrix)
+    for i, j in entries:
+        wrong[i, j] = value(wrong[i, j])
+    return wrong
+
+
+def _function(transform):
+    """Wrap a transformation of a correct function's output as a mistake producer."""
+    return lambda right, S: (lambda *args: transform(right, *args))
+
+
+CATALOGUE = (
+    # -- assignment 1 --------------------------------------------------------------
+    Mistake("a1.ball_only_dof", "degrees_of_freedom", lambda right, S: (right[0] - 1, right[1]),
+            "the free system's count leaves out one body: count the coordinates of every moving part"),
+    Mistake("a1.constraints_not_removed", "degrees_of_freedom", lambda right, S: (right[0], right[0]),
+            "the rolling model's count ignores the constraints: each holonomic constraint removes one coordinate"),
+    Mistake("a1.unnormalised_tangent", "unit_tangent", _function(lambda f, d, p: d.diff(p)),
+            "the tangent is not of unit length: divide by the speed |d delta/dp|"),
+    Mistake("a1.inward_normal", "outward_normal", _function(lambda f, d, p: -f(d, p)),
+            "the normal points into the frame: the outward normal turns the tangent by +90 degrees with J"),
+    Mistake("a1.unnormalised_normal", "outward_normal", _function(lambda f, d, p: ref.J * d.diff(p)),
+            "the normal is not of unit length: rotate the unit tangent, not d delta/dp"),
+    Mistake("a1.curvature_sign", "signed_curvature", _function(lambda f, d, p: -f(d, p)),
+            "the curvature has the opposite sign: with dt/ds = -kappa n_out a convex arc must give kappa > 0"),
+    Mistake("a1.unsigned_curvature", "signed_curvature", _function(lambda f, d, p: sp.Abs(f(d, p))),
+            "the curvature is never negative: the butterfly's waist is concave, so the signed curvature changes sign"),
+    Mistake("a1.curvature_per_parameter", "signed_curvature",
+            _function(lambda f, d, p: f(d, p) * sp.sqrt(d.diff(p).dot(d.diff(p)))),
+            "this is the rate of turn per unit of p, not per unit of arc length: divide by the speed once more"),
+    Mistake("a1.inward_offset", "ball_centre", _function(lambda f, d, p, R: 2 * d - f(d, p, R)),
+            "the ball centre is offset to the wrong side of the edge: the ball sits outside the frame"),
+    Mistake("a1.edge_arc_length", "centre_speed",
+            _function(lambda f, d, p, R: sp.sqrt(d.diff(p).dot(d.diff(p)))),
+            "this is the arc-length element of the edge, not of the ball-centre curve rho"),
+    Mistake("a1.missing_rotation", "ball_position",
+            _function(lambda f, d, p, R, theta, w: f(d, p, R, 0, w)),
+            "the position is in frame coordinates: the frame has turned by theta"),
+    Mistake("a1.inverse_rotation", "ball_position",
+            _function(lambda f, d, p, R, theta, w: f(d, p, R, -theta, w)),
+            "the frame is turned the wrong way: T(theta) maps frame to world coordinates, counter-clockwise positive"),
+    Mistake("a1.edge_length", "centre_curve_length", lambda right, S: ref.icra2015_lengths()["edge"],
+            "this is the length of the edge; s is the arc length of the ball-centre curve"),
+    Mistake("a1.ball_radius_for_rolling_radius", "centre_curve_length",
+            lambda right, S: ref.icra2015_lengths()["ball_radius"],
+            "the offset uses the ball's own radius: on two plates the centre runs at the rolling radius"),
+    # -- assignment 2 --------------------------------------------------------------
+    Mistake("a2.missing_half", "K", lambda right, S: 2 * right,
+            "K is twice the kinetic energy: each body contributes one half of mass times speed squared"),
+    Mistake("a2.missing_frame_inertia", "K", lambda right, S: right - S.J_f * S.theta_d**2 / 2,
+            "the kinetic energy of the frame is missing"),
+    Mistake("a2.spin_relative_to_frame", "K",
+            lambda right, S: right - S.J_b * S.theta_d * S.psi_d - S.J_b * S.theta_d**2 / 2,
+            "the ball's spin energy uses its angle relative to the frame; its absolute angular velocity is needed"),
+    Mistake("a2.cross_term_sign", "M", lambda right, S: _negate_entries(right, [(0, 1), (1, 0)]),
+            "the coupling of theta and s has the wrong sign: check the sign of the theta_d s_d cross term in |r_dot|^2"),
+    Mistake("a2.half_mass_matrix", "M", lambda right, S: right / 2,
+            "every entry is half as large as it should be: K = 1/2 q_dot^T M q_dot"),
+    Mistake("a2.missing_spin_coupling", "M", lambda right, S: _set_entries(right, [(0, 3), (3, 0)], lambda e: 0),
+            "theta and psi are not coupled: the ball's absolute angular velocity involves both"),
+    Mistake("a2.potential_sign", "U", lambda right, S: -right,
+            "U has the wrong sign: gravity points along -y, so U grows with height"),
+    Mistake("a2.missing_rotation_in_G", "G", lambda right, S: right.subs(S.theta, 0),
+            "G does not depend on theta: the height of the ball depends on how far the frame has turned"),
+    # -- assignment 3 --------------------------------------------------------------
+    Mistake("a3.christoffel_transposed", "C", lambda right, S: right.T,
+            "C is transposed: with C_kj (row k, column j), C q_dot must give the Coriolis terms of equation k"),
+    Mistake("a3.christoffel_missing_half", "C", lambda right, S: 2 * right,
+            "C is twice too large: the Christoffel symbols carry a factor 1/2"),
+    Mistake("a3.normal_force_inward", "F_n", lambda right, S: -right,
+            "F_n has the wrong sign: it is positive when the frame pushes the ball outwards (negative here at rest)"),
+    Mistake("a3.normal_force_theta_dd_squared", "F_n",
+            lambda right, S: right.subs(S.theta_d**2, S.theta_dd**2),
+            "the centripetal term uses the wrong variable: check the squared rate in F_n (a slide typo)"),
+    Mistake("a3.tangential_force_slide_denominator", "F_t",
+            lambda right, S: right * (S.J_b + S.m * S.R**2) / (1 + S.m * S.R),
+            "the denominator of F_t is dimensionally wrong (the slide's typo): check the units of each term"),
+    Mistake("a3.missing_spin_coupling_rolling", "M_rolling",
+            lambda right, S: _set_entries(right, [(0, 1), (1, 0)], lambda e: e + S.J_b / S.R),
+            "the coupling of theta and s misses the ball's spin: rolling without slip (psi = -s/R) couples the spin to s as well"),
+    Mistake("a3.missing_spin_inertia_rolling", "M_rolling",
+            lambda right, S: _set_entries(right, [(1, 1)], lambda e: e - S.J_b / S.R**2),
+            "the inertia of s misses the ball's spin: rolling without slip spins the ball as it moves along s"),
+    Mistake("a3.missing_rotation_in_G_rolling", "G_rolling", lambda right, S: right.subs(S.theta, 0),
+            "G does not depend on theta: the rotation T(theta) is missing (a slide erratum)"),
+    Mistake("a3.plain_friction_coefficient", "mu_eff", lambda right, S: S.mu,
+            "this is the friction coefficient of one contact; the two edge contacts push towards the ball centre"),
+    Mistake("a3.inverted_friction_ratio", "mu_eff", lambda right, S: S.mu**2 / right,
+            "the ratio of the radii is upside down: the two-plate contact makes the planar friction larger"),
+    Mistake("a3.feasibility_without_abs", "rolling_is_feasible",
+            lambda right, S: (lambda F_n, F_t, mu_eff: bool(F_n > 0 and F_t < mu_eff * F_n)),
+            "a large negative F_t is accepted: the friction limit bounds the magnitude of F_t"),
+)
+
+BY_ID = {mistake.id: mistake for mistake in CATALOGUE}
+
+
+def for_item(assignment, item):
+    """The catalogued mistakes of one item."""
+    return [m for m in CATALOGUE if m.assignment == assignment and m.item == item]
+
+
+def mutate(mistake_id, right):
+    """The wrong answer of a catalogued mistake (used by the mutation submissions)."""
+    return BY_ID[mistake_id].produce(right, ref.symbols())

@@ -1,0 +1,195 @@
+"""Reference answers, derived from the library's primitives (never from the slides).
+
+Numeric references come straight from ``butterfly_edu`` (geometry, presets,
+contact forces). The symbolic ones are assembled from ``butterfly_edu.symbolic``
+building blocks without its slow simplification; ``tests/test_grader_checks.py``
+checks that they equal ``lecture_model()``, ``rolling_model()`` and the
+library's numeric forces, so the grader and the library cannot drift apart.
+This module is not shipped to students.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from types import SimpleNamespace
+
+import numpy as np
+import sympy as sp
+
+from butterfly_edu.geometry import BallCurve, Butterfly, CosineSeries, edge_geometry
+from butterfly_edu.parameters import preset
+from butterfly_edu.symbolic import (
+    christoffel_matrix,
+    curve_derivative,
+    curve_symbols,
+    gravity_vector,
+    inertia_matrix,
+    rotation,
+)
+
+J = sp.Matrix([[0, -1], [1, 0]])
+
+# -- assignment 1: curve geometry, as functions of a parametrised curve -----------------
+
+
+def unit_tangent(delta, p):
+    velocity = delta.diff(p)
+    return velocity / sp.sqrt(velocity.dot(velocity))
+
+
+def outward_normal(delta, p):
+    return J * unit_tangent(delta, p)
+
+
+def signed_curvature(delta, p):
+    velocity, acceleration = delta.diff(p), delta.diff(p, 2)
+    cross = velocity[0] * acceleration[1] - velocity[1] * acceleration[0]
+    # the butterfly runs clockwise, so a convex arc has a negative cross product
+    return -cross / sp.sqrt(velocity.dot(velocity)) ** 3
+
+
+def ball_centre(delta, p, R):
+    return delta + R * outward_normal(delta, p)
+
+
+def centre_speed(delta, p, R):
+    velocity = ball_centre(delta, p, R).diff(p)
+    return sp.sqrt(velocity.dot(velocity))
+
+
+def ball_position(delta, p, R, theta, w):
+    return rotation(theta) * (ball_centre(delta, p, R) + outward_normal(delta, p) * w)
+
+
+#: Curves the students never see: the icra2015 butterfly, a 4-term rig-like
+#: series, and a lopsided 3-term one; each has convex and concave arcs.
+HIDDEN_CURVES = ((0.1095, -0.0405), (0.1148, -0.04023, -0.001535, 0.001152), (0.09, -0.02, 0.004))
+HIDDEN_P = (0.05, 0.7, 1.5, 2.3, 3.9)
+HIDDEN_R = 0.0108
+HIDDEN_THETA, HIDDEN_W = 0.4, 0.002
+
+
+def symbolic_curve(coefficients, p):
+    """``delta(p) = r(p) (sin p, cos p)`` with ``r = sum c_k cos 2kp``, exact rational coefficients."""
+    r = sum(sp.nsimplify(c) * sp.cos(2 * k * p) for k, c in enumerate(coefficients))
+    return sp.Matrix([r * sp.sin(p), r * sp.cos(p)])
+
+
+def library_geometry(coefficients):
+    """Tangent, normal, curvature, rho, ds/dp and world position on HIDDEN_P, from the library."""
+    profile = CosineSeries(coefficients)
+    p = np.array(HIDDEN_P)
+    edge = edge_geometry(profile, p)
+    point = BallCurve(profile, HIDDEN_R).at_p(p)
+    c, s = math.cos(HIDDEN_THETA), math.sin(HIDDEN_THETA)
+    local = point.rho + HIDDEN_W * point.normal
+    world = np.array([c * local[0] - s * local[1], s * local[0] + c * local[1]])
+    return {
+        "unit_tangent": edge.tangent, "outward_normal": edge.normal, "signed_curvature": edge.curvature,
+        "ball_centre": point.rho, "centre_speed": point.s_p, "ball_position": world,
+    }
+
+
+def icra2015_lengths():
+    """Arc length of the ball-centre curve (and of the wrong curves) for the icra2015 preset."""
+    params = preset("icra2015")
+    shape = Butterfly(0.1095, 0.0405)
+    return {
+        "centre": BallCurve(shape, params.rolling_radius).length,
+        "edge": BallCurve(shape, 0.0).length,
+        "ball_radius": BallCurve(shape, params.ball_radius).length,
+    }
+
+
+# -- assignments 2 and 3: symbols and models in the lecture's coordinates ----------------
+
+
+@lru_cache(maxsize=None)
+def symbols():
+    """Reference symbols by name (the library's curve symbols plus a few of assignment 3)."""
+    c = curve_symbols()
+    extra = dict(
+        theta_dd=sp.Symbol("theta_dd", real=True),
+        mu=sp.Symbol("mu", positive=True),
+        R_b=sp.Symbol("R_b", positive=True),
+        r_f=sp.Symbol("r_f", positive=True),
+    )
+    return SimpleNamespace(curve=c, **{f: getattr(c, f) for f in c.__dataclass_fields__}, **extra)
+
+
+@lru_cache(maxsize=None)
+def lecture_terms():
+    """K, M, U, G, C of the free model in (theta, s, w, psi), unsimplified."""
+    S = symbols()
+    c = S.curve
+    coordinates, velocities = (c.theta, c.s, c.w, c.psi), (c.theta_d, c.s_d, c.w_d, c.psi_d)
+
+    def derivative(expr, q):
+        return curve_derivative(expr, c, q)
+
+    position = rotation(c.theta) * (c.rho + c.normal * c.w)
+    velocity = sp.zeros(2, 1)
+    for q, q_d in zip(coordinates, velocities):
+        velocity += position.applyfunc(lambda e, q=q: derivative(e, q)) * q_d
+    K = sp.expand(
+        sp.Rational(1, 2) * c.m * (velocity.T * velocity)[0]
+        + sp.Rational(1, 2) * c.J_b * (c.theta_d + c.psi_d) ** 2
+        + sp.Rational(1, 2) * c.J_f * c.theta_d**2
+    )
+    U = c.m * c.g * position[1]
+    M = inertia_matrix(K, velocities)
+    return SimpleNamespace(
+        K=K, M=M, U=U, G=gravity_vector(U, coordinates, derivative),
+        C=christoffel_matrix(M, coordinates, velocities, derivative),
+    )
+
+
+@lru_cache(maxsize=None)
+def rolling_terms_s():
+    """M and G of the rolling model (w = 0, psi = -s/R) in (theta, s)."""
+    c = symbols().curve
+    position = rotation(c.theta) * c.rho
+    velocity = position.diff(c.theta) * c.theta_d + rotation(c.theta) * c.tangent * c.s_d
+    K = sp.expand(
+        sp.Rational(1, 2) * c.m * (velocity.T * velocity)[0]
+        + sp.Rational(1, 2) * c.J_b * (c.theta_d - c.s_d / c.R) ** 2
+        + sp.Rational(1, 2) * c.J_f * c.theta_d**2
+    )
+    U = c.m * c.g * position[1]
+    return SimpleNamespace(
+        M=inertia_matrix(K, (c.theta_d, c.s_d)),
+        G=gravity_vector(U, (c.theta, c.s), lambda e, q: curve_derivative(e, c, q)),
+    )
+
+
+def contact_forces():
+    """F_n and F_t in Frenet symbols (w = 0, no slip): the library's formulas, rho = rho_t tau + rho_n n."""
+    S = symbols()
+    c = S.curve
+    up_normal, up_tangent = sp.cos(c.theta + c.zeta), sp.sin(c.theta + c.zeta)  # y^T T n, y^T T tau
+    F_n = c.m * (c.rho_t * S.theta_dd - c.rho_n * c.theta_d**2 + 2 * c.theta_d * c.s_d
+                 - c.kappa * c.s_d**2 + c.g * up_normal)
+    F_t = (c.J_b * c.m * ((c.R - c.rho_n) * S.theta_dd - c.rho_t * c.theta_d**2 + c.g * up_tangent)
+           / (c.J_b + c.m * c.R**2))
+    return F_n, F_t
+
+
+def effective_friction():
+    S = symbols()
+    return S.mu * S.R_b / sp.sqrt(S.R_b**2 - S.r_f**2)
+
+
+def library_effective_friction(mu, R_b, r_f):
+    """mu_eff from the library's parameters class."""
+    return preset("icra2015").replace(friction_coefficient=mu, ball_radius=R_b, rail_half_gap=r_f).effective_friction
+
+
+def rolling_is_feasible(F_n, F_t, mu_eff):
+    return bool(F_n > 0 and abs(F_t) < mu_eff * F_n)
+
+
+#: (F_n, F_t, mu_eff) cases for the feasibility function, chosen so each wrong rule fails one.
+FEASIBILITY_CASES = (
+    (0.03, 0.001, 0.5), (0.03, -0.001, 0.5), (0.03, -0.02, 0.5), (0.03, 0.02, 0.5),
+    (-0.01, 0.0, 0.5), (0.0, 0.0, 0.5), (0.02, 0.0099, 0.5), (0.02, -0.0101, 0.5),
+)

@@ -1,0 +1,71 @@
+"""The grader's references agree with the library, so the two cannot drift (fast, no nbgrader)."""
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import sympy as sp
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "grader"))
+
+from checks import items, mistakes, reference as ref  # noqa: E402
+from butterfly_edu.robot import contact_force_terms  # noqa: E402
+from butterfly_edu.symbolic import lecture_model, rolling_model  # noqa: E402
+
+
+def test_catalogue_has_at_least_15_distinct_mistakes_with_known_items():
+    assert len(mistakes.CATALOGUE) >= 15
+    assert len(mistakes.BY_ID) == len(mistakes.CATALOGUE)
+    for mistake in mistakes.CATALOGUE:
+        assert mistake.item in items.checks_of(mistake.assignment), mistake.id
+
+
+@pytest.mark.parametrize("name", ["K", "M", "U", "G", "C"])
+def test_lecture_references_equal_the_library_model(name):
+    ours, library = getattr(ref.lecture_terms(), name), getattr(lecture_model(), name)
+    difference = sp.Matrix([ours]) - sp.Matrix([library]) if name in "KU" else ours - library
+    assert all(sp.expand(sp.trigsimp(sp.expand(e))) == 0 for e in difference)
+
+
+@pytest.mark.parametrize("name", ["M", "G"])
+def test_rolling_references_equal_the_library_model(name):
+    difference = getattr(ref.rolling_terms_s(), name) - getattr(rolling_model(coordinate="s"), name)
+    assert all(sp.expand(sp.trigsimp(sp.expand(e))) == 0 for e in difference)
+
+
+def test_force_references_equal_the_library_forces():
+    S = ref.symbols()
+    rng = np.random.default_rng(7)
+    F_n, F_t = ref.contact_forces()
+    for _ in range(5):
+        v = {s: rng.uniform(0.5, 2) for s in (S.m, S.J_b, S.R, S.g)}
+        v.update({s: rng.uniform(-2, 2) for s in (S.theta, S.theta_d, S.theta_dd, S.s_d, S.rho_t, S.rho_n, S.zeta,
+                                                  S.kappa)})
+        tau = np.array([np.cos(v[S.zeta]), np.sin(v[S.zeta])])
+        rho = v[S.rho_t] * tau + v[S.rho_n] * np.array([-tau[1], tau[0]])
+        params = SimpleNamespace(mass=v[S.m], ball_inertia=v[S.J_b], rolling_radius=v[S.R], gravity=v[S.g])
+        expected = contact_force_terms(v[S.theta], v[S.theta_d], v[S.theta_dd], v[S.s_d], rho[0], rho[1], tau[0],
+                                       tau[1], v[S.kappa], params)
+        assert float(F_n.subs(v)) == pytest.approx(expected[0], rel=1e-10)
+        assert float(F_t.subs(v)) == pytest.approx(expected[1], rel=1e-10)
+
+
+def test_wrong_types_and_shapes_get_messages_not_tracebacks(capsys):
+    M = ref.lecture_terms().M
+    assert items.check_M(M.tolist()) == 0.0
+    assert items.check_M(M[:3, :3]) == 0.0
+    assert items.check_K(0.5) == 0.0
+    assert items.check_K(sp.nan) == 0.0
+    out = capsys.readouterr().out
+    assert "sp.Matrix" in out and "must be 4x4" in out and "number" in out and "NaN" in out
+    assert "Traceback" not in out
+
+
+def test_calling_the_library_costs_the_item(monkeypatch, capsys):
+    monkeypatch.setattr(items, "uses_library_implementation", None, raising=False)
+    from checks import core
+
+    monkeypatch.setattr(core, "executed_sources", lambda: ["from butterfly_edu.symbolic import lecture_model\nM = lecture_model().M"])
+    assert items.check_M(ref.lecture_terms().M) == 0.0
+    assert "butterfly_edu's implementation" in capsys.readouterr().out

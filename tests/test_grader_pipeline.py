@@ -1,0 +1,257 @@
+"""The graded assignments through the real nbgrader commands, in a temporary course copy.
+
+One autograde call per assignment grades, together: the master (must earn 100 %),
+the released student version (runs top to bottom, earns 0), a submission with
+alternative correct forms (must earn 100 %), and mutation submissions built from
+the mistake catalogue. Mistakes of different items are batched into one
+submission (every item's answer is self-contained, so they cannot interact);
+each item must lose exactly its own points and show its mistake's message.
+The three assignments are graded in parallel, each in its own course copy.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import copy
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GRADER = ROOT / "grader"
+sys.path.insert(0, str(GRADER))
+
+import build_sources  # noqa: E402
+from checks import mistakes, reference  # noqa: E402
+from checks.core import sample_points  # noqa: E402
+
+pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook]
+
+#: Replacement code with a different but correct form, appended to the cell that defines the item.
+ALTERNATIVES = {
+    "a1_curve_geometry": {
+        "unit_tangent": "def unit_tangent(delta, p):\n    return delta.diff(p) / delta.diff(p).norm()",
+        "centre_speed": ("def centre_speed(delta, p, R):\n    velocity = delta.diff(p)\n"
+                         "    return (1 + R * signed_curvature(delta, p)) * sp.sqrt(velocity.dot(velocity))"),
+    },
+    "a2_energies": {
+        "K": "K = sp.factor(K) * (sp.sin(zeta) ** 2 + sp.cos(zeta) ** 2)",
+        "M": "M = M.T.applyfunc(sp.factor)",
+    },
+    "a3_lagrange_constraints": {
+        "F_n": "F_n = sp.expand(sp.expand_trig(F_n))",
+        "G_rolling": "G_rolling = G_rolling.applyfunc(sp.expand_trig)",
+        "mu_eff": "mu_eff = mu / sp.sqrt(1 - (r_f / R_b) ** 2)",
+    },
+}
+SHORT = {"a1_curve_geometry": "a1", "a2_energies": "a2", "a3_lagrange_constraints": "a3"}
+
+
+def nbgrader(course, *args):
+    result = subprocess.run([sys.executable, "-m", "nbgrader", *args], cwd=course, capture_output=True, text=True,
+                            env=build_sources.nbgrader_env(), timeout=900)
+    assert result.returncode == 0, f"nbgrader {' '.join(args)} failed:\n{result.stdout[-3000:]}\n{result.stderr[-6000:]}"
+    return result
+
+
+def defining_cell(notebook, item):
+    """Index of the solution cell that defines ``item``."""
+    for index, cell in enumerate(notebook.cells):
+        meta = cell.metadata.get("nbgrader", {})
+        if meta.get("solution") and (f"def {item}(" in cell.source or f"\n{item} =" in "\n" + cell.source):
+            return index
+    raise LookupError(item)
+
+
+def with_appended(notebook, item, code):
+    changed = copy.deepcopy(notebook)
+    changed.cells[defining_cell(changed, item)].source += "\n" + code
+    return changed
+
+
+def mutation_batches(assignment):
+    """Mistakes of one assignment in batches holding at most one mistake per item."""
+    batches = []
+    for mistake in (m for m in mistakes.CATALOGUE if m.assignment == SHORT[assignment]):
+        for batch in batches:
+            if all(other.item != mistake.item for other in batch):
+                batch.append(mistake)
+                break
+        else:
+            batches.append([mistake])
+    return batches
+
+
+MUTATE = ("from course_checks import hidden_checks as _hidden_checks\n_hidden_checks()\n"
+          "from checks.mistakes import mutate as _mutate\n{item} = _mutate({id!r}, {item})")
+
+
+def grade_assignment(workdir, assignment):
+    """Submit, autograde and generate feedback for one assignment; return the course path."""
+    course = workdir / assignment / "grader"
+    shutil.copytree(GRADER, course, ignore=shutil.ignore_patterns("__pycache__", "gradebook.db"))
+    name = build_sources.ASSIGNMENTS[assignment][0]
+    master = nbformat.read(course / "source" / assignment / f"{name}.ipynb", as_version=4)
+    nbgrader(course, "generate_assignment", assignment, "--force")
+    released = nbformat.read(workdir / assignment / "exercises" / assignment / f"{name}.ipynb", as_version=4)
+    submissions = {"master": master, "released": released}
+    alternative = master
+    for item, code in ALTERNATIVES[assignment].items():
+        alternative = with_appended(alternative, item, code)
+    submissions["alternatives"] = alternative
+    for k, batch in enumerate(mutation_batches(assignment)):
+        mutated = master
+        for mistake in batch:
+            mutated = with_appended(mutated, mistake.item, MUTATE.format(item=mistake.item, id=mistake.id))
+        submissions[f"mutation{k}"] = mutated
+    for student, notebook in submissions.items():
+        folder = course / "submitted" / student / assignment
+        folder.mkdir(parents=True)
+        nbformat.write(notebook, folder / f"{name}.ipynb")
+        shutil.copyfile(course / "source" / assignment / "course_checks.py", folder / "course_checks.py")
+    nbgrader(course, "autograde", assignment, "--force")
+    nbgrader(course, "generate_feedback", assignment, "--force")
+    return course
+
+
+@pytest.fixture(scope="module")
+def graded(tmp_path_factory):
+    workdir = tmp_path_factory.mktemp("course")
+    with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
+        futures = {a: pool.submit(grade_assignment, workdir, a) for a in build_sources.ASSIGNMENTS}
+        return {a: f.result() for a, f in futures.items()}
+
+
+def cell_results(course, assignment, student):
+    """``{grade_id: (score, max, text output)}`` of an autograded notebook."""
+    from nbgrader.utils import determine_grade
+
+    name = build_sources.ASSIGNMENTS[assignment][0]
+    notebook = nbformat.read(course / "autograded" / student / assignment / f"{name}.ipynb", as_version=4)
+    results = {}
+    for cell in notebook.cells:
+        meta = cell.metadata.get("nbgrader", {})
+        if meta.get("grade") and cell.cell_type == "code":
+            score, maximum = determine_grade(cell)
+            text = "".join(o.get("text", "") + json.dumps(o.get("data", {})) + "".join(o.get("traceback", []))
+                           for o in cell.outputs)
+            results[meta["grade_id"]] = (score, maximum, text)
+    return results
+
+
+@pytest.mark.parametrize("assignment", list(build_sources.ASSIGNMENTS))
+def test_master_earns_full_marks(graded, assignment):
+    results = cell_results(graded[assignment], assignment, "master")
+    assert results and all(score == maximum for score, maximum, _ in results.values()), results
+
+
+@pytest.mark.parametrize("assignment", list(build_sources.ASSIGNMENTS))
+def test_alternative_forms_earn_full_marks(graded, assignment):
+    results = cell_results(graded[assignment], assignment, "alternatives")
+    assert all(score == maximum for score, maximum, _ in results.values()), results
+
+
+@pytest.mark.parametrize("assignment", list(build_sources.ASSIGNMENTS))
+def test_released_version_runs_and_says_not_implemented(graded, assignment):
+    results = cell_results(graded[assignment], assignment, "released")
+    assert all(score == 0 for score, _, _ in results.values()), results
+    assert all("not implemented yet" in text for _, _, text in results.values()), results
+
+
+def expected_fraction_lost(mistake, assignment):
+    """Share of an item's points the mistake costs: 1 for scalars, wrong distinct entries for matrices."""
+    if SHORT[assignment] == "a1" or mistake.item not in {"M", "G", "C", "M_rolling", "G_rolling"}:
+        return 0.5 if mistake.item == "degrees_of_freedom" else 1.0
+    terms = reference.lecture_terms() if mistake.item in {"M", "G", "C"} else reference.rolling_terms_s()
+    right = getattr(terms, mistake.item.replace("_rolling", ""))
+    wrong = mistake.produce(right, reference.symbols())
+    symbols = sorted(set().union(*(e.free_symbols for e in right)) | set().union(*(sp_free(e) for e in wrong)), key=str)
+    points = sample_points(symbols)
+    from checks.core import equivalent
+
+    rows, cols = right.shape
+    symmetric = mistake.item in {"M", "M_rolling"}
+    pairs = [(i, j) for i in range(rows) for j in range(i if symmetric else 0, cols)]
+    bad = [pair for pair in pairs if not equivalent(wrong[pair], right[pair], symbols, points)
+           or (symmetric and not equivalent(wrong[pair[::-1]], right[pair[::-1]], symbols, points))]
+    return len(bad) / len(pairs)
+
+
+def sp_free(expression):
+    import sympy as sp
+
+    return sp.sympify(expression).free_symbols
+
+
+@pytest.mark.parametrize("assignment", list(build_sources.ASSIGNMENTS))
+def test_each_mistake_loses_its_item_points_and_names_itself(graded, assignment):
+    for k, batch in enumerate(mutation_batches(assignment)):
+        results = cell_results(graded[assignment], assignment, f"mutation{k}")
+        mutated_items = {m.item: m for m in batch}
+        for grade_id, (score, maximum, text) in results.items():
+            item = grade_id.removeprefix("test_")
+            if item not in mutated_items:
+                assert score == maximum, f"{grade_id} lost points in mutation{k} ({[m.id for m in batch]}): {text}"
+                continue
+            mistake = mutated_items[item]
+            lost = maximum * expected_fraction_lost(mistake, assignment)
+            assert score == pytest.approx(maximum - lost), f"{mistake.id}: score {score} of {maximum}: {text}"
+            assert mistake.message in text, f"{mistake.id}: message missing in {text}"
+            assert "Traceback" not in text
+
+
+@pytest.mark.parametrize("assignment", list(build_sources.ASSIGNMENTS))
+def test_released_notebooks_have_no_solution_or_hidden_test_and_validate(graded, assignment):
+    name = build_sources.ASSIGNMENTS[assignment][0]
+    course = graded[assignment]
+    path = course.parent / "exercises" / assignment / f"{name}.ipynb"
+    text = path.read_text()
+    for secret in ("BEGIN SOLUTION", "HIDDEN TESTS", "hidden_checks", "_offset(", "_kinetic", "checks.items"):
+        assert secret not in text
+    nbgrader(course, "validate", str(path))
+
+
+@pytest.mark.parametrize("assignment", list(build_sources.ASSIGNMENTS))
+def test_feedback_shows_neither_hidden_tests_nor_reference(graded, assignment):
+    name = build_sources.ASSIGNMENTS[assignment][0]
+    course = graded[assignment]
+    for student in ("master", "mutation0"):
+        html = (course / "feedback" / student / assignment / f"{name}.html").read_text()
+        assert "HIDDEN" not in html
+        if student == "master":  # the mutation submissions call hidden_checks in their own solution cells
+            assert "hidden_checks" not in html
+        assert "most recent call last" not in html
+        for secret in ("lecture_terms", "rolling_terms_s", "reference.py", "checks/items"):
+            assert secret not in html
+
+
+def test_master_notebooks_validate(graded):
+    for assignment, (name, _) in build_sources.ASSIGNMENTS.items():
+        nbgrader(graded[assignment], "validate", str(graded[assignment] / "source" / assignment / f"{name}.ipynb"))
+
+
+def test_committed_sources_and_exercises_match_the_build(tmp_path):
+    build_sources.write_sources(tmp_path / "source")
+    for path in (tmp_path / "source").rglob("*.*"):
+        committed = GRADER / "source" / path.relative_to(tmp_path / "source")
+        assert committed.exists() and committed.read_text() == path.read_text(), (
+            f"{committed} is out of date: run python grader/build_sources.py --release")
+
+
+def test_committed_exercises_match_generate_assignment(graded):
+    for assignment in build_sources.ASSIGNMENTS:
+        fresh = graded[assignment].parent / "exercises" / assignment
+        for path in fresh.iterdir():
+            committed = ROOT / "exercises" / assignment / path.name
+            assert committed.exists(), f"{committed} is missing: run python grader/build_sources.py --release"
+            if path.suffix == ".ipynb":
+                a, b = (nbformat.read(p, as_version=4) for p in (path, committed))
+                assert [(c.source, c.metadata) for c in a.cells] == [(c.source, c.metadata) for c in b.cells], (
+                    f"{committed} drifted from its master: run python grader/build_sources.py --release")
+            else:
+                assert path.read_text() == committed.read_text()
