@@ -160,7 +160,7 @@ class Solution:
         return FAMILIES[self.family](self.robot, self.constraint_parameters)
 
     @classmethod
-    def from_plan(cls, robot, plan, samples=400, Q=None, R=1.0):
+    def from_plan(cls, robot, plan, samples=400, Q=None, R=10.0):
         """Design the orbital stabilizer for a :class:`~butterfly_edu.planning.Plan` and bundle both."""
         controller = OrbitalStabilizer.design(robot, plan.orbit, Q=Q, R=R, samples=samples)
         orbit = plan.orbit

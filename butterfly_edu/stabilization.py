@@ -98,7 +98,7 @@ def transverse_linearization(robot, orbit, samples=400):
     return TransverseLinearization(tau, phi, A, B, orbit.period)
 
 
-def periodic_riccati(linearization, Q=None, R=1.0, tolerance=1e-8, max_sweeps=60):
+def periodic_riccati(linearization, Q=None, R=10.0, tolerance=1e-8, max_sweeps=60):
     """Periodic solution of ``-P_dot = A'P + PA + Q - P B R^-1 B' P``.
 
     Starts from the frozen-time LQR of the period-averaged system
@@ -182,7 +182,7 @@ class OrbitalStabilizer:
         self._rows.append(self._rows[0])
 
     @classmethod
-    def design(cls, robot, orbit, Q=None, R=1.0, samples=400, torque_limit="preset"):
+    def design(cls, robot, orbit, Q=None, R=10.0, samples=400, torque_limit="preset"):
         """Linearize, solve the periodic Riccati equation and tabulate K on a phi grid."""
         linearization = transverse_linearization(robot, orbit, samples)
         P, sweeps = periodic_riccati(linearization, Q, R)

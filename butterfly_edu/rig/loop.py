@@ -242,10 +242,16 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     if estimator is None:
         robot = getattr(rig, "robot", None) or (solution.robot if solution is not None else None)
         prior = initial_phi_d if initial_phi_d is not None else (solution.mean_speed if solution is not None else 0.0)
+        accuracy = 1e-4
+        if robot is not None:
+            sensors = robot.params.sensors
+            # A latency that varies from frame to frame smears phi by phi_d * spread: count it as
+            # camera noise (uniform spread, std = width / sqrt 12), or the filter trusts late frames.
+            spread = (sensors.camera_latency[1] - sensors.camera_latency[0]) / math.sqrt(12.0)
+            accuracy = math.hypot(sensors.camera_accuracy, 0.09 * abs(prior) * spread)
         estimator = StateEstimator(
             spec, frame_inertia=robot.params.frame_inertia if robot is not None else None,
-            camera_accuracy=robot.params.sensors.camera_accuracy if robot is not None else 1e-4,
-            theta_accel_std=5.0, phi_accel_std=5.0, initial_phi_d=prior, robot=robot)
+            camera_accuracy=accuracy, theta_accel_std=5.0, phi_accel_std=5.0, initial_phi_d=prior, robot=robot)
     limits = limits or SafetyLimits(torque_limit=spec.torque_limit)
     supervisor = SafetySupervisor(limits, 1.0 / spec.camera_rate)
     guard = ControllerGuard(period if deadline is None else deadline)
