@@ -121,6 +121,39 @@ class ReducedDynamics:
             zeros.append(0.5 * (low + high))
         return np.unique(np.round(zeros, 12))
 
+    def equilibria(self, phi_min=-np.pi, phi_max=np.pi, samples=4096):
+        """Rest points ``(phi, 0)`` of the reduced dynamics and their stability.
+
+        Equilibria are the zeros of gamma (with ``phi_d = 0``); one is stable
+        (a centre of the conservative reduced system) when ``gamma'/alpha > 0``
+        there, and a saddle otherwise.
+
+        Returns
+        -------
+        list of (float, bool)
+            ``(phi, stable)`` pairs, sorted by phi.
+        """
+        phi = np.linspace(phi_min, phi_max, samples)
+        gamma = self.coefficients(phi)[2]
+        result = []
+        for i in np.flatnonzero(np.sign(gamma[:-1]) * np.sign(gamma[1:]) <= 0):
+            low, high = phi[i], phi[i + 1]
+            g_low = gamma[i]
+            for _ in range(60):
+                mid = 0.5 * (low + high)
+                g_mid = self.coefficients(mid)[2]
+                if np.sign(g_mid) == np.sign(g_low) and g_mid != 0:
+                    low, g_low = mid, g_mid
+                else:
+                    high = mid
+            root = 0.5 * (low + high)
+            if result and abs(root - result[-1][0]) < 1e-9:
+                continue
+            h = 1e-6
+            slope = (self.coefficients(root + h)[2] - self.coefficients(root - h)[2]) / (2 * h)
+            result.append((float(root), bool(slope / self.coefficients(root)[0] > 0)))
+        return result
+
     def check_alpha(self, phi_min=0.0, phi_max=2 * np.pi, samples=4096, relative_margin=0.0):
         """Raise :class:`SingularServoConstraintError` if alpha vanishes on the range.
 

@@ -102,3 +102,14 @@ def test_phase_portrait_level_sets_are_trajectories():
     solution = reduced.integrate(0.0, 2.0, 2.0)
     level = reduced.integral_of_motion(solution.y[0], solution.y[1], phi0=0.0)
     assert np.allclose(level, 4.0, rtol=1e-7)
+
+
+def test_equilibria_with_the_frame_held():
+    """theta = 0 held: a stable rest point in the waist and saddles on either side (frame held)."""
+    held = ROBOT.reduced_dynamics(be.ServoConstraint.from_expression(0 * PHI, PHI))
+    points = held.equilibria(-np.pi / 2 + 1e-3, np.pi / 2 - 1e-3)
+    assert [stable for _, stable in points] == [False, True, False]
+    assert points[1][0] == pytest.approx(0.0, abs=1e-9)
+    assert points[0][0] == pytest.approx(-points[2][0], abs=1e-9)
+    for phi, _ in points:  # a rest point: no acceleration at phi_d = 0
+        assert held.phi_dd(phi, 0.0) == pytest.approx(0.0, abs=1e-9)
