@@ -105,6 +105,7 @@ def test_solution_rolls_on_twin_and_log_is_complete(solution_path, solution, tmp
     assert log["phi_hat"][-1] - log["phi_hat"][200] > 4.0  # it rolls one way
 
 
+@pytest.mark.realtime
 def test_realtime_simrig_keeps_time(solution):
     report = run_loop(SimRig(solution.robot, orbit_start_state(solution), realtime=True), solution, 1.0,
                       deadline=RELAXED)
@@ -144,7 +145,7 @@ def test_bad_torque_value_stops_safely(solution, tmp_path, value):
     _assert_safe(report, rig, tmp_path / "r.npz")
 
 
-@pytest.mark.parametrize("realtime", [False, True])
+@pytest.mark.parametrize("realtime", [False, pytest.param(True, marks=pytest.mark.realtime)])
 def test_sleeping_controller_is_caught_at_its_deadline(solution, tmp_path, realtime):
     def sleepy(theta, phi, theta_d, phi_d):
         if phi > 0.1:
@@ -203,6 +204,7 @@ def test_plan_that_loses_contact_ends_with_the_ball_fallen(tmp_path):
     _assert_safe(report, rig, tmp_path / "r.npz")
 
 
+@pytest.mark.realtime
 def test_sigterm_zeroes_the_torque(solution, tmp_path):
     rig = SimRig(solution.robot, orbit_start_state(solution), realtime=True)
     timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGTERM))

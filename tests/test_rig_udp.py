@@ -18,6 +18,9 @@ from butterfly_edu.rig.protocol import (
 )
 from test_rig_core import RELAXED
 
+# Real time on loopback: run alone (./course test runs these after the parallel part).
+pytestmark = pytest.mark.realtime
+
 
 def test_every_field_round_trips():
     packets = [
