@@ -192,6 +192,22 @@ class SampledContour(PolarProfile):
         r = np.append(r, r[0])
         self._tck = interpolate.splrep(p, r, k=5, s=smoothing * p.size, per=1)
 
+    @classmethod
+    def from_spline(cls, knots, coefficients, degree=5):
+        """Rebuild a contour from its fitted spline ``r(p)`` (as saved by :meth:`spline`)."""
+        knots = _as_float_array(knots, "spline knots")
+        coefficients = _as_float_array(coefficients, "spline coefficients")
+        if knots.ndim != 1 or coefficients.ndim != 1 or knots.size < 2 * int(degree) + 2:
+            raise GeometryError(f"a degree-{degree} spline needs 1-D knots (>= {2 * int(degree) + 2}) and coefficients")
+        contour = cls.__new__(cls)
+        contour._tck = (knots, coefficients, int(degree))
+        return contour
+
+    def spline(self):
+        """``(knots, coefficients, degree)`` of the fitted periodic spline ``r(p)``."""
+        knots, coefficients, degree = self._tck
+        return np.asarray(knots), np.asarray(coefficients), int(degree)
+
     def radius(self, p, order=0):
         p = np.asarray(p, dtype=float)
         return np.asarray(interpolate.splev(np.mod(p, 2 * np.pi), self._tck, der=order))

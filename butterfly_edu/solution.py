@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import CosineSeries
+from .geometry import CosineSeries, SampledContour
 from .parameters import ActuatorSpec, RobotParameters, SensorSpec
 from .planning import FAMILIES
 from .robot import ButterflyRobot
@@ -46,7 +46,11 @@ class SolutionFileError(ValueError):
 def _shape_to_dict(shape):
     if isinstance(shape, CosineSeries):
         return {"type": "cosine_series", "coefficients": shape.coefficients.tolist()}
-    raise SolutionFileError(f"cannot save a frame shape of type {type(shape).__name__}; use a CosineSeries")
+    if isinstance(shape, SampledContour):
+        knots, coefficients, degree = shape.spline()
+        return {"type": "periodic_spline", "knots": knots.tolist(), "coefficients": coefficients.tolist(),
+                "degree": degree}
+    raise SolutionFileError(f"cannot save a frame shape of type {type(shape).__name__}")
 
 
 def _parameters_to_dict(params):
@@ -113,9 +117,15 @@ class _Reader:
 
 def _parameters_from(reader):
     shape_type = reader.get("parameters.shape.type", "text")
-    if shape_type != "cosine_series":
-        raise reader.error("parameters.shape.type", f"is {shape_type!r}; this version reads 'cosine_series'")
-    shape = CosineSeries(reader.get("parameters.shape.coefficients", "array"))
+    if shape_type == "cosine_series":
+        shape = CosineSeries(reader.get("parameters.shape.coefficients", "array"))
+    elif shape_type == "periodic_spline":
+        shape = SampledContour.from_spline(reader.get("parameters.shape.knots", "array"),
+                                           reader.get("parameters.shape.coefficients", "array"),
+                                           int(reader.get("parameters.shape.degree", "number")))
+    else:
+        raise reader.error("parameters.shape.type",
+                           f"is {shape_type!r}; this version reads 'cosine_series' and 'periodic_spline'")
     number = lambda name: reader.get(f"parameters.{name}", "number")  # noqa: E731
     sensors = SensorSpec(
         encoder_counts=int(number("sensors.encoder_counts")),

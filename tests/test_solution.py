@@ -108,3 +108,17 @@ def test_plan_command_reports_infeasible_requests(tmp_path, capsys):
     error = capsys.readouterr().err
     assert "normal force requirement" in error and "at phi =" in error
     assert not (tmp_path / "x.json").exists()
+
+
+def test_a_measured_contour_survives_the_file(tmp_path):
+    """A robot on a sampled contour: its spline is saved and rebuilt exactly."""
+    p = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    r = 0.1095 - 0.0405 * np.cos(2 * p)
+    contour = be.SampledContour(r * np.sin(p), r * np.cos(p), smoothing=0)  # symmetric samples: exactly symmetric fit
+    robot = be.ButterflyRobot(be.preset().replace(shape=contour))
+    plan = plan_orbit(robot, "nearly_level", PlanRequirements(mean_speed=1.8), scan=7)
+    path = tmp_path / "contour.json"
+    Solution.from_plan(robot, plan, samples=60).save(path)
+    loaded = load_solution(path)
+    grid = np.linspace(0, 2 * np.pi, 50)
+    assert np.array_equal(loaded.robot.params.shape.radius(grid, 2), contour.radius(grid, 2))
