@@ -54,7 +54,7 @@ COMMAND_MODULES: dict[str, str] = {
 _COMMAND_HELP: dict[str, str] = {
     "plan": "plan a feasible rolling, design its controller, write the solution file",
     "simulate": "run a solution file's closed loop in simulation and plot it",
-    "rig": "run solutions on the digital twin or the rig (run, emulate, check, plot)",
+    "rig": "run solutions on the digital twin or the rig (run, emulate, check, plot, identify, fidelity)",
 }
 
 

@@ -9,7 +9,15 @@
   (exit code 1, with the reason) if the ball is lost, a margin is violated
   or the torque saturates too often;
 - ``rig plot run.npz --out fig.png``: phase plane with the planned orbit,
-  transverse errors, torque against the limit, loop timing.
+  transverse errors, torque against the limit, loop timing;
+- ``rig identify LOG... [--contour shape.json] [--out preset.json]``: frame
+  inertia, axle friction, rolling radius and ball inertia from 2021-format
+  logs (:mod:`~butterfly_edu.rig.identify`), printed as tables and written as
+  a preset file;
+- ``rig fidelity LOG... [--preset P | --params preset.json] [--contour shape.json]``:
+  short-horizon replay of the logged torque through the centre-arc and
+  edge-arc rolling models against constant velocity, and the unactuated
+  equation's residual (:mod:`~butterfly_edu.rig.fidelity`).
 
 Errors print one line to stderr and give exit code 1; bad arguments give 2.
 
@@ -59,7 +67,74 @@ def _parser():
     plot.add_argument("log")
     plot.add_argument("--out", required=True)
     plot.add_argument("--solution", default=None, help="solution file for the planned orbit")
+    identify = commands.add_parser("identify", help="identify a preset from rig logs (2021 text format)")
+    identify.add_argument("logs", nargs="+")
+    identify.add_argument("--contour", default=None, help="digitised contour (shape.json), one more candidate shape")
+    identify.add_argument("--coulomb", type=float, default=None, help="Coulomb axle friction to assume (N m)")
+    identify.add_argument("--out", default=None, help="write the identified preset here (JSON)")
+    identify.add_argument("--quick", action="store_true",
+                          help="only the preset's shape and the centre-arc model (no sensitivity table)")
+    fidelity = commands.add_parser("fidelity", help="how well the rolling model predicts logged runs")
+    fidelity.add_argument("logs", nargs="+")
+    fidelity.add_argument("--preset", default="ntnu2021")
+    fidelity.add_argument("--params", default=None, help="a preset file from 'rig identify' instead of --preset")
+    fidelity.add_argument("--contour", default=None, help="use this digitised contour (shape.json) as the shape")
+    fidelity.add_argument("--rolling-radius", type=float, default=None, help="rolling radius R (m)")
+    fidelity.add_argument("--delay", type=float, default=None, help="torque-to-motion delay (s), default 4 ms")
+    fidelity.add_argument("--latency", type=float, default=None,
+                          help="camera latency (s), default the log's own phi compensation")
     return parser
+
+
+def _identify(args):
+    from .identify import identify, save_preset_file
+
+    quick = dict(shapes=("waist fit (preset)",), variants=("centre",)) if args.quick else {}
+    result = identify(args.logs, contour=args.contour, coulomb=args.coulomb, **quick)
+    print(result.tables())
+    if args.out:
+        save_preset_file(result.params, args.out, identification=result.report())
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _fidelity(args):
+    from ..parameters import preset
+    from .fidelity import (TORQUE_DELAY, compare_variants, format_fidelity_table, load_contour, load_recording,
+                           replay_fidelity, unactuated_residual)
+    from .identify import load_preset_file, with_rolling_radius
+
+    params = load_preset_file(args.params) if args.params else preset(args.preset)
+    if args.contour:
+        params = params.replace(shape=load_contour(args.contour))
+    if args.rolling_radius:
+        params = with_rolling_radius(params, args.rolling_radius)
+    delay = TORQUE_DELAY if args.delay is None else args.delay
+    print(f"model: {params.name}, shape {type(params.shape).__name__}, R = {params.rolling_radius * 1e3:.3f} mm, "
+          f"J_b/(m R^2) = {params.ball_inertia / (params.mass * params.rolling_radius**2):.3f}, "
+          f"torque delay {delay * 1e3:g} ms")
+    results, residuals = [], []
+    for path in args.logs:
+        recording = load_recording(path, latency=args.latency)
+        if not recording.has_ball:
+            print(f"{recording.name}: no ball in this log, skipped")
+            continue
+        pair = [replay_fidelity(recording, params, variant, delay=delay,
+                                label=f"{recording.name} {variant}") for variant in ("centre", "edge")]
+        results += pair
+        wins = compare_variants(*pair)
+        rows = [unactuated_residual(recording, params, variant) for variant in ("centre", "edge")]
+        residuals.append(f"| {recording.name} | {recording.latency * 1e3:.1f} | {rows[0]['relative']:.3f} | "
+                         f"{rows[1]['relative']:.3f} | {rows[0]['term_rms'] * 1e3:.3g} | {wins * 100:.0f} % |")
+    if not results:
+        raise ValueError("none of the logs has a ball to replay")
+    print(format_fidelity_table(results))
+    print()
+    print("| log | camera latency (ms) | row-2 residual / terms, centre | edge-arc | term RMS (mN) | "
+          "starts where centre beats edge (ball, 0.2 s) |")
+    print("|---|---|---|---|---|---|")
+    print("\n".join(residuals))
+    return 0
 
 
 def check_solution(path, duration=30.0, max_saturation=0.05, seed=0):
@@ -204,6 +279,10 @@ def main(argv=None):
             ok, lines = check_solution(args.solution, args.duration, args.max_saturation, args.seed)
             print("\n".join(lines), file=sys.stdout if ok else sys.stderr)
             return 0 if ok else 1
+        if args.command == "identify":
+            return _identify(args)
+        if args.command == "fidelity":
+            return _fidelity(args)
         return _plot(args)
     except (OSError, ValueError, RuntimeError) as error:
         print(f"butterfly-edu rig {args.command}: error: {error}", file=sys.stderr)

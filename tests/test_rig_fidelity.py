@@ -1,0 +1,260 @@
+"""Fidelity of the rolling model to the rig, and calibration of the twin from logs.
+
+Synthetic tests always run: logs are generated with the package's own twin
+(:class:`SimRig`) under known parameters, written in the 2021 text format and
+read back. Data tests use the 2021 rig's logs in ``../shared/data/rig-logs``
+and skip without them.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import butterfly_edu as be
+from butterfly_edu.rig import SimRig
+from butterfly_edu.rig.cli import main
+from butterfly_edu.rig.fidelity import (RollingModel, load_recording, replay_fidelity, split_runs,
+                                        unactuated_residual)
+from butterfly_edu.rig.identify import (fit_rolling_radius, identify, identify_ball_inertia, identify_frame,
+                                        load_preset_file, save_preset_file, with_rolling_radius)
+
+LOGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "rig-logs"
+NTNU = be.preset("ntnu2021")
+
+
+def needs_logs(*names):
+    missing = [n for n in names if not (LOGS / n).is_file()]
+    if missing:
+        pytest.skip(f"the 2021 rig logs are not available ({', '.join(missing)} missing under {LOGS})")
+    return [LOGS / n for n in names]
+
+
+# -- synthetic logs in the 2021 text format -----------------------------------------------------
+def _line(t, torque, theta, x, y):
+    phi = math.atan2(x, y) + theta if (x or y) else 0.0
+    return (f"[inf] t={t:.6f},torque={torque:.6g},theta={theta:.6f},phi={phi:.6f},dtheta=0,dphi=0,"
+            f"x={x:.7f},y={y:.7f}")
+
+
+def _record(rig, seconds, torque_of_time, start=5.0, ball=True):
+    lines = ["\x1b[32mScript started\x1b[0m", "[inf] initializing hardware.."]
+    resolution = rig.spec.encoder_resolution if hasattr(rig.spec, "encoder_resolution") else 2 * math.pi / 8192
+    period = rig.spec.control_period
+    previous = None
+    with rig:
+        for _ in range(int(seconds / period)):
+            m = rig.read()
+            theta = (m.encoder + 0.5) * resolution
+            speed = 0.0 if previous is None else (theta - previous) / period
+            previous = theta
+            u = torque_of_time(m.time, theta, speed)
+            x, y = (m.camera_x, m.camera_y) if ball and m.camera_valid else (0.0, 0.0)
+            lines.append(_line(start + m.time, u, (m.encoder + 0.5) * resolution, x, y))
+            rig.write(u)
+            rig.advance(period)
+    return lines
+
+
+@pytest.fixture(scope="module")
+def step_log(tmp_path_factory):
+    """Three 0.6 s torque steps of 0.05 N m without the ball (time restarts at 5 s each run)."""
+    lines = []
+    for run in range(3):
+        rig = SimRig(NTNU, initial_state=(0.3 * run, 0.0, 0.0, 0.0), seed=run, noise=False)
+        rig.ball_on = False
+        lines += _record(rig, 0.6, lambda t, *_: 0.05, ball=False)
+    path = tmp_path_factory.mktemp("logs") / "step.txt"
+    path.write_text("\n".join(lines))
+    return path
+
+
+@pytest.fixture(scope="module")
+def oscillation_log(tmp_path_factory):
+    """8 s of the ball oscillating about the waist with the frame (practically) still."""
+    params = NTNU.replace(frame_inertia=50.0)
+    rig = SimRig(params, initial_state=(0.0, 0.15, 0.0, 0.0), seed=4, noise=True)
+    path = tmp_path_factory.mktemp("logs") / "free.txt"
+    path.write_text("\n".join(_record(rig, 8.0, lambda t, *_: 0.0)))
+    return path, params
+
+
+@pytest.fixture(scope="module")
+def rolling_log(tmp_path_factory):
+    """3 s of the twin under a varying torque, with its latency and drop model but no noise."""
+    rig = SimRig(NTNU, initial_state=(0.0, 0.15, 0.0, 0.0), seed=2, noise=False)
+
+    def torque(t, theta, speed):  # the frame is rocked about theta = 0 by a PD law, the ball oscillates
+        return float(np.clip(-0.05 * (theta - 0.1 * math.sin(3.0 * t)) - 0.003 * speed, -0.02, 0.02))
+
+    lines = _record(rig, 3.0, torque)
+    assert rig.ball_on, rig.fall_reason
+    path = tmp_path_factory.mktemp("logs") / "rolling.txt"
+    path.write_text("\n".join(lines))
+    return path, rig.spec.camera_latency
+
+
+# -- the models ----------------------------------------------------------------------------------
+def test_centre_variant_is_the_package_model():
+    model = RollingModel(NTNU, "centre")
+    robot = be.ButterflyRobot(NTNU)
+    rng = np.random.default_rng(0)
+    theta, p, theta_d, p_d, u = rng.uniform(-1, 1, (5, 20))
+    a_theta, a_p = model.accelerations(theta, p, theta_d, p_d, 0.05 * u)
+    for k in range(20):
+        expected = robot._rhs_p(theta[k], p[k], theta_d[k], p_d[k], 0.05 * u[k])[:2]
+        assert np.allclose([a_theta[k], a_p[k]], expected, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("variant", ["centre", "edge"])
+def test_both_variants_conserve_their_energy(variant):
+    """The edge-arc equations come from a Lagrangian: without torque and friction K + U is conserved."""
+    params = NTNU.replace(actuator=be.parameters.ActuatorSpec())
+    model = RollingModel(params, variant)
+    state = np.array([[0.2], [0.4], [1.5], [-2.0]])
+
+    def energy(y):
+        M11, M12, M22, *_ = model.terms(y[0], y[1], y[2], y[3])
+        rho = model.ball_world(y[0], y[1])
+        K = 0.5 * (M11 * y[2] ** 2 + 2 * M12 * y[2] * y[3] + M22 * y[3] ** 2)
+        return K + params.mass * params.gravity * rho[1]
+
+    out = model.simulate(state, lambda t: 0.0, np.array([0.0]), [0.3], step=5e-4)
+    assert abs(energy(out[0.3])[0] - energy(state)[0]) < 1e-7 * abs(energy(state)[0])
+
+
+def test_edge_variant_changes_the_spin_inertia_by_the_stretch():
+    """In the arc length s of the ball centre the spin inertia is J_b / (R (1 + R kappa_e))^2."""
+    model = RollingModel(NTNU, "edge")
+    p = np.array([0.0, 0.7, 1.4])
+    _, _, M22, *_rest, geo = model.terms(0.0, p, 0.0, 0.0)
+    R, m, J_b = NTNU.rolling_radius, NTNU.mass, NTNU.ball_inertia
+    assert np.allclose(M22 / geo["s_p"] ** 2, m + J_b / (R * geo["stretch"]) ** 2)
+
+
+# -- preset files ----------------------------------------------------------------------------------
+def test_preset_file_round_trip_and_errors(tmp_path):
+    params = with_rolling_radius(NTNU.replace(ball_inertia=4.1e-7, name="x"), 10.35e-3)
+    path = tmp_path / "p.json"
+    save_preset_file(params, path, {"a": 1})
+    loaded = load_preset_file(path)
+    assert np.array_equal(loaded.shape.coefficients, params.shape.coefficients)
+    assert loaded.replace(shape=params.shape) == params
+    assert be.ButterflyRobot(loaded).params.rolling_radius == pytest.approx(10.35e-3, rel=1e-12)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"schema": "other"}')
+    with pytest.raises(ValueError, match="not a butterfly-edu preset"):
+        load_preset_file(bad)
+
+
+# -- identification on synthetic logs ------------------------------------------------------------
+def test_frame_identification_recovers_the_twin(step_log):
+    runs = split_runs(step_log)
+    assert len(runs) == 3
+    result = identify_frame(runs, coulomb=NTNU.actuator.coulomb_friction)
+    assert result.frame_inertia == pytest.approx(NTNU.frame_inertia, rel=3e-3)
+    assert result.viscous == pytest.approx(NTNU.actuator.viscous_friction, rel=0.25)
+    low, high = result.interval()
+    assert low < result.frame_inertia < high
+
+
+def test_ball_inertia_and_rolling_radius_recovered_from_a_free_oscillation(oscillation_log):
+    path, params = oscillation_log
+    recording = load_recording(path)
+    assert recording.frame_still and recording.has_ball
+    R, rms = fit_rolling_radius([recording], params.shape)
+    assert R == pytest.approx(params.rolling_radius, abs=0.1e-3)
+    assert rms < 0.2e-3
+    ball = identify_ball_inertia(recording, params, "centre")
+    true_ratio = params.ball_inertia / (params.mass * params.rolling_radius**2)
+    assert ball.ratio == pytest.approx(true_ratio, rel=0.05)
+    assert ball.period_model == pytest.approx(ball.period_measured, rel=0.02)
+
+
+def test_identify_cli_writes_a_preset_the_twin_accepts(step_log, oscillation_log, tmp_path, capsys):
+    out = tmp_path / "preset.json"
+    assert main(["identify", str(step_log), str(oscillation_log[0]), "--out", str(out), "--quick"]) == 0
+    text = capsys.readouterr().out
+    assert "J_f" in text and "waist fit (preset)" in text
+    params = load_preset_file(out)
+    robot = be.ButterflyRobot(params)
+    assert params.frame_inertia == pytest.approx(NTNU.frame_inertia, rel=3e-3)
+    with SimRig(robot, (0.0, 0.0, 0.0, 0.0)) as rig:
+        rig.write(0.0)
+        rig.advance(0.01)
+
+
+def test_fidelity_of_the_twin_against_its_own_log(rolling_log):
+    path, latency = rolling_log
+    recording = load_recording(path, latency=latency)
+    result = replay_fidelity(recording, NTNU, "centre", horizons=(0.1, 0.2), spacing=0.1, delay=1e-3)
+    assert len(result.starts) >= 15
+    for h in (0.1, 0.2):
+        model_ball = result.statistic("model", "ball", h)
+        assert model_ball < 0.3e-3, model_ball
+        assert model_ball < 0.5 * result.statistic("constant velocity", "ball", h)
+        assert result.statistic("model", "theta", h) < 0.5 * result.statistic("constant velocity", "theta", h)
+    residual = unactuated_residual(recording, NTNU, "centre")
+    assert residual["relative"] < 0.1
+
+
+def test_fidelity_cli_prints_tables(rolling_log, capsys):
+    assert main(["fidelity", str(rolling_log[0]), "--latency", str(rolling_log[1])]) == 0
+    text = capsys.readouterr().out
+    assert "constant velocity" in text and "row-2 residual" in text
+
+
+def test_cli_reports_a_missing_log(capsys):
+    assert main(["fidelity", "/no/such/log.txt"]) == 1
+    assert "error" in capsys.readouterr().err
+
+
+# -- the 2021 rig's logs -----------------------------------------------------------------------------
+def test_frame_inertia_from_the_rig_step_response():
+    (path,) = needs_logs("step_response_tau_005.txt")
+    result = identify_frame(split_runs(path))
+    # The conventions' 95 % interval is 8.553-8.573e-4. With the same assumed Coulomb friction our
+    # fit may differ from theirs by its own 95 % half-width (two independent estimates) plus
+    # 0.1 % for the printing precision of theta in the logs (1e-3 rad at 50-85 rad).
+    tolerance = 1.96 * max(result.frame_inertia_se, result.spread_se) + 1e-3 * result.frame_inertia
+    assert 8.553e-4 - tolerance <= result.frame_inertia <= 8.573e-4 + tolerance
+    assert 0 < result.viscous < 2e-4
+
+
+def test_free_oscillation_period_and_ball_inertia():
+    (path,) = needs_logs("rolling_data.txt")
+    recording = load_recording(path)
+    params = with_rolling_radius(NTNU, 10.35e-3)
+    ball = identify_ball_inertia(recording, params, "centre")
+    assert 1.2 <= ball.period_measured <= 1.35
+    assert ball.period_model == pytest.approx(ball.period_measured, rel=0.03)
+    assert 0.8 < ball.ratio < 3.0
+
+
+def test_centre_arc_residual_is_smaller_than_edge_arc_on_the_free_oscillation():
+    (path,) = needs_logs("rolling_data.txt")
+    recording = load_recording(path)
+    for params in (NTNU, with_rolling_radius(NTNU, 10.35e-3)):
+        centre = unactuated_residual(recording, params, "centre")["relative"]
+        edge = unactuated_residual(recording, params, "edge")["relative"]
+        assert centre < edge
+
+
+def test_model_beats_constant_velocity_on_the_rig():
+    (path,) = needs_logs("working_controller_for_check.txt")
+    result = replay_fidelity(load_recording(path), NTNU, "centre", horizons=(0.1, 0.2), spacing=0.25)
+    for h in (0.1, 0.2):
+        assert result.statistic("model", "ball", h) < result.statistic("constant velocity", "ball", h)
+    assert result.statistic("model", "ball", 0.1) < 2.5e-3
+
+
+def test_identify_from_the_rig_logs(tmp_path):
+    paths = needs_logs("step_response_tau_005.txt", "rolling_data.txt")
+    result = identify(paths, shapes=("waist fit (preset)",), variants=("centre",))
+    out = tmp_path / "rig.json"
+    save_preset_file(result.params, out, result.report())
+    params = load_preset_file(out)
+    assert 9.0e-3 < params.rolling_radius < 11.5e-3
+    be.ButterflyRobot(params)
