@@ -66,8 +66,8 @@ _EDGE_SAMPLES = 400
 
 #: Colours and hatches of the two forbidden regions: hatches keep them apart
 #: in greyscale print and for colour-blind readers.
-_CONTACT_LOST_STYLE = {"color": "tab:red", "hatch": "\\\\", "label": r"contact lost ($F_n \leq 0$)"}
-_SLIP_STYLE = {"color": "tab:orange", "hatch": "//", "label": r"slip ($|F_t| \geq \mu_{\mathrm{eff}} F_n$)"}
+_CONTACT_LOST_STYLE = {"color": "#D55E00", "hatch": "\\\\", "label": r"contact lost ($F_n \leq 0$)"}
+_SLIP_STYLE = {"color": "#E69F00", "hatch": "//", "label": r"slip ($|F_t| \geq \mu_{\mathrm{eff}} F_n$)"}
 
 
 # -- input checks -------------------------------------------------------------
@@ -147,7 +147,7 @@ class _RobotArtists:
         if show_axis:
             ax.plot([0.0], [0.0], marker="o", markersize=5, color="k", linestyle="none", zorder=4,
                     gid="motor_axis", label="motor axis")
-        self.ball = Circle((0.0, 0.0), R_b, facecolor="tab:blue", edgecolor="navy", alpha=0.85, zorder=3,
+        self.ball = Circle((0.0, 0.0), R_b, facecolor="#0072B2", edgecolor="navy", alpha=0.85, zorder=3,
                            gid="ball", label="ball")
         ax.add_patch(self.ball)
         (self.mark,) = ax.plot([0.0, 0.0], [0.0, R_b], color="white", linewidth=2.0, solid_capstyle="butt",
@@ -575,12 +575,12 @@ def plot_phase_portrait(reduced, phi_range=(-np.pi, np.pi), phi_d_range=(-4.0, 4
         curves.set_gid("phase_curves")
 
     for zero in zeros:
-        ax.axvline(zero, color="tab:purple", linestyle="--", linewidth=1.2, zorder=3, gid="alpha_zero")
+        ax.axvline(zero, color="#CC79A7", linestyle="--", linewidth=1.2, zorder=3, gid="alpha_zero")
     if zeros.size:
-        handles.append(Line2D([], [], color="tab:purple", linestyle="--", label=r"$\alpha = 0$"))
+        handles.append(Line2D([], [], color="#CC79A7", linestyle="--", label=r"$\alpha = 0$"))
 
     if orbit is not None:
-        (line,) = ax.plot(orbit_phi, orbit_phi_d, color="tab:blue", linewidth=2.5, zorder=4, gid="orbit",
+        (line,) = ax.plot(orbit_phi, orbit_phi_d, color="#0072B2", linewidth=2.5, zorder=4, gid="orbit",
                           label="orbit")
         handles.append(line)
 
@@ -637,7 +637,7 @@ def plot_alpha_beta_gamma(reduced, phi_range=(0.0, 2 * np.pi), n=600, ax=None, n
     coefficients = reduced.coefficients(phi)
     units = (r"kg m$^2$", r"kg m$^2$", "N m")
     for name, values, unit, colour in zip(("alpha", "beta", "gamma"), coefficients, units,
-                                          ("tab:blue", "tab:orange", "tab:green")):
+                                          ("#0072B2", "#E69F00", "#009E73")):
         values = np.asarray(values, dtype=float)
         if normalize:
             scale = float(np.max(np.abs(values)))
@@ -650,7 +650,7 @@ def plot_alpha_beta_gamma(reduced, phi_range=(0.0, 2 * np.pi), n=600, ax=None, n
     zeros = np.asarray(reduced.alpha_zeros(phi_low, phi_high), dtype=float)
     if zeros.size:
         ax.plot(zeros, np.zeros_like(zeros), linestyle="none", marker="o", markersize=7, markerfacecolor="none",
-                markeredgecolor="tab:red", markeredgewidth=1.5, gid="alpha_zeros", label=r"$\alpha = 0$ (singular)")
+                markeredgecolor="#D55E00", markeredgewidth=1.5, gid="alpha_zeros", label=r"$\alpha = 0$ (singular)")
     ax.set_xlim(phi_low, phi_high)
     ax.set_xlabel(r"$\phi$ (rad)")
     ax.set_ylabel("normalised coefficient" if normalize else "coefficient")
@@ -721,7 +721,7 @@ def plot_curve_geometry(robot_or_curve, ax=None, normals=24):
         at = edge_geometry(curve.profile, p_n)
         length = 0.15 * scale
         ax.quiver(at.delta[0], at.delta[1], length * at.normal[0], length * at.normal[1], angles="xy",
-                  scale_units="xy", scale=1.0, width=0.004, color="tab:green", zorder=4, gid="normals",
+                  scale_units="xy", scale=1.0, width=0.004, color="#009E73", zorder=4, gid="normals",
                   label="outward normal $n$")
     waist = curve.waist_radius_of_curvature()
     # Limits fit the frame; a large osculating circle is simply clipped.
@@ -730,7 +730,7 @@ def plot_curve_geometry(robot_or_curve, ax=None, normals=24):
         i = int(np.argmin(edge.curvature))
         # Centre of curvature delta - n / kappa: outside the frame for a waist.
         centre = edge.delta[:, i] - edge.normal[:, i] / edge.curvature[i]
-        ax.add_patch(Circle(centre, waist, fill=False, linestyle=":", edgecolor="tab:blue", linewidth=1.0,
+        ax.add_patch(Circle(centre, waist, fill=False, linestyle=":", edgecolor="#0072B2", linewidth=1.0,
                             zorder=1, gid="waist_circle"))
         ax.annotate(
             f"waist: radius of curvature {waist * 1e3:.1f} mm\n(R = {curve.rolling_radius * 1e3:.2f} mm must stay below)",

@@ -17,7 +17,7 @@ Examples
 --------
 >>> import butterfly_edu as be
 >>> robot = be.ButterflyRobot()
->>> orbit = periodic_orbit(robot, nearly_level_constraint(robot, -0.03), mean_speed=2.0)
+>>> orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.03), mean_speed=2.0)
 >>> bool(orbit.phi_d.min() > 0)
 True
 """
@@ -374,6 +374,13 @@ def _build_orbit(robot, reduced, phi, alpha, beta, gamma, Y, phi_period, time_sa
     phi_d = np.sqrt(Y)
     time_of_phi = CubicSpline(phi, 1.0 / phi_d).antiderivative()(phi)
     period = float(time_of_phi[-1])
+    if not np.all(np.diff(time_of_phi) > 0):
+        # 1/phi_d is too sharp for the grid: the ball all but stops somewhere on the orbit.
+        i = int(np.argmin(phi_d))
+        raise NoPeriodicOrbitError(
+            f"the orbit of {vhc.name} nearly stops (phi_d = {phi_d[i]:.3g} rad/s at phi = {phi[i]:.4f} rad): "
+            "too slow to resolve; plan a faster orbit"
+        )
     # Nominal signals on the phi grid, then resampled uniformly in time.
     q, dq, ddq = reduced.servo_state(phi, phi_d)
     torque = robot.inverse_dynamics(q, dq, ddq)[0]

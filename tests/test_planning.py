@@ -129,3 +129,9 @@ def test_infeasible_request_names_the_binding_constraint():
         plan_orbit(ROBOT, "nearly_level", PlanRequirements(mean_speed=5.0), scan=15)
     with pytest.raises(PlanningError, match="unknown family"):
         plan_orbit(ROBOT, "spline")
+
+
+def test_an_orbit_that_nearly_stops_is_refused_with_a_message():
+    """At 0.3 rad/s the ball would all but stop on the lobes: a clear refusal, not a spline error."""
+    with pytest.raises(NoPeriodicOrbitError, match="nearly stops .* at phi = 1.5708"):
+        periodic_orbit(ROBOT, nearly_level_constraint(ROBOT, 0.03), mean_speed=0.3)
