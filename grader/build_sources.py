@@ -223,11 +223,199 @@ def d_dq(expr, coordinate):
          'expect(lambda: rolling_is_feasible(0.03, 0.0, 0.5) and not rolling_is_feasible(-0.03, 0.0, 0.5), "a resting ball on a pushing frame rolls; a pulling frame cannot hold it")'),
 ]
 
+SETUP_PHI = '''import numpy as np
+import sympy as sp
+from scipy.integrate import quad, solve_ivp
+from scipy.interpolate import CubicSpline
+from scipy.optimize import brentq
+from course_checks import expect, require
+
+# the rolling model's coordinates q = (theta, phi), their rates, and the parameters
+theta, phi, theta_d, phi_d = sp.symbols("theta phi theta_d phi_d", real=True)
+m, J_b, J_f, R, g = sp.symbols("m J_b J_f R g", positive=True)
+# Frenet data of the ball-centre curve at the ball's position; s_phi = ds/dphi, s_phiphi = d^2 s/dphi^2
+rho_t, rho_n, zeta, kappa, kappa_s = sp.symbols("rho_t rho_n zeta kappa kappa_s", real=True)
+s_phi, s_phiphi, s_phiphiphi = sp.symbols("s_phi s_phiphi s_phiphiphi", real=True)
+tau = sp.Matrix([sp.cos(zeta), sp.sin(zeta)])
+n = sp.Matrix([-sp.sin(zeta), sp.cos(zeta)])      # outward normal, n = J tau
+rho = rho_t * tau + rho_n * n
+T = sp.Matrix([[sp.cos(theta), -sp.sin(theta)], [sp.sin(theta), sp.cos(theta)]])
+# a servo constraint theta = Theta(phi): its value and first two derivatives at phi
+Theta, Theta_1, Theta_2 = sp.symbols("Theta Theta_1 Theta_2", real=True)
+
+
+def d_dphi(expr):
+    """Derivative along the curve with respect to phi: d/dphi = s_phi d/ds on the Frenet data."""
+    along_s = {zeta: -kappa, rho_t: 1 - kappa * rho_n, rho_n: kappa * rho_t, kappa: kappa_s}
+    chain = {s_phi: s_phiphi, s_phiphi: s_phiphiphi}
+    return (sp.diff(expr, phi) + s_phi * sum(sp.diff(expr, k) * v for k, v in along_s.items())
+            + sum(sp.diff(expr, k) * v for k, v in chain.items()))
+
+
+# the rolling model in (theta, s) (the answer of assignment 3)
+M_s = sp.Matrix([[J_b + J_f + m * (rho_t**2 + rho_n**2), -(m * rho_n + J_b / R)],
+                 [-(m * rho_n + J_b / R), m + J_b / R**2]])
+U_s = m * g * (T * rho)[1]
+'''
+
+A4 = [
+    md("# Assignment 4: reparametrization and reduced dynamics\n\n"
+       "The camera measures phi, the polar angle of the ball centre in frame coordinates, not the arc length s. "
+       "Along the ball-centre curve `s = s(phi)`, with `s_phi = ds/dphi` and `s_phiphi`; `d_dphi` differentiates "
+       "the Frenet data by the chain rule. A servo constraint `theta = Theta(phi)` reduces the rolling model to "
+       "`alpha(phi) phi_dd + beta(phi) phi_d^2 + gamma(phi) = 0`. Derive everything yourself: the library "
+       "(`butterfly_edu`) must not be used for the graded answers. The hidden tests evaluate your alpha, beta and "
+       "gamma on a robot and servo constraints you have not seen, and call your functions on them."),
+    setup(SETUP_PHI),
+    md("**4.1 (3 points, 1 per distinct entry)** The inertia matrix `M_phi` of the rolling model in "
+       "`q = (theta, phi)`, with `K = 1/2 q_dot^T M_phi q_dot`."),
+    solution("M_phi", code_solution(
+        "# s_d = s_phi phi_d: q_dot in (theta, s) is Q (theta_d, phi_d)\n"
+        "Q = sp.diag(1, s_phi)\n_inertia = Q.T * M_s * Q\nM_phi = _inertia")),
+    test("M_phi", 3, 'require("M_phi", globals(), kind="matrix", shape=(2, 2))\n'
+         'expect(lambda: sp.simplify(M_phi - M_phi.T) == sp.zeros(2, 2), "an inertia matrix is symmetric")'),
+    md("**4.2 (4 points, 1 per entry)** The matrix `C_phi(q, q_dot)` from the Christoffel symbols, so that "
+       "`M_phi q_dd + C_phi q_dot + G_phi = (u, 0)`. Remember that `M_phi` depends on phi also through `s_phi`."),
+    solution("C_phi", code_solution(
+        "q, q_d = (theta, phi), (theta_d, phi_d)\n\n\n"
+        "def d_dq(expr, coordinate):\n    return d_dphi(expr) if coordinate == phi else sp.diff(expr, coordinate)\n\n\n"
+        "_dM = [_inertia.applyfunc(lambda e, x=x: d_dq(e, x)) for x in q]\n"
+        "_christoffel = sp.Matrix(2, 2, lambda k, j: sum(sp.Rational(1, 2) * (_dM[i][k, j] + _dM[j][k, i] - _dM[k][i, j]) * q_d[i]\n"
+        "                                                for i in range(2)))\n"
+        "C_phi = _christoffel")),
+    test("C_phi", 4, 'require("C_phi", globals(), kind="matrix", shape=(2, 2))'),
+    md("**4.3 (2 points, 1 per entry)** The gravity vector `G_phi = dU/dq` as a 2×1 column."),
+    solution("G_phi", code_solution("_gravity = sp.Matrix([U_s.diff(theta), d_dphi(U_s)])\nG_phi = _gravity")),
+    test("G_phi", 2, 'require("G_phi", globals(), kind="matrix", shape=(2, 1))'),
+    md("**4.4 (1 + 1 + 1 points)** Substitute `theta = Theta(phi)`, `theta_d = Theta_1 phi_d`, "
+       "`theta_dd = Theta_1 phi_dd + Theta_2 phi_d^2` into the unactuated (second) row and write `alpha`, `beta` and "
+       "`gamma` in `Theta, Theta_1, Theta_2` and the curve data (no theta, theta_d or phi_d left)."),
+    solution("reduced", code_solution(
+        "on_constraint = {theta_d: Theta_1 * phi_d}\n"
+        "alpha = sp.expand(_inertia[1, 0] * Theta_1 + _inertia[1, 1])\n"
+        "beta = sp.expand((_inertia[1, 0] * Theta_2 * phi_d**2\n"
+        "                  + (_christoffel[1, :] * sp.Matrix([Theta_1 * phi_d, phi_d]))[0].subs(on_constraint)) / phi_d**2)\n"
+        "gamma = _gravity[1].subs(theta, Theta)")),
+    test("alpha", 1, 'require("alpha", globals(), kind="expression")'),
+    test("beta", 1, 'require("beta", globals(), kind="expression")'),
+    test("gamma", 1, 'require("gamma", globals(), kind="expression")\n'
+         'expect(lambda: not gamma.has(theta), "gamma is evaluated on the constraint, theta = Theta")'),
+    md("**4.5 (1 point)** Where alpha vanishes the reduced dynamics are singular. Write "
+       "`alpha_zeros(alpha, phi_min, phi_max)`: `alpha` is a numpy-vectorised function of phi; return the sorted "
+       "phi in `[phi_min, phi_max]` where alpha changes sign, each to at least 7 digits."),
+    solution("alpha_zeros", code_solution(
+        "def alpha_zeros(alpha, phi_min, phi_max, samples=2000):\n"
+        "    grid = np.linspace(phi_min, phi_max, samples)\n    values = alpha(grid)\n"
+        "    changes = np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)\n"
+        "    return np.array([brentq(alpha, grid[i], grid[i + 1], xtol=1e-14) for i in changes])")),
+    test("alpha_zeros", 1, 'require("alpha_zeros", globals(), kind="function")\n'
+         'expect(lambda: np.allclose(alpha_zeros(np.cos, 0.0, 2 * np.pi), [np.pi / 2, 3 * np.pi / 2]), '
+         '"cos vanishes at pi/2 and 3 pi/2 on [0, 2 pi]")'),
+    md("**4.6 (1 + 2 points)** With alpha, beta, gamma given as functions of phi, write "
+       "`integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final)`, the state `(phi, phi_d)` at `t_final` (to "
+       "6 digits), and `integral_of_motion(alpha, beta, gamma, phi0, phi, phi_d)`: the quantity conserved along "
+       "every solution, normalised so that it equals `phi_d^2` at `phi = phi0`. Hint: with `Y = phi_d^2`, "
+       "`dY/dphi = -2 (beta Y + gamma) / alpha` is linear in Y."),
+    solution("integrals", code_solution(
+        "def integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final):\n"
+        "    rhs = lambda t, x: [x[1], -(beta(x[0]) * x[1] ** 2 + gamma(x[0])) / alpha(x[0])]\n"
+        "    solution = solve_ivp(rhs, (0.0, t_final), [phi0, phi_d0], method=\"DOP853\", rtol=1e-11, atol=1e-12)\n"
+        "    return solution.y[0, -1], solution.y[1, -1]\n\n\n"
+        "def integral_of_motion(alpha, beta, gamma, phi0, phi, phi_d, samples=2001):\n"
+        "    # I = Y E(phi) + int 2 gamma/alpha E, E = exp(int_phi0^phi 2 beta/alpha): dI/dphi = 0 along solutions\n"
+        "    grid = np.linspace(min(phi0, phi), max(phi0, phi) + 1e-9, samples)\n"
+        "    exponent = CubicSpline(grid, 2 * beta(grid) / alpha(grid)).antiderivative()\n"
+        "    E = lambda x: np.exp(exponent(x) - exponent(phi0))\n"
+        "    source = CubicSpline(grid, 2 * gamma(grid) / alpha(grid) * E(grid)).antiderivative()\n"
+        "    return phi_d**2 * E(phi) + source(phi) - source(phi0)")),
+    test("integrate_reduced", 1, 'require("integrate_reduced", globals(), kind="function")\n'
+         'expect(lambda: np.allclose(integrate_reduced(lambda x: 1.0, lambda x: 0.0, lambda x: 0.0, 0.0, 2.0, 1.5), '
+         '(3.0, 2.0)), "without beta and gamma the ball rolls at constant speed")'),
+    test("integral_of_motion", 2, 'require("integral_of_motion", globals(), kind="function")\n'
+         'expect(lambda: np.isclose(integral_of_motion(lambda x: 1.0, lambda x: 0.0, lambda x: 0.0, 0.0, 1.0, 2.0), 4.0), '
+         '"without beta and gamma, I is phi_d squared")'),
+]
+
+SETUP_PLANNING = '''import os
+
+import numpy as np
+import butterfly_edu as be
+from butterfly_edu.planning import (NoPeriodicOrbitError, fourier_constraint, nearly_level_constraint,
+                                    periodic_orbit, sinusoidal_constraint)
+from course_checks import expect, require
+
+# set by the grader: keep the notebook's own explorations short
+GRADING = os.environ.get("BUTTERFLY_EDU_GRADING") == "1"
+robot = be.ButterflyRobot.preset("icra2015")
+FAMILY = {
+    "nearly_level": lambda parameters: nearly_level_constraint(robot, *parameters),  # Theta = atan(c sin 2phi) - zeta
+    "sinusoidal": lambda parameters: sinusoidal_constraint(*parameters),            # Theta = phi + c sin 2phi
+    "fourier": lambda parameters: fourier_constraint(parameters),                   # phi + sum c_k sin 2k phi
+}
+
+
+def orbit_of(choice):
+    """The periodic orbit of a choice {"family", "parameters", "mean_speed"} (raises NoPeriodicOrbitError)."""
+    return periodic_orbit(robot, FAMILY[choice["family"]](tuple(choice["parameters"])), mean_speed=choice["mean_speed"])
+'''
+
+EXPLORE_ORBIT = '''# Explore here (not graded): the margins of your choice, as the hidden tests will see them.
+if "servo_choice" in globals():
+    try:
+        margins = orbit_of(servo_choice).margins
+        print({k: round(v, 4) for k, v in margins.items() if not k.endswith("_at")})
+    except NoPeriodicOrbitError as error:
+        print("no orbit:", error)'''
+
+GAMMA_ZERO_ANSWER = (
+    "With gamma = 0 (`Theta = -zeta(phi)`, the contact tangent held level in the world) gravity no longer drives "
+    "the ball along the tangent, and the reduced dynamics become `alpha phi_dd + beta phi_d^2 = 0`. On the "
+    "constraint `Theta' = kappa s_phi`, so `alpha = s_phi^2 (m_e - kappa (m rho_n + J_b/R))`. For a point mass "
+    "(`J_b = 0`) this is `m s_phi^2 (1 - kappa rho_n)`, and for a solid ball the spin term is too small to "
+    "help: `kappa rho_n` exceeds 1 near the lobes, alpha changes sign (at phi of about 0.82 and 2.32 for a point mass, 1.36 and 1.78 for a solid ball) and the motion generator "
+    "is singular, so no one-directional orbit exists.\n\n"
+    "For the rig's hollow ball (`J_b / (m R^2) = 1.55`) the spin term `J_b/R^2 (1 - kappa R)` keeps alpha away "
+    "from zero (`min |alpha| / max |alpha|` about 0.34 here), so the claim does not carry over: gamma = 0 is "
+    "regular for the rig. It still fails the requirements for another reason: with the tangent exactly level "
+    "the frame must turn fast at the waist, and at 1.2-1.5 rad/s the friction use exceeds 0.7 (and the normal "
+    "force is lost at 2 rad/s); a small slope `c sin 2phi` with c about 0.03 fixes both.")
+
+A5 = [
+    md("# Assignment 5: motion planning\n\n"
+       "Plan a one-directional periodic rolling of the ball (phi_d > 0 at all times) for the `icra2015` robot. "
+       "Choose a servo-constraint family, its parameters and a mean speed (rad/s); `orbit_of(choice)` gives the "
+       "library's periodic orbit with its margins. Every odd `Theta - phi` on this symmetric frame gives a "
+       "conservative reduced dynamics (`E(pi) = 1`), so every orbit is periodic and the speed is yours to choose. "
+       "The hidden tests check, each for 1 point: `|alpha| >= 0.1 max|alpha|`, closure of the orbit, "
+       "`F_n >= 0.2 m g`, `|F_t| <= 0.7 mu_eff F_n` and the preset's torque limit. Find the parameters yourself: "
+       "the library's automatic planner (`plan_orbit`) must not be used; a notebook that calls it earns no "
+       "points for these items."),
+    setup(SETUP_PLANNING),
+    md("**5.1 (5 points, 1 per requirement)** Set `servo_choice = {\"family\": ..., \"parameters\": (...), "
+       "\"mean_speed\": ...}`."),
+    solution("servo_choice", code_solution(
+        "# the 2015 constraint: the contact tangent is inclined atan(c sin 2phi) in the world; with these\n"
+        "# conventions c > 0 rolls forward, and 1.5 rad/s leaves margin on friction and torque\n"
+        "servo_choice = {\"family\": \"nearly_level\", \"parameters\": (0.03,), \"mean_speed\": 1.5}")),
+    ("code", EXPLORE_ORBIT, None),
+    test("alpha_margin", 1, 'require("servo_choice", globals(), kind="dict")'),
+    test("closure", 1, 'require("servo_choice", globals(), kind="dict")'),
+    test("normal_force_margin", 1, 'require("servo_choice", globals(), kind="dict")'),
+    test("friction_margin", 1, 'require("servo_choice", globals(), kind="dict")'),
+    test("torque_margin", 1, 'require("servo_choice", globals(), kind="dict")'),
+    md("**5.2 (2 points, graded by hand)** The simplest idea keeps the contact tangent level, so that gamma = 0. "
+       "Why does gamma = 0 fail (look at alpha on that constraint)? Is it true for the rig's hollow ball, "
+       "`J_b / (m R^2) = 1.55`? Support your answer with numbers from `orbit_of`."),
+    written("gamma_zero", 2, GAMMA_ZERO_ANSWER),
+]
+
 #: assignment id -> (notebook name, cells)
 ASSIGNMENTS = {
     "a1_curve_geometry": ("curve_geometry", A1),
     "a2_energies": ("energies", A2),
     "a3_lagrange_constraints": ("lagrange_constraints", A3),
+    "a4_reduced_dynamics": ("reduced_dynamics", A4),
+    "a5_motion_planning": ("motion_planning", A5),
 }
 
 
@@ -265,9 +453,10 @@ def write_sources(target=HERE / "source"):
 
 
 def nbgrader_env():
-    """Environment for nbgrader subprocesses: it runs ``alembic`` from PATH, so put this venv's bin first."""
+    """Environment for nbgrader subprocesses: ``alembic`` from this venv's bin (first on PATH), grading flag set."""
     env = dict(os.environ)
     env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    env["BUTTERFLY_EDU_GRADING"] = "1"  # notebooks shorten their own explorations under grading
     return env
 
 

@@ -69,3 +69,56 @@ def test_calling_the_library_costs_the_item(monkeypatch, capsys):
     monkeypatch.setattr(core, "executed_sources", lambda: ["from butterfly_edu.symbolic import lecture_model\nM = lecture_model().M"])
     assert items.check_M(ref.lecture_terms().M) == 0.0
     assert "butterfly_edu's implementation" in capsys.readouterr().out
+
+
+# -- assignments 4-6 ------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["M", "C", "G"])
+def test_phi_references_equal_the_library_model(name):
+    difference = getattr(ref.rolling_terms_phi(), name) - getattr(rolling_model(coordinate="phi"), name)
+    assert all(sp.expand(sp.trigsimp(sp.expand(e))) == 0 for e in difference)
+
+
+@pytest.mark.parametrize("case", ["icra2015_level", "rig_fourier"])
+def test_reduced_references_equal_the_library_coefficients(case):
+    S = ref.symbols()
+    values, library = ref.reduced_data(case)
+    symbols = [getattr(S, n) for n in ref.REDUCED_SYMBOLS]
+    for expression, expected in zip((ref.reduced_terms().alpha, ref.reduced_terms().beta, ref.reduced_terms().gamma),
+                                    library):
+        got = sp.lambdify(symbols, expression)(*[values[n] for n in ref.REDUCED_SYMBOLS])
+        assert np.allclose(got, expected, rtol=1e-12, atol=1e-12 * np.max(np.abs(expected)))
+
+
+def test_hidden_zero_cases_have_zeros_and_none():
+    counts = [len(ref.reduced_functions(key)[1].alpha_zeros(lo, hi)) for key, lo, hi in items.ZERO_CASES]
+    assert counts[0] > 0 and counts[1] == 0 and counts[2] > 0
+
+
+def test_planning_mistakes_fail_only_their_own_requirement(capsys):
+    master = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
+    planning = ("alpha_margin", "closure", "normal_force_margin", "friction_margin", "torque_margin")
+    assert all(getattr(items, f"check_{name}")(master) == 1.0 for name in planning)
+    for mistake in (m for m in mistakes.CATALOGUE if m.assignment == "a5"):
+        wrong = mistake.produce(master, None)
+        scores = {name: getattr(items, f"check_{name}")(wrong) for name in planning}
+        assert scores == {name: float(name != mistake.item) for name in planning}, (mistake.id, scores)
+        assert mistake.message in capsys.readouterr().out
+
+
+def test_calling_the_planner_costs_the_planning_items(monkeypatch, capsys):
+    from checks import core
+
+    monkeypatch.setattr(core, "executed_sources", lambda: ["import butterfly_edu as be", "plan = be.plan_orbit(robot)"])
+    choice = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
+    assert items.check_torque_margin(choice) == 0.0
+    assert "plan_orbit" in capsys.readouterr().out
+
+
+def test_malformed_servo_choices_get_messages(capsys):
+    assert items.check_closure([0.03]) == 0.0
+    assert items.check_closure({"family": "spline", "parameters": (1,), "mean_speed": 1}) == 0.0
+    assert items.check_closure({"family": "sinusoidal", "parameters": (0.1,), "mean_speed": -1}) == 0.0
+    assert items.check_alpha_margin({"family": "sinusoidal", "parameters": (0.7,), "mean_speed": 1.5}) == 0.0
+    out = capsys.readouterr().out
+    assert "must be a dict" in out and "choose one of" in out and "positive" in out and "alpha" in out
+    assert "Traceback" not in out

@@ -27,7 +27,7 @@ GRADER = ROOT / "grader"
 sys.path.insert(0, str(GRADER))
 
 import build_sources  # noqa: E402
-from checks import mistakes, reference  # noqa: E402
+from checks import items, mistakes, reference  # noqa: E402
 from checks.core import sample_points  # noqa: E402
 
 pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook]
@@ -48,8 +48,24 @@ ALTERNATIVES = {
         "G_rolling": "G_rolling = G_rolling.applyfunc(sp.expand_trig)",
         "mu_eff": "mu_eff = mu / sp.sqrt(1 - (r_f / R_b) ** 2)",
     },
+    "a4_reduced_dynamics": {
+        "M_phi": "M_phi = sp.Matrix([[e.factor() for e in row] for row in M_phi.tolist()])",
+        "G_phi": "G_phi = G_phi.applyfunc(sp.expand_trig)",
+        "gamma": "gamma = sp.expand(sp.expand_trig(gamma))",
+        "alpha": "alpha = sp.factor(alpha)",
+        "integral_of_motion": (
+            "from scipy.integrate import cumulative_trapezoid\n\n\n"
+            "def integral_of_motion(alpha, beta, gamma, phi0, phi, phi_d):\n"
+            "    x = np.linspace(phi0, phi, 8001)\n"
+            "    exponent = cumulative_trapezoid(2 * beta(x) / alpha(x), x, initial=0)\n"
+            "    return phi_d**2 * np.exp(exponent[-1]) + np.trapezoid(2 * gamma(x) / alpha(x) * np.exp(exponent), x)"),
+    },
+    "a5_motion_planning": {  # other feasible choices, in other spellings; the last one counts
+        "servo_choice": ("servo_choice = dict(family=\"nearly_level\", parameters=[0.05], mean_speed=np.float64(1.5))\n"
+                         "servo_choice = {\"family\": \"nearly_level\", \"parameters\": np.array([0.04]), \"mean_speed\": 1.2}"),
+    },
 }
-SHORT = {"a1_curve_geometry": "a1", "a2_energies": "a2", "a3_lagrange_constraints": "a3"}
+SHORT = {assignment: assignment[:2] for assignment in build_sources.ASSIGNMENTS}
 
 
 def nbgrader(course, *args):
@@ -74,12 +90,17 @@ def with_appended(notebook, item, code):
     return changed
 
 
+def answer_of(item):
+    """The notebook variable an item grades (several items of assignment 5 grade one choice)."""
+    return items.ANSWER_OF.get(item, item)
+
+
 def mutation_batches(assignment):
-    """Mistakes of one assignment in batches holding at most one mistake per item."""
+    """Mistakes of one assignment in batches holding at most one mistake per answer variable."""
     batches = []
     for mistake in (m for m in mistakes.CATALOGUE if m.assignment == SHORT[assignment]):
         for batch in batches:
-            if all(other.item != mistake.item for other in batch):
+            if all(answer_of(other.item) != answer_of(mistake.item) for other in batch):
                 batch.append(mistake)
                 break
         else:
@@ -107,7 +128,8 @@ def grade_assignment(workdir, assignment):
     for k, batch in enumerate(mutation_batches(assignment)):
         mutated = master
         for mistake in batch:
-            mutated = with_appended(mutated, mistake.item, MUTATE.format(item=mistake.item, id=mistake.id))
+            answer = answer_of(mistake.item)
+            mutated = with_appended(mutated, answer, MUTATE.format(item=answer, id=mistake.id))
         submissions[f"mutation{k}"] = mutated
     for student, notebook in submissions.items():
         folder = course / "submitted" / student / assignment
@@ -122,7 +144,7 @@ def grade_assignment(workdir, assignment):
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
     workdir = tmp_path_factory.mktemp("course")
-    with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
+    with concurrent.futures.ThreadPoolExecutor(max_workers=len(build_sources.ASSIGNMENTS)) as pool:
         futures = {a: pool.submit(grade_assignment, workdir, a) for a in build_sources.ASSIGNMENTS}
         return {a: f.result() for a, f in futures.items()}
 
@@ -165,17 +187,25 @@ def test_released_version_runs_and_says_not_implemented(graded, assignment):
 
 def expected_fraction_lost(mistake, assignment):
     """Share of an item's points the mistake costs: 1 for scalars, wrong distinct entries for matrices."""
-    if SHORT[assignment] == "a1" or mistake.item not in {"M", "G", "C", "M_rolling", "G_rolling"}:
+    matrices = {
+        ("a2", "M"): (lambda: reference.lecture_terms().M, True), ("a2", "G"): (lambda: reference.lecture_terms().G, False),
+        ("a3", "C"): (lambda: reference.lecture_terms().C, False),
+        ("a3", "M_rolling"): (lambda: reference.rolling_terms_s().M, True),
+        ("a3", "G_rolling"): (lambda: reference.rolling_terms_s().G, False),
+        ("a4", "M_phi"): (lambda: reference.rolling_terms_phi().M, True),
+        ("a4", "C_phi"): (lambda: reference.rolling_terms_phi().C, False),
+        ("a4", "G_phi"): (lambda: reference.rolling_terms_phi().G, False),
+    }
+    if (SHORT[assignment], mistake.item) not in matrices:
         return 0.5 if mistake.item == "degrees_of_freedom" else 1.0
-    terms = reference.lecture_terms() if mistake.item in {"M", "G", "C"} else reference.rolling_terms_s()
-    right = getattr(terms, mistake.item.replace("_rolling", ""))
+    terms, symmetric = matrices[(SHORT[assignment], mistake.item)]
+    right = terms()
     wrong = mistake.produce(right, reference.symbols())
     symbols = sorted(set().union(*(e.free_symbols for e in right)) | set().union(*(sp_free(e) for e in wrong)), key=str)
     points = sample_points(symbols)
     from checks.core import equivalent
 
     rows, cols = right.shape
-    symmetric = mistake.item in {"M", "M_rolling"}
     pairs = [(i, j) for i in range(rows) for j in range(i if symmetric else 0, cols)]
     bad = [pair for pair in pairs if not equivalent(wrong[pair], right[pair], symbols, points)
            or (symmetric and not equivalent(wrong[pair[::-1]], right[pair[::-1]], symbols, points))]
@@ -211,7 +241,7 @@ def test_released_notebooks_have_no_solution_or_hidden_test_and_validate(graded,
     course = graded[assignment]
     path = course.parent / "exercises" / assignment / f"{name}.ipynb"
     text = path.read_text()
-    for secret in ("BEGIN SOLUTION", "HIDDEN TESTS", "hidden_checks", "_offset(", "_kinetic", "checks.items"):
+    for secret in ("BEGIN SOLUTION", "HIDDEN TESTS", "hidden_checks", "_offset(", "_kinetic", "_inertia", "_christoffel", "checks.items"):
         assert secret not in text
     nbgrader(course, "validate", str(path))
 
@@ -226,7 +256,8 @@ def test_feedback_shows_neither_hidden_tests_nor_reference(graded, assignment):
         if student == "master":  # the mutation submissions call hidden_checks in their own solution cells
             assert "hidden_checks" not in html
         assert "most recent call last" not in html
-        for secret in ("lecture_terms", "rolling_terms_s", "reference.py", "checks/items"):
+        for secret in ("lecture_terms", "rolling_terms_s", "rolling_terms_phi", "reduced_terms", "hidden_robots",
+                       "reference.py", "checks/items"):
             assert secret not in html
 
 

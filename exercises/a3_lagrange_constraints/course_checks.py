@@ -39,7 +39,7 @@ def require(name, namespace, kind=None, shape=None):
     name : str
     namespace : dict
         The notebook's ``globals()``.
-    kind : {"matrix", "expression", "function", "number", "pair"}, optional
+    kind : {"matrix", "expression", "function", "number", "pair", "dict"}, optional
     shape : tuple of int, optional
         For matrices.
     """
@@ -64,6 +64,8 @@ def _check_kind(name, value, kind, shape):
     elif kind == "number":
         assert isinstance(value, (int, float)) and not isinstance(value, bool), (
             f"{name} must be a number, got a {type(value).__name__}")
+    elif kind == "dict":
+        assert isinstance(value, dict), f"{name} must be a dict, got a {type(value).__name__}"
     elif kind == "pair":
         assert isinstance(value, tuple) and len(value) == 2, f"{name} must be a pair (a, b)"
 

@@ -190,15 +190,17 @@ def executed_sources():
     return [source for source in shell.user_ns.get("In", []) if isinstance(source, str)]
 
 
-def uses_library_implementation(forbidden):
+def uses_library_implementation(forbidden, anywhere=False):
     """The first forbidden name that student code reaches through ``butterfly_edu``, or None.
 
-    The notebooks themselves never import ``butterfly_edu``; so a cell that does,
-    and that names the library's implementation of the graded quantity, is
-    taken as calling it instead of deriving it.
+    The notebooks of assignments 1-4 never import ``butterfly_edu``; so a cell
+    that does, and that names the library's implementation of the graded
+    quantity, is taken as calling it instead of deriving it. Assignments 5-6
+    import the library in their setup cell, so there (``anywhere=True``) any
+    executed cell that names a forbidden function counts, e.g. ``be.plan_orbit``.
     """
     for source in executed_sources():
-        if "butterfly_edu" not in source and "import butterfly" not in source:
+        if not anywhere and "butterfly_edu" not in source and "import butterfly" not in source:
             continue
         for token in forbidden:
             if token in source:
@@ -207,7 +209,7 @@ def uses_library_implementation(forbidden):
 
 
 # -- scoring -----------------------------------------------------------------------
-def graded(points, forbidden=()):
+def graded(points, forbidden=(), anywhere=False):
     """Decorator: run a check quietly and return the points it awards.
 
     The wrapped function returns the fraction earned (0..1) and prints its own
@@ -220,7 +222,7 @@ def graded(points, forbidden=()):
         def run(*args, **kwargs):
             with warnings.catch_warnings(), np.errstate(all="ignore"):
                 warnings.simplefilter("ignore")
-                token = uses_library_implementation(forbidden) if forbidden else None
+                token = uses_library_implementation(forbidden, anywhere) if forbidden else None
                 if token is not None:
                     print(f"✗ this answer uses butterfly_edu's implementation ({token}); "
                           "the item asks for your own derivation, so it earns no points")

@@ -57,6 +57,38 @@ def _set_entries(matrix, entries, value):
     return wrong
 
 
+def _grid_sign_changes(alpha, phi_min, phi_max, samples=400):
+    """Wrong on purpose: the grid points where alpha changes sign, not refined."""
+    import numpy as np
+
+    grid = np.linspace(phi_min, phi_max, samples)
+    values = np.asarray(alpha(grid))
+    return grid[np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)]
+
+
+def _integrate_wrong(alpha, beta, gamma, phi0, phi_d0, t_final):
+    """Wrong on purpose: phi_dd = -(beta phi_d + gamma)/alpha."""
+    from scipy.integrate import solve_ivp
+
+    solution = solve_ivp(lambda t, x: [x[1], -(beta(x[0]) * x[1] + gamma(x[0])) / alpha(x[0])], (0.0, t_final),
+                         [phi0, phi_d0], method="DOP853", rtol=1e-10, atol=1e-12)
+    return float(solution.y[0, -1]), float(solution.y[1, -1])
+
+
+def _integral_wrong(alpha, beta, gamma, phi0, phi, phi_d, sign=1.0, source=True):
+    """Wrong on purpose: the integral of motion with a flipped exponent or without the gamma term."""
+    import numpy as np
+    from scipy.interpolate import CubicSpline
+
+    grid = np.linspace(min(phi0, phi), max(phi0, phi) + 1e-9, 2001)
+    growth = CubicSpline(grid, sign * 2 * beta(grid) / alpha(grid)).antiderivative()
+    total = phi_d**2 * np.exp(growth(phi) - growth(phi0))
+    if source:
+        gravity = CubicSpline(grid, 2 * gamma(grid) / alpha(grid) * np.exp(growth(grid) - growth(phi0))).antiderivative()
+        total += gravity(phi) - gravity(phi0)
+    return float(total)
+
+
 def _function(transform):
     """Wrap a transformation of a correct function's output as a mistake producer."""
     return lambda right, S: (lambda *args: transform(right, *args))
@@ -143,6 +175,52 @@ CATALOGUE = (
     Mistake("a3.feasibility_without_abs", "rolling_is_feasible",
             lambda right, S: (lambda F_n, F_t, mu_eff: bool(F_n > 0 and F_t < mu_eff * F_n)),
             "a large negative F_t is accepted: the friction limit bounds the magnitude of F_t"),
+    # -- assignment 4 --------------------------------------------------------------
+    Mistake("a4.missing_s_phi", "M_phi",
+            lambda right, S: _set_entries(_set_entries(right, [(0, 1), (1, 0)], lambda e: e / S.s_phi), [(1, 1)],
+                                          lambda e: e / S.s_phi**2),
+            "M_phi is M in (theta, s) unchanged: s_d = s_phi phi_d, so every s-velocity brings a factor s_phi"),
+    Mistake("a4.s_phi_not_squared", "M_phi", lambda right, S: _set_entries(right, [(1, 1)], lambda e: e / S.s_phi),
+            "the phi-phi entry has the factor s_phi once: it multiplies phi_d twice in K"),
+    Mistake("a4.missing_s_phiphi", "C_phi", lambda right, S: right.subs(S.s_phiphi, 0),
+            "the terms with s_phiphi are missing: M_phi depends on phi through s_phi too, so d/dphi acts on it"),
+    Mistake("a4.christoffel_transposed_phi", "C_phi", lambda right, S: right.T,
+            "C_phi is transposed: with C_kj (row k, column j), C q_dot must give the Coriolis terms of equation k"),
+    Mistake("a4.missing_rotation_in_G_phi", "G_phi", lambda right, S: right.subs(S.theta, 0),
+            "G_phi does not depend on theta: the rotation T(theta) is missing (a slide erratum)"),
+    Mistake("a4.spin_sign_in_h", "alpha", lambda right, S: right + 2 * S.s_phi * S.J_b / S.R * S.Theta_1,
+            "the ball's spin enters h = m rho x tau - J_b/R with the wrong sign: rolling without slip makes "
+            "psi_d = -s_d/R"),
+    Mistake("a4.alpha_edge_arc_length", "alpha", lambda right, S: right.subs(S.s_phi, S.s_phi * (1 - S.R * S.kappa)),
+            "alpha uses the arc length of the edge; s is the arc length of the ball-centre curve rho"),
+    Mistake("a4.beta_without_theta_1_squared", "beta", lambda right, S: right.subs(S.Theta_1, 0),
+            "beta misses the centripetal term in Theta'^2: theta_d = Theta' phi_d enters C quadratically"),
+    Mistake("a4.gamma_sin_cos_swapped", "gamma", lambda right, S: S.m * S.g * S.s_phi * sp.cos(S.Theta + S.zeta),
+            "gamma has cos where sin belongs: gravity drives the ball along the tangent, y^T T(Theta) tau"),
+    Mistake("a4.zeros_on_grid", "alpha_zeros",
+            lambda right, S: (lambda alpha, phi_min, phi_max: _grid_sign_changes(alpha, phi_min, phi_max)),
+            "the zeros are located only to the grid spacing: refine each sign change (bisection or "
+            "scipy.optimize.brentq)"),
+    Mistake("a4.beta_linear_in_speed", "integrate_reduced",
+            lambda right, S: (lambda alpha, beta, gamma, phi0, phi_d0, t_final: _integrate_wrong(
+                alpha, beta, gamma, phi0, phi_d0, t_final)),
+            "the solution drifts from the reduced dynamics: check that beta multiplies phi_d squared"),
+    Mistake("a4.integrating_factor_sign", "integral_of_motion",
+            lambda right, S: (lambda alpha, beta, gamma, phi0, phi, phi_d: _integral_wrong(
+                alpha, beta, gamma, phi0, phi, phi_d, sign=-1.0)),
+            "the integrating factor has the wrong sign in its exponent: differentiate I along "
+            "dY/dphi = -2 (beta Y + gamma)/alpha and make it vanish"),
+    Mistake("a4.integral_without_source", "integral_of_motion",
+            lambda right, S: (lambda alpha, beta, gamma, phi0, phi, phi_d: _integral_wrong(
+                alpha, beta, gamma, phi0, phi, phi_d, source=False)),
+            "I is not conserved: the gravity term gamma must enter through its own integral"),
+    # -- assignment 5 (the messages are the checks' own, see items.py) --------------------
+    Mistake("a5.too_fast_for_friction", "friction_margin",
+            lambda right, S: {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 2.0},
+            "the ball would slip: |F_t| exceeds 0.7 mu_eff F_n somewhere on the orbit"),
+    Mistake("a5.torque_over_limit", "torque_margin",
+            lambda right, S: {"family": "sinusoidal", "parameters": (-0.1,), "mean_speed": 1.5},
+            "the motor cannot deliver the nominal torque: it exceeds the preset's torque limit"),
 )
 
 BY_ID = {mistake.id: mistake for mistake in CATALOGUE}

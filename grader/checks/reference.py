@@ -113,6 +113,9 @@ def symbols():
         mu=sp.Symbol("mu", positive=True),
         R_b=sp.Symbol("R_b", positive=True),
         r_f=sp.Symbol("r_f", positive=True),
+        Theta=sp.Symbol("Theta", real=True),
+        Theta_1=sp.Symbol("Theta_1", real=True),
+        Theta_2=sp.Symbol("Theta_2", real=True),
     )
     return SimpleNamespace(curve=c, **{f: getattr(c, f) for f in c.__dataclass_fields__}, **extra)
 
@@ -193,3 +196,112 @@ FEASIBILITY_CASES = (
     (0.03, 0.001, 0.5), (0.03, -0.001, 0.5), (0.03, -0.02, 0.5), (0.03, 0.02, 0.5),
     (-0.01, 0.0, 0.5), (0.0, 0.0, 0.5), (0.02, 0.0099, 0.5), (0.02, -0.0101, 0.5),
 )
+
+
+# -- assignment 4: the rolling model in (theta, phi) and the reduced dynamics --------------
+
+
+@lru_cache(maxsize=None)
+def rolling_terms_phi():
+    """M, C and G of the rolling model in (theta, phi), from the library's primitives, unsimplified.
+
+    ``tests/test_grader_checks.py`` proves them equal to ``rolling_model(coordinate="phi")``.
+    """
+    c = symbols().curve
+    position = rotation(c.theta) * c.rho
+    # |r_d| is the same in frame coordinates: T^T T' = J, so r_d = T (J rho theta_d + tau s_phi phi_d)
+    velocity = J * c.rho * c.theta_d + c.tangent * c.s_phi * c.phi_d
+    K = sp.expand(
+        sp.Rational(1, 2) * c.m * (velocity.T * velocity)[0]
+        + sp.Rational(1, 2) * c.J_b * (c.theta_d - c.s_phi * c.phi_d / c.R) ** 2
+        + sp.Rational(1, 2) * c.J_f * c.theta_d**2
+    )
+    U = c.m * c.g * position[1]
+
+    def derivative(e, q):
+        return curve_derivative(e, c, q)
+
+    M = inertia_matrix(K, (c.theta_d, c.phi_d)).applyfunc(lambda e: sp.expand(sp.trigsimp(e)))
+    return SimpleNamespace(
+        M=M, C=christoffel_matrix(M, (c.theta, c.phi), (c.theta_d, c.phi_d), derivative).applyfunc(sp.expand),
+        G=gravity_vector(U, (c.theta, c.phi), derivative).applyfunc(lambda e: sp.trigsimp(sp.expand(e))),
+    )
+
+
+@lru_cache(maxsize=None)
+def reduced_terms():
+    """alpha, beta, gamma in Frenet symbols and Theta, Theta_1, Theta_2 (for the mistake catalogue only).
+
+    The graded values come from ``robot.alpha_beta_gamma``; the test suite checks these against it.
+    """
+    S = symbols()
+    c = S.curve
+    terms = rolling_terms_phi()
+    on_constraint = {c.theta_d: S.Theta_1 * c.phi_d}
+    alpha = terms.M[1, 0] * S.Theta_1 + terms.M[1, 1]
+    quadratic = (terms.M[1, 0] * S.Theta_2 * c.phi_d**2
+                 + (terms.C[1, :] * sp.Matrix([S.Theta_1 * c.phi_d, c.phi_d]))[0].xreplace(on_constraint))
+    beta = sp.expand(quadratic / c.phi_d**2)
+    gamma = terms.G[1].xreplace({c.theta: S.Theta})
+    return SimpleNamespace(alpha=sp.expand(alpha), beta=beta, gamma=gamma)
+
+
+REDUCED_SYMBOLS = ("m", "J_b", "J_f", "R", "g", "rho_t", "rho_n", "zeta", "kappa", "s_phi", "s_phiphi",
+                   "Theta", "Theta_1", "Theta_2")
+
+
+@lru_cache(maxsize=None)
+def hidden_robots():
+    """Robots and servo constraints the students never see, for the numeric checks of assignments 4-6."""
+    from butterfly_edu.planning import fourier_constraint, nearly_level_constraint, sinusoidal_constraint
+    from butterfly_edu.robot import ButterflyRobot
+
+    icra = ButterflyRobot.preset("icra2015")
+    rig = ButterflyRobot(preset("icra2015").replace(
+        shape=CosineSeries((0.1148, -0.04023, -0.001535, 0.001152)), ball_radius=0.0166, rail_half_gap=0.0135))
+    return {
+        "icra2015_level": (icra, nearly_level_constraint(icra, 0.03)),
+        "rig_fourier": (rig, fourier_constraint((0.06, -0.012))),
+        "icra2015_singular": (icra, sinusoidal_constraint(0.7)),
+        "icra2015_regular": (icra, sinusoidal_constraint(0.3)),
+        "rig_singular": (rig, fourier_constraint((0.72, 0.04))),
+    }
+
+
+REDUCED_PHI = (0.1, 0.8, 1.9, 2.6, 4.0, 5.5)
+
+
+def reduced_data(key):
+    """``(values by symbol name, (alpha, beta, gamma) from the library)`` on REDUCED_PHI for one hidden case."""
+    robot, vhc = hidden_robots()[key]
+    phi = np.array(REDUCED_PHI)
+    point = robot.curve.at_phi(phi)
+    tau, rho = point.tangent, point.rho
+    normal = np.array([-tau[1], tau[0]])
+    Theta, Theta_1, Theta_2 = vhc.derivatives(phi)
+    params = robot.params
+    values = {
+        "m": params.mass, "J_b": params.ball_inertia, "J_f": params.frame_inertia, "R": params.rolling_radius,
+        "g": params.gravity, "rho_t": np.sum(rho * tau, axis=0), "rho_n": np.sum(rho * normal, axis=0),
+        "zeta": np.arctan2(tau[1], tau[0]), "kappa": point.curvature, "s_phi": point.s_phi,
+        "s_phiphi": point.s_phiphi, "Theta": Theta, "Theta_1": Theta_1, "Theta_2": Theta_2,
+    }
+    return values, robot.alpha_beta_gamma(vhc, phi)
+
+
+def reduced_functions(key):
+    """Vectorised callables alpha(phi), beta(phi), gamma(phi) of one hidden case, from the library."""
+    robot, vhc = hidden_robots()[key]
+    reduced = robot.reduced_dynamics(vhc)
+    return tuple((lambda phi, k=k: reduced.coefficients(phi)[k]) for k in range(3)), reduced
+
+
+# -- assignments 5 and 6: the rig the students plan for --------------------------------------
+
+
+@lru_cache(maxsize=None)
+def planning_robot():
+    """The robot of assignments 5 and 6 (the notebooks use the same preset)."""
+    from butterfly_edu.robot import ButterflyRobot
+
+    return ButterflyRobot.preset("icra2015")
