@@ -1719,12 +1719,166 @@ PLANNING = [
 
 
 # =================================================================================================
+# 06 orbital stabilization (beyond the slides: the bridge to the lab)
+# =================================================================================================
+STABILIZATION = [
+    md(r"""
+    # Lecture 7, part 6 — beyond the slides: holding the planned rolling
+
+    The planned orbit is a solution of the open-loop dynamics, but not a stable one: a small error in
+    the start, the model or the sensors grows from one period to the next. This notebook makes the orbit
+    attractive with feedback and runs it on the *digital twin* of the rig, with the rig's own sensors.
+    """, slide="slide"),
+    setup("""
+    from butterfly_edu.planning import PlanRequirements, plan_orbit
+    from butterfly_edu.stabilization import OrbitalStabilizer
+    from butterfly_edu.solution import Solution
+    from butterfly_edu.rig import SimRig, load_log, orbit_start_state, run_loop
+    """),
+    md(r"""
+    ## The plan
+
+    The planner searches the nearly-level family for a one-directional rolling at a mean speed of
+    $2\,\mathrm{rad/s}$ that keeps $F_n \ge 0.2\,mg$, uses at most $70\,\%$ of the friction and stays
+    within the torque limit.
+    """, slide="slide"),
+    code(r"""
+    plan = plan_orbit(robot, "nearly_level", PlanRequirements(mean_speed=2.0), scan=21 if FAST else 61)
+    orbit = plan.orbit
+    m = orbit.margins
+    print(f"c = {plan.parameters[0]:.4f}, mean speed {orbit.mean_speed:.2f} rad/s, {orbit.period:.3f} s per half turn")
+    print(f"min F_n/mg = {m['min_normal_force_ratio']:.3f}, max friction use = {m['max_friction_usage']:.3f}, "
+          f"max |u| = {m['max_torque']:.4f} N m")
+    """),
+    md(r"""
+    ## Transverse coordinates
+
+    On the orbit, three quantities vanish, and together they measure how far a state is from it
+    (not from a point moving along it: the phase along the orbit is free):
+
+    $$\xi = \dot\phi^2 - Y^\star(\phi), \qquad y = \theta - \Theta(\phi), \qquad \dot y = \dot\theta - \Theta'(\phi)\,\dot\phi .$$
+
+    $Y^\star(\phi)$ is the orbit's $\dot\phi^2$, so $\xi$ is the deviation of the integral of motion,
+    rescaled to be periodic in $\phi$. With the actuated row linearized by partial feedback
+    linearization, $\ddot y = v$, and the unactuated row gives to first order
+
+    $$\dot\xi = \frac{2\dot\phi}{\alpha}\left(-\beta\,\xi - R_y\,y - R_{\dot y}\,\dot y - R_{\ddot y}\,v\right),$$
+
+    a linear *periodic* system $\dot x_\perp = A(\tau)\,x_\perp + B(\tau)\,v$ along the orbit.
+    """, slide="slide"),
+    code(r"""
+    controller = OrbitalStabilizer.design(robot, orbit, samples=200 if FAST else 400)
+    lin = controller.linearization
+    print(f"periodic Riccati solved in {controller.sweeps} backward sweeps")
+    fig, ax = plt.subplots(1, 2, figsize=(11, 3.6), layout="constrained")
+    ax[0].plot(lin.tau, lin.A[:, 0, 0], label=r"$A_{11} = -2\dot\phi\beta/\alpha$")
+    ax[0].plot(lin.tau, lin.B[:, 0, 0], label=r"$B_1 = -2\dot\phi R_{\ddot y}/\alpha$")
+    ax[0].set(xlabel=r"$\tau$ [s]", ylabel="[1/s], [s]", title="the periodic linear system")
+    ax[0].legend()
+    for i, label in enumerate([r"$K_\xi$", r"$K_y$", r"$K_{\dot y}$"]):
+        ax[1].plot(controller.phi, controller.gains[:, i] / np.abs(controller.gains[:, i]).max(), label=label)
+    ax[1].set(xlabel=r"$\phi$ [rad]", ylabel="gain / its maximum", title=r"the gains $K(\phi)$")
+    ax[1].legend()
+    plt.show()
+    """),
+    md(r"""
+    ## Periodic Riccati equation
+
+    The gains come from the periodic solution of
+    $-\dot P = A^\top P + P A + Q - P B R^{-1} B^\top P$, $P(\tau + T) = P(\tau)$, found by sweeping
+    backwards over one period until $P(0)$ stops changing, starting from the LQR of the
+    period-averaged system (`control.lqr`). Then $v = -K(\phi)\,x_\perp$ with $K = R^{-1}B^\top P$, and
+    the torque follows from the actuated row so that $\ddot y = v$.
+    """, slide="slide"),
+    code(r"""
+    from butterfly_edu.stabilization import periodic_riccati
+
+    P = controller.riccati
+    P_again, _ = periodic_riccati(lin, controller.Q, controller.R)  # one more solve from the frozen-time start
+    checks([
+        ("P(0) is positive definite", bool(np.all(np.linalg.eigvalsh(P[0]) > 0))),
+        ("P is the periodic solution: a second solve gives the same P(0) to 1e-6",
+         bool(np.allclose(P_again[0], P[0], rtol=1e-6))),
+    ])
+    """),
+    md(r"""
+    ## Closed loop, ideal sensors
+
+    Start $0.05\,\mathrm{rad}$ off in $\theta$ and $20\,\%$ fast in $\dot\phi$, with and without the
+    feedback. Without it the nominal torque alone loses the ball within a second.
+    """, slide="slide"),
+    code(r"""
+    start = (orbit.theta_t[0] + 0.05, orbit.phi_t[0], orbit.theta_d_t[0], 1.2 * orbit.phi_d_t[0])
+    horizon = 6 * orbit.period if FAST else 20.0
+    closed = be.simulate(robot, controller, start, horizon, rtol=1e-6, atol=1e-8)
+    feedforward = lambda t, x: float(np.interp(np.mod(x[1], np.pi), orbit.phi, orbit.torque))
+    open_loop = be.simulate(robot, feedforward, start, horizon, rtol=1e-6, atol=1e-8)
+    print("with feedback:   ", closed.status, "-", closed.message)
+    print("nominal torque:  ", open_loop.status, "-", open_loop.message)
+    x_perp = np.array([controller.transverse_state(*x) for x in closed.states.T])
+    fig, ax = plt.subplots(1, 2, figsize=(11, 3.6), layout="constrained")
+    ax[0].plot(np.mod(closed.phi, np.pi), closed.phi_d, ".", ms=1, label="closed loop")
+    ax[0].plot(orbit.phi, orbit.phi_d, "k", lw=2, label="planned orbit")
+    ax[0].set(xlabel=r"$\phi$ mod $\pi$ [rad]", ylabel=r"$\dot\phi$ [rad/s]", title="phase plane")
+    ax[0].legend()
+    ax[1].semilogy(closed.t, np.abs(x_perp[:, 1]) + 1e-9, label=r"$|y|$ [rad]")
+    ax[1].semilogy(closed.t, np.abs(x_perp[:, 0]) + 1e-9, label=r"$|\xi|$ [rad$^2$/s$^2$]")
+    ax[1].set(xlabel="t [s]", title="transverse errors")
+    ax[1].legend()
+    plt.show()
+    checks([("the feedback keeps the ball rolling", closed.status == "completed"),
+            ("the transverse error shrinks 10x", bool(np.abs(x_perp[-1, 1]) < np.abs(x_perp[0, 1]) / 10)),
+            ("without feedback the ball is lost", open_loop.status != "completed")])
+    """),
+    md(r"""
+    ## On the digital twin, with the rig's sensors
+
+    The lab runs the same controller through the rig adapter: an encoder with 8192 counts per turn,
+    the camera (here the lecture's: $200\,\mathrm{Hz}$, $20\,\mu\mathrm{m}$, $0.5\,\mathrm{ms}$),
+    velocities from a Kalman filter, the torque limit and the motor's current loop, behind the safety
+    supervisor. The solution file is what the lab deploys.
+    """, slide="slide"),
+    code(r"""
+    solution = Solution.from_plan(robot, plan, samples=200 if FAST else 400)
+    solution.save("plan.json")
+    rig = SimRig(robot, np.array(orbit_start_state(solution)) + [0.02, 0.0, 0.0, 0.1], seed=1)
+    report = run_loop(rig, "plan.json", 3.0 if FAST else 15.0, log_path="run.npz", deadline=1.0,
+                      handle_signals=False)
+    log, meta = load_log("run.npz")
+    print(report.status, "-", report.reason)
+    fig, ax = plt.subplots(1, 2, figsize=(11, 3.6), layout="constrained")
+    ax[0].plot(log["t"], log["phi_hat"] - log["true_state"][:, 1], label=r"$\hat\phi - \phi$")
+    ax[0].plot(log["t"], log["phi_d_hat"] - log["true_state"][:, 3], label=r"$\hat{\dot\phi} - \dot\phi$")
+    ax[0].set(xlabel="t [s]", ylabel="[rad], [rad/s]", title="estimation error")
+    ax[0].legend()
+    ax[1].plot(log["t"], log["command"], label="torque")
+    ax[1].axhline(params.actuator.torque_limit, color="k", ls="--", label="limit")
+    ax[1].axhline(-params.actuator.torque_limit, color="k", ls="--")
+    ax[1].set(xlabel="t [s]", ylabel="u [N m]", title="the command")
+    ax[1].legend()
+    plt.show()
+    os.remove("plan.json"); os.remove("run.npz")
+    """),
+    md(r"""
+    ## What to take to the lab
+
+    * The orbit is held by feedback on the transverse coordinates, not by the plan alone.
+    * The 2021 rig's camera is slower and late by 9-18 ms; the estimator compensates the mean latency
+      and treats its spread as noise, and the gains are chosen gentler for it
+      (`benchmarks/robustness.py` shows which model errors the controller survives).
+    * Before a run on hardware: `butterfly-edu rig check plan.json` rehearses the solution on the twin.
+    """, slide="slide"),
+]
+
+
+# =================================================================================================
 NOTEBOOKS = {
     "01_overview.ipynb": OVERVIEW,
     "02_kinematics.ipynb": KINEMATICS,
     "03_energy_and_lagrange.ipynb": ENERGY,
     "04_constraints_and_forces.ipynb": CONSTRAINTS,
     "05_motion_planning.ipynb": PLANNING,
+    "06_orbital_stabilization.ipynb": STABILIZATION,
 }
 
 

@@ -31,6 +31,7 @@ EXPECTED = [
     "03_energy_and_lagrange.ipynb",
     "04_constraints_and_forces.ipynb",
     "05_motion_planning.ipynb",
+    "06_orbital_stabilization.ipynb",
 ]
 #: Interactive figures (ipywidgets) per notebook, and the sliders in them.
 WIDGETS = {"02_kinematics.ipynb": 3, "05_motion_planning.ipynb": 2}
