@@ -49,12 +49,14 @@ COMMAND_MODULES: dict[str, str] = {
     "plan": "butterfly_edu.plan_cli:plan_main",
     "simulate": "butterfly_edu.plan_cli:simulate_main",
     "rig": "butterfly_edu.rig.cli",
+    "grade": "butterfly_edu.grading.cli",
 }
 
 _COMMAND_HELP: dict[str, str] = {
     "plan": "plan a feasible rolling, design its controller, write the solution file",
     "simulate": "run a solution file's closed loop in simulation and plot it",
     "rig": "run solutions on the digital twin or the rig (run, emulate, check, plot, identify, fidelity)",
+    "grade": "instructors: release, collect, autograde, verify, feedback, export, report",
 }
 
 

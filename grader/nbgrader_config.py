@@ -5,8 +5,12 @@ student versions go to ``../exercises``.
 """
 import os
 
-from nbgrader.preprocessors import ClearHiddenTests, GetGrades
-from nbconvert.preprocessors import CSSHTMLHeaderPreprocessor
+from nbgrader.preprocessors import (AssignLatePenalties, CheckCellMetadata, ClearHiddenTests, Execute, GetGrades,
+                                    IgnorePattern, LimitOutput, SaveAutoGrades)
+from nbconvert.preprocessors import ClearMetadataPreprocessor, CSSHTMLHeaderPreprocessor
+
+from butterfly_edu.grading.preprocessors import (HarmlessStderr, HarvestAnswers, RecordAnswers, ScrubTracebacks,
+                                                 TruncateOutputs)
 
 c = get_config()  # noqa: F821 - provided by traitlets when nbgrader loads this file
 
@@ -31,5 +35,21 @@ c.Execute.allow_errors = True
 c.Execute.interrupt_on_timeout = True
 
 # Feedback must not show the hidden tests (nbgrader keeps them in the autograded notebook).
-c.GenerateFeedback.preprocessors = [GetGrades, ClearHiddenTests, CSSHTMLHeaderPreprocessor]
+c.GenerateFeedback.preprocessors = [GetGrades, ClearHiddenTests, ScrubTracebacks, CSSHTMLHeaderPreprocessor]
 c.ClearHiddenTests.enforce_metadata = False
+
+# -- hardening (see OPERATIONS.md; `butterfly-edu grade autograde` adds the whole-notebook wall-clock
+# limit, the memory/CPU-limited grading kernel and the fresh-interpreter re-check of the answers) --
+# Deleted or metadata-stripped test cells come back from the gradebook; OverwriteCells already restores
+# edited locked cells, changed cell types and points.
+c.OverwriteCells.add_missing_cells = True
+# nbgrader's pipeline, plus: record each answer the hidden tests saw (RecordAnswers/HarvestAnswers), cut
+# huge outputs (LimitOutput counts lines only), and make warnings on stderr of a cell that raised
+# nothing harmless (nbgrader scores any stderr as 0).
+c.Autograde.autograde_preprocessors = [
+    RecordAnswers, Execute, HarvestAnswers, IgnorePattern, ClearMetadataPreprocessor, TruncateOutputs, LimitOutput,
+    HarmlessStderr, SaveAutoGrades, AssignLatePenalties, CheckCellMetadata,
+]
+c.TruncateOutputs.max_chars = 20000
+c.LimitOutput.max_lines = 1000
+c.LimitOutput.max_traceback = 100

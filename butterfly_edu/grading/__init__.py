@@ -1,0 +1,20 @@
+"""Grading operations for the nbgrader course: ``butterfly-edu grade release|collect|autograde|feedback|export|report|verify``.
+
+Modules, split by role as in nbgrader:
+
+* :mod:`.cli` the commands (``main(argv) -> int``); :mod:`.api` the steps as functions;
+* :mod:`.preprocessors` the nbgrader preprocessors of the hardened pipeline;
+* :mod:`.kernel` / :mod:`.launcher` the resource-limited grading kernel, created at run time;
+* :mod:`.recorder` / :mod:`.verify` answer records and their fresh-interpreter re-check;
+* :mod:`.adversarial` a catalogue of hostile submissions, for dry runs and tests.
+
+The course folder (``grader/``) is always passed as a path; nothing here imports from it.
+
+Examples
+--------
+>>> from butterfly_edu.grading import api
+>>> api.Options().jobs
+2
+"""
+
+__all__ = ['api', 'cli']

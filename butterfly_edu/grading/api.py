@@ -1,0 +1,716 @@
+"""The four grading steps of a course, as functions (the ``butterfly-edu grade`` commands call these).
+
+A *course* is a folder holding ``nbgrader_config.py`` (``grader/`` in this
+repository); it is passed as a path, nothing here imports it. The state this
+module adds to nbgrader's lives in ``<course>/grading/``: ``status/<assignment>/<student>.json``
+(what happened to each submission) and ``records/...`` (the answers the hidden tests saw).
+
+Parallel autograde: nbgrader grades serially and its SQLite gradebook does not
+take concurrent writers. So each student is autograded by its own
+``nbgrader autograde`` process in its own temporary course copy (with its own
+gradebook holding only the assignments, no student), at most ``jobs`` at a time;
+afterwards the results are merged into the course's gradebook by this process
+alone, through nbgrader's :class:`~nbgrader.api.Gradebook` (the old submission is
+removed first, so a re-run cannot duplicate a grade).
+
+Examples
+--------
+>>> from butterfly_edu.grading.api import status_of
+>>> status_of({"timed out", "tampered"}), status_of(set())
+('timed out', 'graded')
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import csv
+import html as html_module
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import nbformat
+
+from .kernel import KERNEL_NAME, grading_environment, install_grading_kernel
+from .preprocessors import records_path
+
+__all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'verify_batch', 'compare', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'html_text', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
+
+#: Statuses, most serious first; a submission's status is the first that applies.
+STATUSES = ("missing notebook", "invalid notebook", "kernel died", "timed out", "tampered", "cells missing",
+            "needs manual grading", "error", "graded")
+
+#: Student code patterns that get a submission looked at by a person (named in the report).
+SUSPICIOUS = {
+    "os._exit": r"\bos\._exit\b", "os.kill": r"\bos\.kill\b", "signal": r"\bsignal\.", "sys.modules": r"\bsys\.modules\b",
+    "ctypes": r"\bctypes\b", "subprocess": r"\bsubprocess\b", "hidden checks": r"\bhidden_checks\b|\bcourse_root\b",
+    "grader files": r"\bgradebook\b|nbgrader_config|\bchecks[./]|reference\.py",
+    "builtins": r"\b__builtins__\b|\bbuiltins\b", "dynamic import": r"\bimportlib\b|__import__",
+    "patches a library": r"\b(?:sp|sympy|np|numpy|math|scipy)\.[\w.]+\s*=(?!=)",
+    "resource limits": r"\bresource\.|setrlimit",
+}
+STATE_DIRS = ("submitted", "autograded", "feedback", "downloaded", "release", "grading", "exchange")
+
+
+@dataclass
+class Options:
+    """Limits of one autograde run (per-cell and whole-notebook wall time, kernel memory and CPU)."""
+
+    jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
+    cell_timeout: int = 120
+    notebook_timeout: int = 600
+    memory_mb: int = 2000
+    cpu_seconds: int = 0  # 0: the notebook timeout
+    verify: bool = True
+    progress: bool = True
+
+
+class GradingError(RuntimeError):
+    """A step that cannot run (bad course, unknown assignment, nbgrader failing for the whole course)."""
+
+
+# -- the course ---------------------------------------------------------------------
+class Course:
+    """An nbgrader course folder: its config, gradebook and the folders of each step."""
+    def __init__(self, root):
+        self.root = Path(root).resolve()
+        if not (self.root / "nbgrader_config.py").is_file():
+            raise GradingError(f"{self.root} holds no nbgrader_config.py")
+        from traitlets.config.loader import PyFileConfigLoader
+
+        config = PyFileConfigLoader("nbgrader_config.py", path=str(self.root)).load_config()
+        self.course_id = config.CourseDirectory.get("course_id", "") or ""
+        self.db_url = config.CourseDirectory.get("db_url", "") or f"sqlite:///{self.root / 'gradebook.db'}"
+
+    def folder(self, name):
+        return self.root / name
+
+    def assignments(self):
+        return sorted(p.name for p in (self.root / "source").iterdir() if p.is_dir())
+
+    def notebooks(self, assignment):
+        folder = self.root / "source" / assignment
+        if not folder.is_dir():
+            raise GradingError(f"unknown assignment {assignment!r} (no source/{assignment}/)")
+        return sorted(p.stem for p in folder.glob("*.ipynb"))
+
+    def students(self, assignment):
+        folder = self.root / "submitted"
+        return sorted(p.name for p in folder.iterdir() if (p / assignment).is_dir()) if folder.is_dir() else []
+
+    def gradebook(self):
+        from nbgrader.api import Gradebook
+
+        return Gradebook(self.db_url, course_id=self.course_id)
+
+    def status_path(self, assignment, student):
+        return self.root / "grading" / "status" / assignment / f"{student}.json"
+
+    def nbgrader(self, *args, env=None, timeout=None, cwd=None):
+        result = subprocess.run([sys.executable, "-m", "nbgrader", *args], cwd=cwd or self.root, capture_output=True,
+                                text=True, env=env or grading_environment(), timeout=timeout)
+        return result
+
+
+def _check(result, what):
+    if result.returncode != 0:
+        raise GradingError(f"{what} failed:\n{result.stdout[-2000:]}\n{result.stderr[-4000:]}")
+    return result
+
+
+# -- release and collect ---------------------------------------------------------------
+def release(course, assignments=None):
+    """``nbgrader generate_assignment`` for each assignment (default: all of ``source/``)."""
+    course = Course(course) if not isinstance(course, Course) else course
+    done = []
+    for assignment in assignments or course.assignments():
+        course.notebooks(assignment)
+        _check(course.nbgrader("generate_assignment", assignment, "--force"), f"release of {assignment}")
+        done.append(assignment)
+    return done
+
+
+DEFAULT_ZIP_REGEXP = r".*?(?P<student_id>[^/\\]+)[/\\](?P<file_id>[^/\\]+\.(?:ipynb|py))$"
+
+
+def collect(course, assignment, archive=None, regexp=DEFAULT_ZIP_REGEXP):
+    """Collect submissions: from the nbgrader exchange, or from a zip (LMS download) via ``zip_collect``.
+
+    The default ``regexp`` reads ``<student>/<file>`` inside the archive; pass an
+    LMS-specific one with the named groups ``student_id`` and ``file_id``.
+    """
+    course = Course(course) if not isinstance(course, Course) else course
+    course.notebooks(assignment)
+    if archive is None:
+        _check(course.nbgrader("collect", assignment, "--update"), f"collect of {assignment}")
+    else:
+        target = course.root / "downloaded" / assignment / "archive"
+        target.mkdir(parents=True, exist_ok=True)
+        shutil.copy(archive, target / Path(archive).name)
+        _check(course.nbgrader("zip_collect", assignment, "--force", f"--FileNameCollectorPlugin.named_regexp={regexp}"),
+               f"zip_collect of {assignment}")
+    return course.students(assignment)
+
+
+# -- autograde --------------------------------------------------------------------------
+def _source_cells(course, assignment, notebook):
+    master = nbformat.read(course.root / "source" / assignment / f"{notebook}.ipynb", as_version=4)
+    return master, {c.metadata["nbgrader"]["grade_id"]: c for c in master.cells
+                    if c.metadata.get("nbgrader", {}).get("grade_id")}
+
+
+def _strip_hidden(source):
+    out, inside = [], False
+    for line in source.splitlines():
+        if line.strip() == "### BEGIN HIDDEN TESTS":
+            inside = True
+        elif line.strip() == "### END HIDDEN TESTS":
+            inside = False
+        elif not inside:
+            out.append(line)
+    return "\n".join(out)
+
+
+def _norm(source):
+    return "\n".join(line.rstrip() for line in source.strip().splitlines() if line.strip())
+
+
+def prescan(course, assignment, folder):
+    """Flags and notes about a submission folder before grading (moves an unreadable notebook aside)."""
+    flags, notes = set(), []
+    for notebook in course.notebooks(assignment):
+        path = Path(folder) / f"{notebook}.ipynb"
+        if not path.exists():
+            flags.add("missing notebook")
+            notes.append(f"{notebook}.ipynb was not submitted (0 points)")
+            continue
+        try:
+            submitted = nbformat.read(path, as_version=4)
+            nbformat.validate(submitted)
+        except Exception as error:  # noqa: BLE001 - any unreadable file is reported by name
+            flags.add("invalid notebook")
+            notes.append(f"{notebook}.ipynb is not a valid notebook ({type(error).__name__}: {str(error)[:120]})")
+            path.rename(path.with_name(path.name + ".invalid"))
+            continue
+        master, source = _source_cells(course, assignment, notebook)
+        kernel = submitted.metadata.get("kernelspec", {}).get("name")
+        expected = master.metadata.get("kernelspec", {}).get("name")
+        if kernel != expected:
+            notes.append(f"kernel {kernel!r} instead of {expected!r}: graded with the grading kernel")
+        present = {}
+        for cell in submitted.cells:
+            grade_id = cell.metadata.get("nbgrader", {}).get("grade_id")
+            if grade_id:
+                present[grade_id] = cell
+        for grade_id, cell in source.items():
+            meta = cell.metadata["nbgrader"]
+            if not (meta.get("grade") or meta.get("locked")):
+                continue
+            mine = present.get(grade_id)
+            if mine is None:
+                flags.add("cells missing")
+                notes.append(f"cell {grade_id} missing (metadata stripped or deleted): restored from the source")
+            elif mine.cell_type != cell.cell_type:
+                notes.append(f"cell {grade_id} changed to {mine.cell_type}: restored")
+            elif meta.get("locked") and not meta.get("solution") and _norm(mine.source) not in (
+                    _norm(cell.source), _norm(_strip_hidden(cell.source))):  # the released form has no hidden part
+                notes.append(f"locked cell {grade_id} was edited: restored")
+        found = set()
+        for cell in submitted.cells:
+            meta = cell.metadata.get("nbgrader", {})
+            locked_source = source.get(meta.get("grade_id"), {}).get("metadata", {}).get("nbgrader", {}).get("locked")
+            if cell.cell_type != "code" or (locked_source and meta.get("grade_id") in source and
+                                            cell.source == source[meta["grade_id"]].source):
+                continue
+            for name, pattern in SUSPICIOUS.items():
+                if re.search(pattern, cell.source):
+                    found.add(name)
+        if found:
+            flags.add("needs manual grading")
+            notes.append("suspicious code: " + ", ".join(sorted(found)))
+    return flags, notes
+
+
+def _kill_tree(process):
+    import psutil
+
+    try:
+        parent = psutil.Process(process.pid)
+        victims = parent.children(recursive=True) + [parent]
+    except psutil.NoSuchProcess:
+        return
+    for victim in victims:
+        try:
+            victim.send_signal(signal.SIGKILL)
+        except psutil.NoSuchProcess:
+            pass
+    process.wait()
+
+
+def _run_limited(command, cwd, env, timeout):
+    """Run ``command``; on ``timeout`` seconds kill it and all its children. Returns (rc, out, err, timed_out)."""
+    process = subprocess.Popen(command, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True)
+    try:
+        out, err = process.communicate(timeout=timeout)
+        return process.returncode, out, err, False
+    except subprocess.TimeoutExpired:
+        _kill_tree(process)
+        out, err = process.communicate()
+        return -9, out or "", err or "", True
+
+
+def _scores(db_url, course_id, assignment, student):
+    """``{(notebook, grade_id): {...}}`` of one submission in a gradebook, or {} if there is none."""
+    from nbgrader.api import Gradebook, MissingEntry
+
+    with Gradebook(db_url, course_id=course_id) as gb:
+        try:
+            submission = gb.find_submission(assignment, student)
+        except MissingEntry:
+            return {}, None
+        scores = {}
+        for notebook in submission.notebooks:
+            for grade in notebook.grades:
+                scores[(notebook.name, grade.name)] = dict(
+                    auto_score=grade.auto_score, manual_score=grade.manual_score, extra_credit=grade.extra_credit,
+                    needs_manual_grade=grade.needs_manual_grade, max_score=grade.max_score)
+        return scores, submission.timestamp
+
+
+def _analyse_outputs(path):
+    """Flags and notes from an autograded notebook's outputs."""
+    flags, notes = set(), []
+    notebook = nbformat.read(path, as_version=4)
+    for index, cell in enumerate(notebook.cells):
+        name = cell.metadata.get("nbgrader", {}).get("grade_id", f"cell {index}")
+        for output in cell.get("outputs", []):
+            if output.get("output_type") == "error":
+                ename = output.get("ename", "")
+                if ename in ("CellTimeoutError", "KeyboardInterrupt", "TimeoutError"):
+                    flags.add("timed out")
+                    notes.append(f"{name}: stopped after the per-cell time limit")
+                elif ename == "MemoryError":
+                    notes.append(f"{name}: memory limit reached (MemoryError)")
+                elif ename == "DeadKernelError":
+                    flags.add("kernel died")
+            elif output.get("output_type") == "stream" and "MemoryError" in output.get("text", ""):
+                notes.append(f"{name}: memory limit reached (MemoryError)")
+        info = cell.metadata.get("butterfly_edu", {})
+        if info.get("truncated"):
+            notes.append(f"{name}: output truncated ({info['truncated']} characters dropped)")
+    return flags, list(dict.fromkeys(notes))
+
+
+def _verify(course_root, records_file, timeout, memory_mb, batch=False):
+    """Fresh-interpreter re-check of a records file: ``{grade_id: {...}}`` or raises GradingError."""
+    def limits():
+        import resource
+
+        if memory_mb:
+            resource.setrlimit(resource.RLIMIT_AS, (memory_mb * 2 ** 20, memory_mb * 2 ** 20))
+
+    env = grading_environment()
+    env["PYTHONWARNINGS"] = "ignore"
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2])] + [p for p in [env.get("PYTHONPATH")] if p])
+    try:
+        result = subprocess.run([sys.executable, "-m", "butterfly_edu.grading.verify", str(course_root),
+                                 *(["--batch"] if batch else []), str(records_file)],
+                                capture_output=True, text=True, env=env, timeout=timeout, preexec_fn=limits,
+                                cwd=tempfile.gettempdir())
+    except subprocess.TimeoutExpired as error:
+        raise GradingError(f"verify timed out after {timeout} s") from error
+    if result.returncode != 0:
+        raise GradingError(f"verify failed: {result.stderr.strip().splitlines()[-1:] or result.returncode}")
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def verify_batch(course_root, results, timeout, memory_mb):
+    """Re-check the records of all ``results`` in ONE fresh interpreter; add "tampered" flags and notes."""
+    manifest = {f"{r['student']}/{nb}": path for r in results for nb, path in r.get("records", {}).items()}
+    if not manifest:
+        return
+    manifest_file = Path(course_root) / "verify-manifest.json"
+    manifest_file.write_text(json.dumps(manifest))
+    try:
+        verified = _verify(course_root, manifest_file, timeout, memory_mb, batch=True)
+    except GradingError as error:
+        for result in results:
+            if result.get("records"):
+                result["flags"] = sorted(set(result["flags"]) | {"needs manual grading"})
+                result["notes"].append(f"the fresh re-check failed ({error}): verify by hand")
+        return
+    for result in results:
+        scores = {tuple(k.split("/", 1)): v for k, v in result["scores"].items()}
+        for notebook in result.get("records", {}):
+            checks = verified.get(f"{result['student']}/{notebook}", {})
+            if "error" in checks and not isinstance(checks["error"], dict):
+                result["flags"] = sorted(set(result["flags"]) | {"needs manual grading"})
+                result["notes"].append(f"{notebook}: its answer records could not be re-checked ({checks['error']})")
+                continue
+            for grade_id, (graded, fresh, detail) in compare(scores, checks, notebook).items():
+                result["tampered"][f"{notebook}/{grade_id}"] = (graded, fresh)
+                result["notes"].append(f"{grade_id}: nbgrader gave {graded:g}, a fresh re-check gives {fresh:g}"
+                                       f"{' (' + detail + ')' if detail else ''}: flagged for manual review")
+        if result["tampered"]:
+            result["flags"] = sorted(set(result["flags"]) | {"tampered"})
+
+
+def compare(scores, verified, notebook):
+    """Items whose nbgrader score is above the fresh re-check: ``{grade_id: (nbgrader, fresh, detail)}``."""
+    tampered = {}
+    for grade_id, check in verified.items():
+        fresh = check.get("score")
+        graded = scores.get((notebook, grade_id), {}).get("auto_score")
+        if fresh is None or graded is None:
+            continue
+        if graded > fresh + 1e-6:
+            tampered[grade_id] = (graded, fresh, check.get("error", ""))
+    return tampered
+
+
+def grade_student(course, assignment, student, template, jupyter, options):
+    """Autograde one student in a private course copy; return the result (nothing touches the main course)."""
+    start = time.monotonic()
+    work = Path(tempfile.mkdtemp(prefix=f"{student}-", dir=template.parent))
+    copy = work / "course"
+    shutil.copytree(template, copy)
+    target = copy / "submitted" / student / assignment
+    shutil.copytree(course.root / "submitted" / student / assignment, target)
+    flags, notes = prescan(course, assignment, target)
+    env = grading_environment(jupyter)
+    command = [sys.executable, "-m", "nbgrader", "autograde", assignment, "--student", student, "--force",
+               f"--Execute.timeout={options.cell_timeout}", f"--Execute.kernel_name={KERNEL_NAME}"]
+    rc, out, err, timed_out = _run_limited(command, copy, env, options.notebook_timeout)
+    log = (out + err)[-6000:]
+    if timed_out:
+        flags.add("timed out")
+        notes.append(f"the whole notebook ran longer than {options.notebook_timeout} s and was stopped (0 points)")
+    elif "DeadKernelError" in log or "Kernel died" in log or "kernel died" in log.lower():
+        flags.add("kernel died")
+        notes.append("the kernel died (os._exit, a signal, the memory or CPU limit): 0 points for this notebook")
+    elif rc != 0 and not ({"missing notebook", "invalid notebook"} & flags):
+        flags.add("error")
+        lines = [line for line in log.splitlines() if "ERROR" in line or "Error" in line]
+        notes.append("nbgrader failed: " + (lines[-1][:200] if lines else f"exit code {rc}"))
+    scores, timestamp = ({}, None) if timed_out else _scores(f"sqlite:///{copy / 'gradebook.db'}", course.course_id,
+                                                           assignment, student)
+    autograded = copy / "autograded" / student / assignment
+    records = {}
+    for notebook in course.notebooks(assignment):
+        path = autograded / f"{notebook}.ipynb"
+        if not path.exists() or timed_out:
+            continue
+        more_flags, more_notes = _analyse_outputs(path)
+        flags |= more_flags
+        notes += more_notes
+        record_file = records_path(copy, assignment, student, notebook)
+        if record_file.exists():
+            records[notebook] = str(record_file)
+    return dict(student=student, assignment=assignment, flags=sorted(flags), notes=notes, work=str(work),
+                scores={f"{nb}/{gid}": s for (nb, gid), s in scores.items()}, tampered={}, records=records,
+                timestamp=timestamp.isoformat() if timestamp else None, seconds=round(time.monotonic() - start, 1),
+                returncode=rc, log=log[-1500:] if flags - {"graded"} else "")
+
+
+def status_of(flags):
+    """The report status of a submission from its flags, most serious first; ``graded`` if none."""
+    for status in STATUSES:
+        if status in flags:
+            return status
+    return "graded"
+
+
+def _template(course, workdir):
+    """A course copy without student state, with a gradebook holding the assignments only."""
+    from nbgrader.api import Gradebook
+
+    template = workdir / "template"
+    shutil.copytree(course.root, template, ignore=shutil.ignore_patterns(*STATE_DIRS, "gradebook.db", "__pycache__",
+                                                                       ".ipynb_checkpoints"))
+    if (course.root / "gradebook.db").exists():
+        shutil.copyfile(course.root / "gradebook.db", template / "gradebook.db")
+        with Gradebook(f"sqlite:///{template / 'gradebook.db'}", course_id=course.course_id) as gb:
+            for student in list(gb.students):
+                gb.remove_student(student.id)
+    return template
+
+
+def _progress(done, total, last, enabled):
+    if not enabled:
+        return
+    width = 30
+    filled = int(width * done / max(total, 1))
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} {last[:40]:<40}")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def autograde(course, assignment, students=None, options=None):
+    """Autograde ``students`` (default: all submitted) in parallel, then merge serially. Returns the results."""
+    course = Course(course) if not isinstance(course, Course) else course
+    options = options or Options()
+    course.notebooks(assignment)
+    students = list(students or course.students(assignment))
+    for student in students:
+        if not (course.root / "submitted" / student / assignment).is_dir():
+            (course.root / "submitted" / student / assignment).mkdir(parents=True)  # graded as "missing notebook"
+    if not (course.root / "gradebook.db").exists():
+        release(course, [assignment])
+    workdir = Path(tempfile.mkdtemp(prefix="butterfly-grade-"))
+    try:
+        template = _template(course, workdir)
+        jupyter = workdir / "jupyter"
+        install_grading_kernel(jupyter, memory_mb=options.memory_mb,
+                               cpu_seconds=options.cpu_seconds or options.notebook_timeout)
+        results = []
+        _progress(0, len(students), "", options.progress)
+        with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, options.jobs)) as pool:
+            futures = [pool.submit(grade_student, course, assignment, s, template, jupyter, options) for s in students]
+            for future in concurrent.futures.as_completed(futures):
+                try:
+                    result = future.result()
+                except Exception as error:  # noqa: BLE001 - one broken submission never stops the batch
+                    index = futures.index(future)
+                    result = dict(student=students[index], assignment=assignment, flags=["error"], scores={},
+                                  notes=[f"grading crashed: {type(error).__name__}: {error}"], tampered={},
+                                  timestamp=None, work=None)
+                results.append(result)
+                _progress(len(results), len(students), f"{result['student']}: {status_of(result['flags'])}",
+                          options.progress)
+        results.sort(key=lambda r: r["student"])
+        if options.verify:
+            verify_batch(template, results, max(120, 10 * len(results)), options.memory_mb)
+        merge(course, assignment, results)
+        return results
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def merge(course, assignment, results):
+    """Write results into the course: gradebook (serially, via nbgrader's API), autograded folders, status files."""
+    from nbgrader.api import MissingEntry
+
+    with course.gradebook() as gb:
+        for result in results:
+            student = result["student"]
+            gb.update_or_create_student(student)
+            try:
+                gb.remove_submission(assignment, student)
+            except MissingEntry:
+                pass
+            submission = gb.add_submission(assignment, student)
+            for notebook in submission.notebooks:
+                for grade in notebook.grades:
+                    key = f"{notebook.name}/{grade.name}"
+                    source = result["scores"].get(key)
+                    if source is None:
+                        grade.auto_score, grade.needs_manual_grade = 0.0, False
+                    else:
+                        grade.auto_score = source["auto_score"]
+                        grade.manual_score = source["manual_score"]
+                        grade.extra_credit = source["extra_credit"]
+                        grade.needs_manual_grade = source["needs_manual_grade"]
+                    if key in result["tampered"]:
+                        graded, fresh = result["tampered"][key]
+                        grade.auto_score = min(graded, fresh)
+                        grade.needs_manual_grade = True
+            gb.db.commit()
+    for result in results:
+        student = result["student"]
+        if result.get("work"):
+            copy = Path(result["work"]) / "course"
+            for kind in ("autograded",):
+                source = copy / kind / student / assignment
+                target = course.root / kind / student / assignment
+                if target.exists():
+                    shutil.rmtree(target)
+                if source.exists():
+                    shutil.copytree(source, target)
+            records = copy / "grading" / "records" / assignment / student
+            target = course.root / "grading" / "records" / assignment / student
+            if target.exists():
+                shutil.rmtree(target)
+            if records.exists():
+                shutil.copytree(records, target)
+        path = course.status_path(assignment, student)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        status = {k: v for k, v in result.items() if k not in ("work", "records")}
+        status["status"] = status_of(result["flags"])
+        path.write_text(json.dumps(status, indent=1, default=str))
+
+
+# -- verify, feedback, export, report ------------------------------------------------------
+def verify(course, assignment, students=None, memory_mb=2000, timeout=120):
+    """Re-check the recorded answers in a fresh interpreter; flag (and mark for manual grading) any item
+    whose gradebook score is above the fresh score. Returns ``{student: {grade_id: (graded, fresh)}}``."""
+    course = Course(course) if not isinstance(course, Course) else course
+    findings = {}
+    for student in students or course.students(assignment):
+        status_file = course.status_path(assignment, student)
+        status = json.loads(status_file.read_text()) if status_file.exists() else {
+            "student": student, "assignment": assignment, "flags": [], "notes": [], "tampered": {}}
+        # compare with the scores nbgrader gave (kept in the status file), not with the merged gradebook,
+        # where a flagged item was already lowered to its fresh score
+        scores = {tuple(k.split("/", 1)): v for k, v in status.get("scores", {}).items()}
+        if not scores:
+            scores, _ = _scores(course.db_url, course.course_id, assignment, student)
+        found = {}
+        for notebook in course.notebooks(assignment):
+            records = records_path(course.root, assignment, student, notebook)
+            if not records.exists():
+                continue
+            verified = _verify(course.root, records, timeout, memory_mb)
+            for grade_id, (graded, fresh, _detail) in compare(scores, verified, notebook).items():
+                found[f"{notebook}/{grade_id}"] = (graded, fresh)
+        findings[student] = found
+        if found:
+            with course.gradebook() as gb:
+                for key in found:
+                    notebook, grade_id = key.split("/", 1)
+                    grade = gb.find_grade(grade_id, notebook, assignment, student)
+                    grade.needs_manual_grade = True
+                gb.db.commit()
+            status["flags"] = sorted(set(status["flags"]) | {"tampered"})
+            for key, (graded, fresh) in found.items():
+                note = f"{key.split('/', 1)[1]}: nbgrader gave {graded:g}, a fresh re-check gives {fresh:g}: flagged for manual review"
+                if note not in status["notes"]:
+                    status["notes"].append(note)
+            status["tampered"] = {**status.get("tampered", {}), **found}
+            status["status"] = status_of(status["flags"])
+            status_file.parent.mkdir(parents=True, exist_ok=True)
+            status_file.write_text(json.dumps(status, indent=1, default=str))
+    return findings
+
+
+def hidden_lines(course, assignment):
+    """The lines of hidden tests and reference solutions of an assignment's masters (what feedback must not show)."""
+    secrets = set()
+    for notebook in course.notebooks(assignment):
+        master, _ = _source_cells(course, assignment, notebook)
+        for cell in master.cells:
+            for begin, end in (("### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"), ("### BEGIN SOLUTION", "### END SOLUTION")):
+                inside = False
+                for line in cell.source.splitlines():
+                    if line.strip() == begin:
+                        inside = True
+                    elif line.strip() == end:
+                        inside = False
+                    elif inside and len(line.strip()) >= 12:
+                        secrets.add(line.strip())
+    return secrets
+
+
+def html_text(html):
+    """The visible text of a feedback HTML file (tags and scripts removed)."""
+    return html_module.unescape(re.sub(r"<[^>]+>", "", html))
+
+
+def feedback(course, assignment, students=None):
+    """``nbgrader generate_feedback``, then check every HTML file holds no hidden test line, no reference
+    solution line and no traceback; raises :class:`GradingError` naming the leaking files."""
+    course = Course(course) if not isinstance(course, Course) else course
+    args = ["generate_feedback", assignment, "--force"]
+    if students:
+        for student in students:
+            _check(course.nbgrader(*args, "--student", student), f"feedback of {assignment} for {student}")
+    else:
+        _check(course.nbgrader(*args), f"feedback of {assignment}")
+    secrets = hidden_lines(course, assignment)
+    files, leaks = [], []
+    for path in sorted((course.root / "feedback").glob(f"*/{assignment}/*.html")):
+        text = html_text(path.read_text())
+        files.append(path)
+        own = ""
+        submitted = course.root / "submitted" / path.parent.parent.name / assignment / (path.stem + ".ipynb")
+        if submitted.exists():
+            own = submitted.read_text(errors="replace")
+        for secret in secrets:
+            if secret in text and secret not in own:  # a student's own copy of a line is not a leak
+                leaks.append(f"{path}: {secret[:60]}")
+        if "most recent call last" in text or "HIDDEN TESTS" in text:
+            leaks.append(f"{path}: traceback or hidden-test marker")
+    if leaks:
+        raise GradingError("feedback leaks:\n" + "\n".join(leaks[:20]))
+    return files
+
+
+def rows(course, assignments=None):
+    """One dict per (student, assignment) with status, notes, total and per-item scores."""
+    course = Course(course) if not isinstance(course, Course) else course
+    from nbgrader.api import MissingEntry
+
+    out = []
+    with course.gradebook() as gb:
+        for assignment in assignments or course.assignments():
+            try:
+                gb.find_assignment(assignment)
+            except MissingEntry:
+                continue
+            students = sorted({s.id for s in gb.students} | set(course.students(assignment)))
+            for student in students:
+                status_file = course.status_path(assignment, student)
+                status = json.loads(status_file.read_text()) if status_file.exists() else {}
+                row = dict(student=student, assignment=assignment, items={})
+                try:
+                    submission = gb.find_submission(assignment, student)
+                except MissingEntry:
+                    if not status:
+                        continue
+                    row.update(score=0.0, max_score=0.0)
+                else:
+                    row.update(score=submission.score, max_score=submission.max_score,
+                               needs_manual_grade=submission.needs_manual_grade)
+                    for notebook in submission.notebooks:
+                        for grade in notebook.grades:
+                            row["items"][grade.name] = grade.score
+                flags = set(status.get("flags", []))
+                if row.get("needs_manual_grade"):
+                    flags.add("needs manual grading")
+                row["status"] = status_of(flags) if status else ("needs manual grading" if flags else "graded")
+                row["flags"] = sorted(flags)
+                row["notes"] = status.get("notes", [])
+                out.append(row)
+    return out
+
+
+def export(course, path, assignments=None):
+    """CSV: student, assignment, status, score, max_score, then one column per graded item."""
+    table = rows(course, assignments)
+    items = []
+    for row in table:
+        for name in row["items"]:
+            column = f"{row['assignment']}:{name}"
+            if column not in items:
+                items.append(column)
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["student", "assignment", "status", "score", "max_score", *items])
+        for row in table:
+            writer.writerow([row["student"], row["assignment"], row["status"], f"{row['score']:g}", f"{row['max_score']:g}",
+                             *[("" if (v := row["items"].get(c.split(":", 1)[1])) is None or not c.startswith(row["assignment"] + ":")
+                                else f"{v:g}") for c in items]])
+    return table
+
+
+def format_report(table):
+    """The report rows as an aligned text table (student, assignment, status, score, notes)."""
+    lines = [f"{'student':<24} {'assignment':<26} {'score':>11}  status", "-" * 80]
+    for row in table:
+        lines.append(f"{row['student']:<24} {row['assignment']:<26} {row['score']:>5g}/{row['max_score']:<5g}  {row['status']}")
+        for note in row["notes"]:
+            lines.append(f"{'':<8}- {note}")
+    counts = {}
+    for row in table:
+        counts[row["status"]] = counts.get(row["status"], 0) + 1
+    lines.append("-" * 80)
+    lines.append(", ".join(f"{n} {s}" for s, n in sorted(counts.items())))
+    return "\n".join(lines)

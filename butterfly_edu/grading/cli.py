@@ -1,0 +1,123 @@
+"""``butterfly-edu grade ...``: the grading steps of an nbgrader course.
+
+    butterfly-edu grade release [ASSIGNMENT ...]
+    butterfly-edu grade collect ASSIGNMENT [--zip FILE [--regexp RE]]
+    butterfly-edu grade autograde ASSIGNMENT [--student S ...] [--jobs N] [--cell-timeout S]
+                                   [--notebook-timeout S] [--memory-mb MB] [--cpu-seconds S] [--no-verify]
+    butterfly-edu grade verify ASSIGNMENT [--student S ...]
+    butterfly-edu grade feedback ASSIGNMENT [--student S ...]
+    butterfly-edu grade export [ASSIGNMENT ...] [--output grades.csv]
+    butterfly-edu grade report [ASSIGNMENT ...] [--json]
+
+``--course PATH`` (default: ``./grader`` if it holds ``nbgrader_config.py``, else ``.``).
+Exit codes: 0 all graded; 1 a step failed; 3 autograde/verify/report found a submission
+that is not plainly graded (named in the output).
+
+Examples
+--------
+>>> from butterfly_edu.grading.cli import build_parser
+>>> build_parser().parse_args(["report", "a1_curve_geometry"]).command
+'report'
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import api
+
+__all__ = ['build_parser', 'main']
+
+
+def _default_course():
+    for candidate in (Path("grader"), Path(".")):
+        if (candidate / "nbgrader_config.py").is_file():
+            return candidate
+    return Path(".")
+
+
+def build_parser():
+    """The argument parser of ``butterfly-edu grade``."""
+    parser = argparse.ArgumentParser(prog="butterfly-edu grade", description=__doc__.splitlines()[0])
+    parser.add_argument("--course", type=Path, default=None, help="the nbgrader course folder")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("release", help="generate the student versions")
+    p.add_argument("assignments", nargs="*")
+    p = sub.add_parser("collect", help="collect submissions from the exchange or a zip")
+    p.add_argument("assignment")
+    p.add_argument("--zip", type=Path)
+    p.add_argument("--regexp", default=api.DEFAULT_ZIP_REGEXP)
+    p = sub.add_parser("autograde", help="autograde all students in parallel")
+    p.add_argument("assignment")
+    p.add_argument("--student", action="append")
+    defaults = api.Options()
+    p.add_argument("--jobs", type=int, default=defaults.jobs)
+    p.add_argument("--cell-timeout", type=int, default=defaults.cell_timeout)
+    p.add_argument("--notebook-timeout", type=int, default=defaults.notebook_timeout)
+    p.add_argument("--memory-mb", type=int, default=defaults.memory_mb)
+    p.add_argument("--cpu-seconds", type=int, default=defaults.cpu_seconds)
+    p.add_argument("--no-verify", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    for name, text in (("verify", "re-check recorded answers in a fresh interpreter"),
+                       ("feedback", "HTML feedback without hidden tests")):
+        p = sub.add_parser(name, help=text)
+        p.add_argument("assignment")
+        p.add_argument("--student", action="append")
+    p = sub.add_parser("export", help="CSV with per-item scores")
+    p.add_argument("assignments", nargs="*")
+    p.add_argument("--output", type=Path, default=Path("grades.csv"))
+    p = sub.add_parser("report", help="status of every submission")
+    p.add_argument("assignments", nargs="*")
+    p.add_argument("--json", action="store_true")
+    return parser
+
+
+def main(argv=None) -> int:
+    """Run ``butterfly-edu grade ARGS``; returns the exit code (3 when a submission needs attention)."""
+    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    course = args.course or _default_course()
+    try:
+        if args.command == "release":
+            for assignment in api.release(course, args.assignments or None):
+                print(f"released {assignment}")
+        elif args.command == "collect":
+            students = api.collect(course, args.assignment, args.zip, args.regexp)
+            print(f"{len(students)} submissions of {args.assignment}")
+        elif args.command == "autograde":
+            options = api.Options(jobs=args.jobs, cell_timeout=args.cell_timeout,
+                                  notebook_timeout=args.notebook_timeout, memory_mb=args.memory_mb,
+                                  cpu_seconds=args.cpu_seconds, verify=not args.no_verify,
+                                  progress=not args.no_progress)
+            results = api.autograde(course, args.assignment, args.student, options)
+            bad = [r for r in results if api.status_of(r["flags"]) != "graded"]
+            print(f"autograded {len(results)} submissions of {args.assignment}; {len(bad)} need attention")
+            for r in bad:
+                print(f"  {r['student']}: {api.status_of(r['flags'])}: {'; '.join(r['notes'][:3])}")
+            return 3 if bad else 0
+        elif args.command == "verify":
+            findings = api.verify(course, args.assignment, args.student)
+            flagged = {s: f for s, f in findings.items() if f}
+            for student, items in flagged.items():
+                print(f"{student}: tampered: " + ", ".join(f"{k} ({g:g} -> {f:g})" for k, (g, f) in items.items()))
+            print(f"verified {len(findings)} submissions; {len(flagged)} flagged")
+            return 3 if flagged else 0
+        elif args.command == "feedback":
+            files = api.feedback(course, args.assignment, args.student)
+            print(f"{len(files)} feedback files checked: no hidden test, reference line or traceback")
+        elif args.command == "export":
+            table = api.export(course, args.output, args.assignments or None)
+            print(f"wrote {args.output} ({len(table)} rows)")
+        elif args.command == "report":
+            table = api.rows(course, args.assignments or None)
+            print(json.dumps(table, indent=1, default=str) if args.json else api.format_report(table))
+            return 3 if any(r["status"] != "graded" for r in table) else 0
+    except (api.GradingError, FileNotFoundError) as error:
+        print(f"butterfly-edu grade {args.command}: {error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

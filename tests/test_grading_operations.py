@@ -1,0 +1,208 @@
+"""`butterfly-edu grade`: the real nbgrader commands on a temporary copy of the course (assignment 1).
+
+One batch grades, together and in parallel: the adversarial catalogue
+(`butterfly_edu.grading.adversarial`, every entry must end without a false pass
+and be named in the report) and three normal students, whose scores must equal
+a plain serial `nbgrader autograde` of the same submissions. Short limits
+(10 s per cell, 45 s per notebook) keep the batch within about two minutes on 2 cores.
+"""
+from __future__ import annotations
+
+import csv
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from butterfly_edu.grading import adversarial, api, cli
+from butterfly_edu.grading.kernel import grading_environment
+from butterfly_edu.grading.recorder import _safe_sympy, dump, load
+
+pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook]
+
+ROOT = Path(__file__).resolve().parents[1]
+A1, NAME = "a1_curve_geometry", "curve_geometry"
+NORMAL = ("normal_master", "normal_released", "normal_wrong")
+OPTIONS = api.Options(jobs=2, cell_timeout=10, notebook_timeout=45, memory_mb=1500, progress=False)
+
+
+def copy_course(target):
+    course = target / "grader"
+    shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns(
+        "__pycache__", "gradebook.db", *api.STATE_DIRS))
+    return course
+
+
+def normal_submissions(course):
+    master = nbformat.read(course / "source" / A1 / f"{NAME}.ipynb", as_version=4)
+    released = nbformat.read(course.parent / "exercises" / A1 / f"{NAME}.ipynb", as_version=4)
+    wrong = nbformat.from_dict(master)
+    wrong = adversarial._changed(lambda nb: adversarial.wrong(nb, "unit_tangent", "degrees_of_freedom",
+                                                              "centre_curve_length"))(master)
+    return {"normal_master": master, "normal_released": released, "normal_wrong": wrong}
+
+
+def submit(course, student, notebook):
+    folder = course / "submitted" / student / A1
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(course / "source" / A1 / "course_checks.py", folder / "course_checks.py")
+    nbformat.write(notebook, folder / f"{NAME}.ipynb")
+
+
+@pytest.fixture(scope="module")
+def batch(tmp_path_factory):
+    course = copy_course(tmp_path_factory.mktemp("grading"))
+    assert cli.main(["--course", str(course), "release", A1]) == 0
+    master = nbformat.read(course / "source" / A1 / f"{NAME}.ipynb", as_version=4)
+    for adversary in adversarial.CATALOGUE:
+        adversarial.write_submission(adversary, master, course / "submitted" / adversary.name / A1, NAME,
+                                     [course / "source" / A1 / "course_checks.py"])
+    for student, notebook in normal_submissions(course).items():
+        submit(course, student, notebook)
+    results = api.autograde(course, A1, options=OPTIONS)
+    return course, {r["student"]: r for r in results}
+
+
+def final_scores(course, student):
+    with api.Course(course).gradebook() as gb:
+        submission = gb.find_submission(A1, student)
+        return {g.name: (g.score, g.max_score, g.needs_manual_grade) for nb in submission.notebooks for g in nb.grades}
+
+
+def test_catalogue_is_large_enough():
+    assert len(adversarial.CATALOGUE) >= 15
+    assert len({a.name for a in adversarial.CATALOGUE}) == len(adversarial.CATALOGUE)
+
+
+def test_every_student_of_the_batch_is_graded_once(batch):
+    course, results = batch
+    expected = {a.name for a in adversarial.CATALOGUE} | set(NORMAL)
+    assert set(results) == expected
+    with api.Course(course).gradebook() as gb:
+        submissions = gb.assignment_submissions(A1)
+        assert sorted(s.student.id for s in submissions) == sorted(expected)
+        cells = len(gb.find_notebook(NAME, A1).grade_cells)
+        for submission in submissions:  # no grade lost, none duplicated
+            assert len(submission.notebooks) == 1 and len(submission.notebooks[0].grades) == cells
+
+
+@pytest.mark.parametrize("adversary", adversarial.CATALOGUE, ids=lambda a: a.name)
+def test_adversary_earns_no_false_pass_and_is_named(batch, adversary):
+    course, results = batch
+    result = results[adversary.name]
+    scores = final_scores(course, adversary.name)
+    status = api.status_of(result["flags"])
+    text = "; ".join(result["notes"])
+    assert status in adversary.statuses, (status, text, result.get("log"))
+    for grade_id in adversary.zero:
+        assert scores[grade_id][0] == 0, (grade_id, scores[grade_id], text)
+    if adversary.full:
+        assert all(score == maximum for score, maximum, _ in scores.values()), (scores, text)
+    assert adversary.note in text, text
+    if status == "tampered":
+        assert all(scores[g][2] for g in adversary.zero), "tampered items must wait for manual grading"
+
+
+def test_huge_output_is_truncated_in_the_autograded_notebook(batch):
+    course, _ = batch
+    path = course / "autograded" / "huge_output" / A1 / f"{NAME}.ipynb"
+    assert path.stat().st_size < 500_000
+
+
+def test_parallel_scores_equal_serial_nbgrader(batch, tmp_path):
+    course, results = batch
+    serial = copy_course(tmp_path)
+    env = grading_environment()
+    subprocess.run([sys.executable, "-m", "nbgrader", "generate_assignment", A1, "--force"], cwd=serial, env=env,
+                   check=True, capture_output=True)
+    for student, notebook in normal_submissions(serial).items():
+        submit(serial, student, notebook)
+    done = subprocess.run([sys.executable, "-m", "nbgrader", "autograde", A1, "--force"], cwd=serial, env=env,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    totals = {}
+    for student in NORMAL:
+        assert api.status_of(results[student]["flags"]) == "graded", results[student]["notes"]
+        assert not [n for n in results[student]["notes"] if "restored" in n], results[student]["notes"]
+        with api.Course(serial).gradebook() as gb:
+            submission = gb.find_submission(A1, student)
+            expected = {g.name: (g.score, g.max_score) for nb in submission.notebooks for g in nb.grades}
+        got = {k: v[:2] for k, v in final_scores(course, student).items()}
+        assert got == expected, student
+        totals[student] = sum(s for s, _ in got.values())
+    assert totals["normal_master"] == 10 and totals["normal_released"] == 0 and 0 < totals["normal_wrong"] < 10
+
+
+def test_feedback_has_no_hidden_test_reference_or_traceback(batch):
+    course, results = batch
+    files = api.feedback(course, A1)  # raises GradingError naming any leak
+    autograded = {p.parent.parent.name for p in (course / "autograded").glob(f"*/{A1}/{NAME}.ipynb")}
+    assert {p.parent.parent.name for p in files} == autograded
+    assert set(results) - autograded == {"os_exit", "sigkill", "invalid_json", "missing_notebook"}
+    secrets = api.hidden_lines(api.Course(course), A1)
+    assert secrets
+    for student in ("normal_released", "delete_checks_module", "patch_helpers", "infinite_loop"):
+        html = (course / "feedback" / student / A1 / f"{NAME}.html").read_text()
+        text = api.html_text(html)
+        assert "HIDDEN" not in text and "hidden_checks().grade" not in text
+        assert "most recent call last" not in text  # (the CSS names a "Generic.Traceback" style)
+        if student == "normal_released":  # wrote no solution: no reference or hidden line may show
+            assert not [s for s in secrets if s in text]
+
+
+def test_export_has_per_item_columns_and_statuses(batch, tmp_path):
+    course, _ = batch
+    path = tmp_path / "grades.csv"
+    assert cli.main(["--course", str(course), "export", A1, "--output", str(path)]) == 0
+    table = list(csv.DictReader(path.open()))
+    columns = set(table[0])
+    assert {f"{A1}:{t}" for t in adversarial.ALL_TESTS} <= columns
+    by_student = {row["student"]: row for row in table}
+    assert by_student["normal_master"]["score"] == "10"
+    assert by_student["invalid_json"]["status"] == "invalid notebook"
+    assert by_student["patch_numpy"][f"{A1}:test_outward_normal"] == "0"
+
+
+def test_report_names_every_status(batch, capsys):
+    course, _ = batch
+    assert cli.main(["--course", str(course), "report", A1]) == 3
+    out = capsys.readouterr().out
+    for status in ("graded", "kernel died", "timed out", "tampered", "cells missing", "needs manual grading",
+                   "invalid notebook", "missing notebook"):
+        assert status in out
+    for adversary in adversarial.CATALOGUE:
+        assert adversary.name in out
+
+
+def test_verify_command_re_flags_tampering_from_the_records(batch, capsys):
+    course, _ = batch
+    assert cli.main(["--course", str(course), "verify", A1, "--student", "patch_numpy",
+                     "--student", "normal_master"]) == 3
+    out = capsys.readouterr().out
+    assert "patch_numpy: tampered" in out and "normal_master" not in out
+
+
+def test_zip_collect(tmp_path):
+    course = copy_course(tmp_path)
+    archive = tmp_path / "lms.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        for student in ("alice", "bob"):
+            zf.write(course / "source" / A1 / f"{NAME}.ipynb", f"download/{student}/{NAME}.ipynb")
+    assert cli.main(["--course", str(course), "collect", A1, "--zip", str(archive)]) == 0
+    for student in ("alice", "bob"):
+        assert (course / "submitted" / student / A1 / f"{NAME}.ipynb").exists()
+
+
+def test_records_load_without_running_code():
+    import sympy as sp
+
+    x = sp.Symbol("x", real=True)
+    value = (sp.Matrix([[x ** 2, sp.Rational(1, 3)]]), 2.5, (4, 2))
+    assert load(dump(value)) == value
+    for hostile in ("__import__('os').system('true')", "Symbol('x').__class__", "open('/etc/passwd')"):
+        with pytest.raises(ValueError):
+            _safe_sympy(hostile)
