@@ -84,6 +84,23 @@ def alpha_beta_gamma(robot, vhc, phi):
     return alpha, beta, gamma
 
 
+def _sign_change_roots(function, grid):
+    """Roots of ``function`` where it changes sign between grid points, refined by bisection."""
+    values = function(grid)
+    roots = []
+    for i in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) <= 0):
+        low, high, f_low = grid[i], grid[i + 1], values[i]
+        for _ in range(60):
+            mid = 0.5 * (low + high)
+            f_mid = function(mid)
+            if np.sign(f_mid) == np.sign(f_low) and f_mid != 0:
+                low, f_low = mid, f_mid
+            else:
+                high = mid
+        roots.append(0.5 * (low + high))
+    return roots
+
+
 class ReducedDynamics:
     """The motion generator of one servo constraint on one robot.
 
@@ -104,21 +121,7 @@ class ReducedDynamics:
     # -- singularity -------------------------------------------------------
     def alpha_zeros(self, phi_min=0.0, phi_max=2 * np.pi, samples=4096):
         """Phi values in ``[phi_min, phi_max]`` where alpha changes sign (refined by bisection)."""
-        phi = np.linspace(phi_min, phi_max, samples)
-        alpha = self.coefficients(phi)[0]
-        crossings = np.flatnonzero(np.sign(alpha[:-1]) * np.sign(alpha[1:]) <= 0)
-        zeros = []
-        for i in crossings:
-            low, high = phi[i], phi[i + 1]
-            f_low = alpha[i]
-            for _ in range(60):
-                mid = 0.5 * (low + high)
-                f_mid = self.coefficients(mid)[0]
-                if np.sign(f_mid) == np.sign(f_low) and f_mid != 0:
-                    low, f_low = mid, f_mid
-                else:
-                    high = mid
-            zeros.append(0.5 * (low + high))
+        zeros = _sign_change_roots(lambda x: self.coefficients(x)[0], np.linspace(phi_min, phi_max, samples))
         return np.unique(np.round(zeros, 12))
 
     def equilibria(self, phi_min=-np.pi, phi_max=np.pi, samples=4096):
@@ -133,20 +136,8 @@ class ReducedDynamics:
         list of (float, bool)
             ``(phi, stable)`` pairs, sorted by phi.
         """
-        phi = np.linspace(phi_min, phi_max, samples)
-        gamma = self.coefficients(phi)[2]
         result = []
-        for i in np.flatnonzero(np.sign(gamma[:-1]) * np.sign(gamma[1:]) <= 0):
-            low, high = phi[i], phi[i + 1]
-            g_low = gamma[i]
-            for _ in range(60):
-                mid = 0.5 * (low + high)
-                g_mid = self.coefficients(mid)[2]
-                if np.sign(g_mid) == np.sign(g_low) and g_mid != 0:
-                    low, g_low = mid, g_mid
-                else:
-                    high = mid
-            root = 0.5 * (low + high)
+        for root in _sign_change_roots(lambda x: self.coefficients(x)[2], np.linspace(phi_min, phi_max, samples)):
             if result and abs(root - result[-1][0]) < 1e-9:
                 continue
             h = 1e-6

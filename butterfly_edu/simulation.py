@@ -136,11 +136,8 @@ class _RollingSystem:
         return [y[2], y[3], theta_dd, p_dd]
 
     def forces(self, t, y):
-        theta_dd, _, u, geometry = self.evaluate(t, y)
-        rho_x, rho_y, tau_x, tau_y, kappa, s_p = geometry[:6]
-        return contact_force_terms(
-            y[0], y[2], theta_dd, s_p * y[3], rho_x, rho_y, tau_x, tau_y, kappa, self.params, math.sin, math.cos
-        )
+        """Exact forces at state y under the controller's torque."""
+        return self.forces_with(t, y, self.torque(t, y, self.robot.curve.terms_at_p_scalar(y[1])))
 
     def forces_with(self, t, y, u):
         """Exact forces at state y under a given (held) torque u."""
