@@ -173,9 +173,33 @@ class Solution:
     def from_plan(cls, robot, plan, samples=400, Q=None, R=10.0):
         """Design the orbital stabilizer for a :class:`~butterfly_edu.planning.Plan` and bundle both."""
         controller = OrbitalStabilizer.design(robot, plan.orbit, Q=Q, R=R, samples=samples)
-        orbit = plan.orbit
-        return cls(robot, plan.family, tuple(plan.parameters), orbit.phi, orbit.Y, orbit.phi_period, orbit.period,
-                   controller, dict(orbit.margins))
+        return cls.from_orbit(robot, plan.family, plan.parameters, plan.orbit, controller)
+
+    @classmethod
+    def from_orbit(cls, robot, family, parameters, orbit, controller):
+        """Bundle an orbit of a constraint family with a controller of your own.
+
+        Parameters
+        ----------
+        robot : ButterflyRobot
+        family : str
+            A key of :data:`butterfly_edu.planning.FAMILIES`.
+        parameters : sequence of float
+            The family's parameters (the orbit's constraint).
+        orbit : PeriodicOrbit
+        controller : OrbitalStabilizer
+            e.g. from :meth:`OrbitalStabilizer.from_gains` with gains you designed.
+
+        Returns
+        -------
+        Solution
+        """
+        if family not in FAMILIES:
+            raise ValueError(f"family is {family!r}; known families are {sorted(FAMILIES)}")
+        if not isinstance(controller, OrbitalStabilizer):
+            raise TypeError(f"controller must be an OrbitalStabilizer, got a {type(controller).__name__}")
+        return cls(robot, family, tuple(float(v) for v in parameters), orbit.phi, orbit.Y, orbit.phi_period,
+                   orbit.period, controller, dict(orbit.margins))
 
     def to_dict(self):
         c = self.controller

@@ -187,6 +187,51 @@ class OrbitalStabilizer:
         linearization = transverse_linearization(robot, orbit, samples)
         P, sweeps = periodic_riccati(linearization, Q, R)
         gains_tau = np.einsum("nij,njk->nik", np.transpose(linearization.B, (0, 2, 1)), P)[:, 0, :] / R
+        controller = cls.from_gains(robot, orbit, linearization, gains_tau, torque_limit)
+        controller.riccati = P
+        controller.sweeps = sweeps
+        controller.Q = np.diag([1.0, 10.0, 1.0]) if Q is None else np.asarray(Q, dtype=float)
+        controller.R = R
+        return controller
+
+    @classmethod
+    def from_gains(cls, robot, orbit, linearization, gains, torque_limit="preset"):
+        """The feedback law of gains ``K(tau)`` given at the samples of ``linearization``.
+
+        Parameters
+        ----------
+        robot : ButterflyRobot
+        orbit : PeriodicOrbit
+        linearization : TransverseLinearization
+            Of ``orbit``; its ``tau``/``phi`` samples are where ``gains`` are given.
+        gains : array_like, shape (N, 3)
+            ``K`` in ``v = -K (xi, y, y_d)`` at each sample.
+        torque_limit : float, None or "preset"
+
+        Returns
+        -------
+        OrbitalStabilizer
+            With ``K`` re-tabulated on a uniform phi grid (periodic spline).
+
+        Examples
+        --------
+        >>> import numpy as np, butterfly_edu as be
+        >>> from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+        >>> robot = be.ButterflyRobot.preset("icra2015")
+        >>> orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.03), mean_speed=1.5)
+        >>> lin = transverse_linearization(robot, orbit, samples=50)
+        >>> controller = OrbitalStabilizer.from_gains(robot, orbit, lin, np.tile([0.0, 10.0, 3.0], (50, 1)))
+        >>> controller.gains.shape
+        (50, 3)
+        """
+        gains_tau = np.asarray(gains, dtype=float)
+        samples = linearization.phi.size
+        if gains_tau.shape != (samples, 3):
+            raise ValueError(f"gains must have shape ({samples}, 3), one row (k_xi, k_y, k_yd) per sample of the "
+                             f"linearization, got {gains_tau.shape}")
+        if not np.all(np.isfinite(gains_tau)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(gains_tau), axis=1))[0])
+            raise ValueError(f"gains must be finite; row {bad} (tau = {linearization.tau[bad]:.4f} s) is not")
         phi = np.linspace(0.0, orbit.phi_period, samples, endpoint=False)
         order = np.argsort(linearization.phi)
         closed_phi = np.append(linearization.phi[order], linearization.phi[order][0] + orbit.phi_period)
@@ -198,10 +243,6 @@ class OrbitalStabilizer:
         limit = robot.params.actuator.torque_limit if torque_limit == "preset" else torque_limit
         controller = cls(robot, orbit.phi_period, phi, gains, Theta, Theta_1, Theta_2, Y, limit)
         controller.linearization = linearization
-        controller.riccati = P
-        controller.sweeps = sweeps
-        controller.Q = np.diag([1.0, 10.0, 1.0]) if Q is None else np.asarray(Q, dtype=float)
-        controller.R = R
         return controller
 
     def _lookup(self, phi):

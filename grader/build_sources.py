@@ -409,6 +409,114 @@ A5 = [
     written("gamma_zero", 2, GAMMA_ZERO_ANSWER),
 ]
 
+SETUP_LAB = '''import os
+
+import control
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicSpline
+
+import butterfly_edu as be
+from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+from butterfly_edu.simulation import simulate
+from butterfly_edu.solution import Solution, load_solution
+from butterfly_edu.stabilization import OrbitalStabilizer, transverse_linearization
+from course_checks import expect, require
+
+# set by the grader: keep the notebook's own explorations short
+GRADING = os.environ.get("BUTTERFLY_EDU_GRADING") == "1"
+robot = be.ButterflyRobot.preset("icra2015")
+# the lab orbit: the reference plan of assignment 5
+LAB = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
+orbit = periodic_orbit(robot, nearly_level_constraint(robot, *LAB["parameters"]), mean_speed=LAB["mean_speed"])
+# x_dot = A(tau) x + B(tau) v for x = (xi, y, y_d), sampled at lin.tau (s) on one period
+lin = transverse_linearization(robot, orbit, samples=200)
+
+
+def controller_of(gains):
+    """The feedback law u(v), v = -K(tau) (xi, y, y_d), of gains K given at the samples lin.tau (shape (200, 3))."""
+    return OrbitalStabilizer.from_gains(robot, orbit, lin, gains)
+'''
+
+EXPLORE_LAB = '''# Explore here (not graded): one closed-loop run from a perturbed start, with your gains.
+if "gains" in globals() and "transverse_coordinates" in globals() and not GRADING:
+    controller = controller_of(gains)
+    Theta, Theta_1, _ = orbit.vhc.derivatives(0.0)
+    start = np.array([Theta + 0.04, 0.0, Theta_1 * orbit.phi_d_at(0.0), orbit.phi_d_at(0.0) + 0.2])
+    run = simulate(robot, controller, start, 3 * orbit.period)
+    error = [np.linalg.norm(transverse_coordinates(*x)) for x in zip(run.theta, run.phi, run.theta_d, run.phi_d)]
+    print(f"{run.status}: transverse error {error[0]:.3f} -> {error[-1]:.5f} in 3 periods")'''
+
+PERIODIC_GAINS = (
+    "def periodic_gains(lin, Q, R, sweeps=30):\n"
+    "    \"\"\"K(tau) = B^T P(tau) / R, P the periodic solution of -P' = A^T P + P A - P B B^T P / R + Q.\"\"\"\n"
+    "    tau = np.append(lin.tau, lin.period)\n"
+    "    A = CubicSpline(tau, np.concatenate([lin.A, lin.A[:1]]), bc_type=\"periodic\")\n"
+    "    B = CubicSpline(tau, np.concatenate([lin.B, lin.B[:1]]), bc_type=\"periodic\")\n\n"
+    "    def minus_P_dot(t, p):\n"
+    "        P, a, b = p.reshape(3, 3), A(t), B(t)\n"
+    "        return -(a.T @ P + P @ a - P @ b @ b.T @ P / R + Q).ravel()\n\n"
+    "    # start from the averaged system's LQR, then sweep backwards over periods until P(0) = P(T)\n"
+    "    P_end = control.lqr(lin.A.mean(axis=0), lin.B.mean(axis=0), Q, R)[1]\n"
+    "    for _ in range(sweeps):\n"
+    "        sweep = solve_ivp(minus_P_dot, (lin.period, 0.0), P_end.ravel(), dense_output=True, rtol=1e-8, atol=1e-10)\n"
+    "        P_start = sweep.y[:, -1].reshape(3, 3)\n"
+    "        converged = np.allclose(P_start, P_end, rtol=1e-6, atol=1e-9)\n"
+    "        P_end = P_start\n"
+    "        if converged:\n"
+    "            break\n"
+    "    P = sweep.sol(lin.tau).T.reshape(-1, 3, 3)\n"
+    "    return np.einsum(\"nji,njk->nik\", B(lin.tau), P)[:, 0, :] / R\n\n\n"
+    "# weights: the frame's deviation y matters most; R trades speed of convergence for noise and delay\n"
+    "gains = periodic_gains(lin, Q=np.diag([1.0, 10.0, 1.0]), R=10.0)")
+
+A6 = [
+    md("# Assignment 6: lab preparation\n\n"
+       "Before the lab session you stabilize the orbit you planned and save it as the solution file that the rig "
+       "adapter deploys (`butterfly-edu rig run lab_solution.json`). The lab orbit is the reference plan of "
+       "assignment 5 (`nearly_level`, c = 0.03, 1.5 rad/s on `icra2015`), given below with the linearized "
+       "transverse dynamics `x_dot = A(tau) x + B(tau) v` of `x = (xi, y, y_d)`, where the servo loop realises "
+       "`y_dd = v` by partial feedback linearization. The hidden tests judge your controller by what it does: "
+       "closed-loop runs from perturbed starts on the model, and on the digital twin with camera noise and "
+       "delay. Design it yourself: the library's own design (`OrbitalStabilizer.design`, `periodic_riccati`, "
+       "`Solution.from_plan`) must not be used; a notebook that calls it earns no points for the gains."),
+    setup(SETUP_LAB),
+    md("**6.1 (3 points, 1 per coordinate)** Write `transverse_coordinates(theta, phi, theta_d, phi_d)` returning "
+       "`(xi, y, y_d)` for the lab orbit: `xi = phi_d^2 - Y*(phi)` with `Y*` the orbit's `phi_d^2` "
+       "(`orbit.Y_spline()` on one period `orbit.phi_period`; the orbit repeats), `y = theta - Theta(phi)` and "
+       "`y_d` its time derivative (`orbit.vhc.derivatives(phi)` gives `Theta, Theta', Theta''`)."),
+    solution("transverse_coordinates", code_solution(
+        "Y_star = orbit.Y_spline()\n\n\n"
+        "def transverse_coordinates(theta, phi, theta_d, phi_d):\n"
+        "    Theta, Theta_1, _ = (float(v) for v in orbit.vhc.derivatives(phi))\n"
+        "    xi = phi_d**2 - float(Y_star(np.mod(phi, orbit.phi_period)))\n"
+        "    return xi, theta - Theta, theta_d - Theta_1 * phi_d")),
+    test("transverse_coordinates", 3, 'require("transverse_coordinates", globals(), kind="function")\n'
+         'expect(lambda: abs(transverse_coordinates(float(orbit.vhc(0.0)), 0.0, 0.0, orbit.phi_d_at(0.0))[0]) < 1e-6, '
+         '"on the orbit, at its own speed, xi is zero")'),
+    md("**6.2 (2 + 2 points)** Design `gains`, a `(200, 3)` array: the row `i` holds `K(tau_i) = (k_xi, k_y, k_yd)` "
+       "at `lin.tau[i]`, for `v = -K(tau) x`. A time-varying LQR of the periodic system is the classic choice: "
+       "solve the periodic Riccati equation `-P' = A^T P + P A - P B R^-1 B^T P + Q` (backwards in time, sweep "
+       "after sweep, until `P(0) = P(T)`) and take `K = R^-1 B^T P`. The hidden tests check (2 points) that the "
+       "transverse error shrinks at least 10 times in 4 periods from three perturbed starts on the model, and "
+       "(2 points) that on the digital twin through the rig loop the ball keeps rolling for 6 s with the "
+       "preset's camera and with a noisier camera of 3.5-6.5 ms latency. High gains converge fast on the model "
+       "but amplify noise and delay: choose your weights with both in mind. `controller_of(gains)` gives the "
+       "feedback law."),
+    solution("gains", code_solution(PERIODIC_GAINS)),
+    ("code", EXPLORE_LAB, None),
+    test("convergence", 2, 'require("gains", globals(), kind="array")'),
+    test("robustness", 2, 'require("gains", globals(), kind="array")'),
+    md("**6.3 (1 point)** Save the lab orbit with your controller as a solution file (`Solution.from_orbit(robot, "
+       "family, parameters, orbit, controller)` and its `save`), set `solution_file` to its path, and check that "
+       "`load_solution` reads it back. This is the file you bring to the lab."),
+    solution("solution_file", code_solution(
+        "solution_file = \"lab_solution.json\"\n"
+        "Solution.from_orbit(robot, LAB[\"family\"], LAB[\"parameters\"], orbit, controller_of(gains)).save(solution_file)\n"
+        "print(load_solution(solution_file).margins)")),
+    test("solution_file", 1, 'require("solution_file", globals(), kind="path")'),
+]
+
 #: assignment id -> (notebook name, cells)
 ASSIGNMENTS = {
     "a1_curve_geometry": ("curve_geometry", A1),
@@ -416,6 +524,7 @@ ASSIGNMENTS = {
     "a3_lagrange_constraints": ("lagrange_constraints", A3),
     "a4_reduced_dynamics": ("reduced_dynamics", A4),
     "a5_motion_planning": ("motion_planning", A5),
+    "a6_lab_preparation": ("lab_preparation", A6),
 }
 
 

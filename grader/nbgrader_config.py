@@ -23,6 +23,7 @@ c.CourseDirectory.autograded_directory = "autograded"
 c.CourseDirectory.feedback_directory = "feedback"
 c.CourseDirectory.db_assignments = [
     dict(name="a1_curve_geometry"), dict(name="a2_energies"), dict(name="a3_lagrange_constraints"),
+    dict(name="a4_reduced_dynamics"), dict(name="a5_motion_planning"), dict(name="a6_lab_preparation"),
 ]
 
 # The stub students see in each solution cell.

@@ -122,3 +122,58 @@ def test_malformed_servo_choices_get_messages(capsys):
     out = capsys.readouterr().out
     assert "must be a dict" in out and "choose one of" in out and "positive" in out and "alpha" in out
     assert "Traceback" not in out
+
+
+# -- assignment 6: lab preparation -----------------------------------------------------------
+def test_lab_transverse_reference_equals_the_controllers_own_coordinates():
+    """The grader's (xi, y, y_d) from Theta and Y(phi) directly vs the library's tabulated controller."""
+    from butterfly_edu.stabilization import OrbitalStabilizer
+
+    lin = ref.lab_linearization()
+    controller = OrbitalStabilizer.from_gains(ref.planning_robot(), ref.lab_orbit(), lin, np.zeros((lin.phi.size, 3)))
+    for state in items.lab._states():
+        assert np.allclose(ref.lab_transverse(*state), controller.transverse_state(*state), atol=2e-3)  # linear tables
+
+
+def test_each_transverse_mistake_costs_one_coordinate_and_names_itself(capsys):
+    assert items.check_transverse_coordinates(ref.lab_transverse) == 3.0
+    for mistake in mistakes.for_item("a6", "transverse_coordinates"):
+        assert items.check_transverse_coordinates(mistake.produce(ref.lab_transverse, None)) == 2.0, mistake.id
+        assert mistake.message in capsys.readouterr().out, mistake.id
+
+
+def test_malformed_lab_answers_get_messages(capsys, tmp_path):
+    assert items.check_transverse_coordinates(lambda *x: (1.0, 2.0)) == 0.0
+    assert items.check_transverse_coordinates(lambda *x: (np.nan, 0.0, 0.0)) == 0.0
+    assert items.check_convergence(np.zeros((3, ref.LAB_SAMPLES))) == 0.0
+    assert items.check_robustness("gains") == 0.0
+    assert items.check_convergence(np.full((ref.LAB_SAMPLES, 3), np.nan)) == 0.0
+    (tmp_path / "broken.json").write_text("{not json")
+    assert items.check_solution_file(str(tmp_path / "broken.json")) == 0.0
+    assert items.check_solution_file(str(tmp_path / "missing.json")) == 0.0
+    assert items.check_solution_file(3) == 0.0
+    out = capsys.readouterr().out
+    for message in ("three numbers", "NaN", "(200, 3)", "numpy array", "not valid JSON", "cannot read", "path"):
+        assert message in out, message
+    assert "Traceback" not in out
+
+
+def test_gains_of_the_wrong_sign_fail_convergence(capsys):
+    """v = +K x pushes away from the orbit: the ball stops rolling from every start (a fast failing run)."""
+    from butterfly_edu.stabilization import periodic_riccati
+
+    lin = ref.lab_linearization()
+    P, _ = periodic_riccati(lin, np.diag([1.0, 10.0, 1.0]), 10.0)
+    gains = np.einsum("nji,njk->nik", lin.B, P)[:, 0, :] / 10.0
+    assert items.check_convergence(-gains) == 0.0
+    assert "stopped rolling" in capsys.readouterr().out
+
+
+def test_using_the_library_design_costs_the_gain_items(monkeypatch, capsys):
+    from checks import core
+
+    monkeypatch.setattr(core, "executed_sources",
+                        lambda: ["controller = OrbitalStabilizer.design(robot, orbit)", "gains = controller.gains"])
+    assert items.check_convergence(np.zeros((ref.LAB_SAMPLES, 3))) == 0.0
+    assert items.check_robustness(np.zeros((ref.LAB_SAMPLES, 3))) == 0.0
+    assert ".design(" in capsys.readouterr().out

@@ -64,6 +64,14 @@ ALTERNATIVES = {
         "servo_choice": ("servo_choice = dict(family=\"nearly_level\", parameters=[0.05], mean_speed=np.float64(1.5))\n"
                          "servo_choice = {\"family\": \"nearly_level\", \"parameters\": np.array([0.04]), \"mean_speed\": 1.2}"),
     },
+    "a6_lab_preparation": {
+        "transverse_coordinates": (
+            "def transverse_coordinates(theta, phi, theta_d, phi_d):\n"
+            "    Theta, Theta_1, _ = orbit.vhc.derivatives(phi)\n"
+            "    Y = np.interp(phi, orbit.phi, orbit.Y, period=orbit.phi_period)\n"
+            "    return np.array([phi_d * phi_d - Y, theta - Theta, theta_d - Theta_1 * phi_d])"),
+        "gains": "gains = periodic_gains(lin, Q=np.diag([5.0, 20.0, 2.0]), R=3.0)",
+    },
 }
 SHORT = {assignment: assignment[:2] for assignment in build_sources.ASSIGNMENTS}
 
@@ -197,7 +205,8 @@ def expected_fraction_lost(mistake, assignment):
         ("a4", "G_phi"): (lambda: reference.rolling_terms_phi().G, False),
     }
     if (SHORT[assignment], mistake.item) not in matrices:
-        return 0.5 if mistake.item == "degrees_of_freedom" else 1.0
+        # one pair member of the degrees of freedom, one of the three transverse coordinates
+        return {"degrees_of_freedom": 0.5, "transverse_coordinates": 1 / 3}.get(mistake.item, 1.0)
     terms, symmetric = matrices[(SHORT[assignment], mistake.item)]
     right = terms()
     wrong = mistake.produce(right, reference.symbols())

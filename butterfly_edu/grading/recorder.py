@@ -5,6 +5,8 @@ adds, after every hidden test cell ``...grade("<item>", globals())``, a cell tha
 calls :func:`record`. It serializes the answer as the test saw it:
 
 * a value (sympy object, number, tuple, list, array) as ``sympy.srepr``/``repr`` data;
+* a file answer (an item listed in the checks' ``FILE_ANSWERS``, e.g. a solution
+  file's path) by the file's content, re-created in a fresh folder for the re-check;
 * a function by its calls: the course's check is run once more on a recording
   proxy (with a private copy of the checks package, so a patched
   ``sys.modules["checks..."]`` is not used), and every ``(arguments, result)``
@@ -41,11 +43,13 @@ import math
 import os
 import sys
 
-__all__ = ['dump', 'key', 'load', 'make_record', 'record', 'Replay', 'value_of', 'finite', 'MIME', 'MAX_CALLS']
+__all__ = ['dump', 'key', 'load', 'make_record', 'record', 'Replay', 'value_of', 'finite', 'MIME', 'MAX_CALLS', 'MAX_FILE_BYTES']
 
 MIME = "application/vnd.butterfly-edu.answer+json"
 _PRIVATE = "_butterfly_edu_private_checks"
 MAX_CALLS = 200
+#: Largest file answer kept in a record (a solution file is about 100 kB).
+MAX_FILE_BYTES = 5_000_000
 
 
 # -- serialization ---------------------------------------------------------------
@@ -70,6 +74,8 @@ def dump(value, depth=0):
         return {"complex": [repr(value.real), repr(value.imag)]}
     if isinstance(value, (tuple, list)):
         return {type(value).__name__: [dump(v, depth + 1) for v in value]}
+    if isinstance(value, dict):
+        return {"dict": [[dump(k, depth + 1), dump(v, depth + 1)] for k, v in value.items()]}
     return {"unsupported": type(value).__name__}
 
 
@@ -123,6 +129,8 @@ def load(data):
         return [load(v) for v in payload]
     if kind == "ndarray":
         return np.array(load(payload), dtype=dict(rest).get("dtype"))
+    if kind == "dict":
+        return {load(k): load(v) for k, v in payload}
     raise ValueError(f"an answer of type {payload} cannot be recorded")
 
 
@@ -171,14 +179,16 @@ def make_record(item, namespace, course_root=None, module="checks.items", nonce=
             return record
     except NameError:
         pass
-    if item not in namespace:
+    # several items can grade one answer (the checks' ANSWER_OF, e.g. five margins of one servo choice)
+    answer = record["answer"] = _checks_attribute(course_root, module, "ANSWER_OF", {}).get(item, item)
+    if answer not in namespace:
         record["kind"] = "missing"
         return record
-    value = namespace[item]
+    value = namespace[answer]
     if callable(value) and not isinstance(value, type):
         calls = []
         proxy_namespace = dict(namespace)
-        proxy_namespace[item] = _Recording(value, calls)
+        proxy_namespace[answer] = _Recording(value, calls)
         try:
             checks = _private_checks(course_root or _find_course_root(), module)
             with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
@@ -186,12 +196,31 @@ def make_record(item, namespace, course_root=None, module="checks.items", nonce=
         except Exception as error:  # noqa: BLE001 - recording must never break grading
             record["record_error"] = f"{type(error).__name__}: {error}"[:500]
         record.update(kind="function", calls=calls)
+    elif isinstance(value, (str, os.PathLike)) and answer in _checks_attribute(course_root, module, "FILE_ANSWERS", ()):
+        record.update(kind="file", name=os.path.basename(os.fspath(value)))
+        try:
+            with open(value, "rb") as handle:
+                content = handle.read(MAX_FILE_BYTES + 1)
+            if len(content) > MAX_FILE_BYTES:
+                record["file_error"] = f"larger than {MAX_FILE_BYTES} bytes"
+            else:
+                record["content"] = content.decode("utf-8", errors="replace")
+        except OSError as error:
+            record["file_error"] = f"{type(error).__name__}: {error.strerror}"
     else:
         try:
             record.update(kind="value", value=dump(value))
         except Exception as error:  # noqa: BLE001
             record.update(kind="value", value={"unsupported": f"{type(error).__name__}"})
     return record
+
+
+def _checks_attribute(course_root, module, name, default):
+    """An attribute of the course's checks module (private copy), or ``default`` outside a course."""
+    try:
+        return getattr(_private_checks(course_root or _find_course_root(), module), name, default)
+    except Exception:  # noqa: BLE001 - no course here: plain items
+        return default
 
 
 def _find_course_root():
@@ -228,9 +257,18 @@ class Replay:
 
 
 def value_of(record):
-    """The answer of a record, for a fresh re-check."""
+    """The answer of a record, for a fresh re-check (a file answer comes back as a fresh copy's path)."""
     if record["kind"] == "function":
         return Replay(record.get("calls", []))
+    if record["kind"] == "file":
+        import tempfile
+
+        name = os.path.basename(record.get("name") or "answer") or "answer"
+        path = os.path.join(tempfile.mkdtemp(prefix="butterfly-edu-verify-"), name)
+        if "content" in record:  # a file the notebook could not read stays missing here too
+            with open(path, "w") as handle:
+                handle.write(record["content"])
+        return path
     return load(record["value"])
 
 

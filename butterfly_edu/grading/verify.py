@@ -43,7 +43,7 @@ def verify_records(course, records, module="checks.items"):
         namespace = {}
         try:
             if kind != "missing":
-                namespace[item] = value_of(record)
+                namespace[record.get("answer", item)] = value_of(record)
             with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 score = float(checks.grade(item, namespace))

@@ -39,7 +39,7 @@ def require(name, namespace, kind=None, shape=None):
     name : str
     namespace : dict
         The notebook's ``globals()``.
-    kind : {"matrix", "expression", "function", "number", "pair", "dict"}, optional
+    kind : {"matrix", "expression", "function", "number", "pair", "dict", "array", "path"}, optional
     shape : tuple of int, optional
         For matrices.
     """
@@ -66,6 +66,13 @@ def _check_kind(name, value, kind, shape):
             f"{name} must be a number, got a {type(value).__name__}")
     elif kind == "dict":
         assert isinstance(value, dict), f"{name} must be a dict, got a {type(value).__name__}"
+    elif kind == "array":
+        import numpy as np
+
+        assert isinstance(value, np.ndarray), f"{name} must be a numpy array, got a {type(value).__name__}"
+    elif kind == "path":
+        assert isinstance(value, (str, os.PathLike)), f"{name} must be a file path, got a {type(value).__name__}"
+        assert os.path.isfile(value), f"{name} = {value!r} does not exist: save the file first"
     elif kind == "pair":
         assert isinstance(value, tuple) and len(value) == 2, f"{name} must be a pair (a, b)"
 

@@ -601,6 +601,18 @@ def check_torque_margin(servo_choice):
 
 
 
+# -- assignment 6: lab preparation (checks in lab.py) ------------------------------------
+from . import lab  # noqa: E402 - registered here so that grade() finds them
+
+for _name in ("transverse_coordinates", "convergence", "robustness", "solution_file"):
+    _check = getattr(lab, f"check_{_name}")
+    _check.assignment, _check.item = "a6", _name
+    POINTS[("a6", _name)] = _check.points
+    globals()[f"check_{_name}"] = _check
+ANSWER_OF.update(lab.ANSWER_OF)
+FILE_ANSWERS = lab.FILE_ANSWERS
+
+
 def grade(name, namespace):
     """The hidden test of item ``name``: look it up in the notebook's globals and check it.
 

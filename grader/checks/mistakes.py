@@ -9,6 +9,7 @@ Messages say what is wrong and where to look, never the correct expression.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -54,6 +55,30 @@ def _set_entries(matrix, entries, value):
     wrong = sp.Matrix(matrix)
     for i, j in entries:
         wrong[i, j] = value(wrong[i, j])
+    return wrong
+
+
+def _with_component(right, index, wrong):
+    """A transverse-coordinates function whose component ``index`` is ``wrong(x, xi, y, y_d)``."""
+
+    def transverse_coordinates(*x):
+        values = [float(v) for v in right(*x)]
+        values[index] = wrong(x, *values)
+        return tuple(values)
+
+    return transverse_coordinates
+
+
+def _other_orbit_file(path):
+    """A copy of a solution file whose orbit is another one (the same constraint, at 1.2 rad/s)."""
+    import json
+
+    data = json.loads(open(path).read())
+    data["orbit"]["period"] *= 1.25
+    data["orbit"]["mean_speed"] /= 1.25
+    wrong = path + ".other-orbit.json"
+    with open(wrong, "w") as handle:
+        handle.write(json.dumps(data))
     return wrong
 
 
@@ -221,6 +246,20 @@ CATALOGUE = (
     Mistake("a5.torque_over_limit", "torque_margin",
             lambda right, S: {"family": "sinusoidal", "parameters": (-0.1,), "mean_speed": 1.5},
             "the motor cannot deliver the nominal torque: it exceeds the preset's torque limit"),
+    # -- assignment 6 ---------------------------------------------------------------------
+    Mistake("a6.xi_from_speeds", "transverse_coordinates",
+            lambda right, S: _with_component(right, 0, lambda x, xi, y, y_d: x[3] - math.sqrt(x[3] ** 2 - xi)),
+            "xi compares speeds; the orbit is described by phi_d squared, Y*(phi)"),
+    Mistake("a6.y_d_without_chain_rule", "transverse_coordinates",
+            lambda right, S: _with_component(right, 2, lambda x, xi, y, y_d: x[2] - (x[2] - y_d) / x[3]),
+            "y_d misses the chain rule: Theta(phi) changes because phi moves, at the rate phi_d"),
+    Mistake("a6.y_sign", "transverse_coordinates",
+            lambda right, S: _with_component(right, 1, lambda x, xi, y, y_d: -y),
+            "y has the wrong sign: it is the frame angle's excess over the constraint"),
+    Mistake("a6.gains_too_high", "robustness", lambda right, S: 20.0 * right,
+            "high gains amplify the camera's noise and delay"),
+    Mistake("a6.solution_for_another_orbit", "solution_file", lambda right, S: _other_orbit_file(right),
+            "the file is for another orbit"),
 )
 
 BY_ID = {mistake.id: mistake for mistake in CATALOGUE}

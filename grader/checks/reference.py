@@ -305,3 +305,35 @@ def planning_robot():
     from butterfly_edu.robot import ButterflyRobot
 
     return ButterflyRobot.preset("icra2015")
+
+
+#: The orbit of the lab session (assignment 6): the reference plan of assignment 5.
+LAB_CHOICE = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
+#: Samples of one period at which the students give their gains K(tau).
+LAB_SAMPLES = 200
+
+
+@lru_cache(maxsize=None)
+def lab_orbit():
+    """The periodic orbit that assignment 6 stabilizes."""
+    from butterfly_edu.planning import FAMILIES, periodic_orbit
+
+    robot = planning_robot()
+    vhc = FAMILIES[LAB_CHOICE["family"]](robot, LAB_CHOICE["parameters"])
+    return periodic_orbit(robot, vhc, mean_speed=LAB_CHOICE["mean_speed"])
+
+
+@lru_cache(maxsize=None)
+def lab_linearization():
+    """``A(tau), B(tau)`` of the lab orbit on :data:`LAB_SAMPLES` samples (the notebook builds the same)."""
+    from butterfly_edu.stabilization import transverse_linearization
+
+    return transverse_linearization(planning_robot(), lab_orbit(), LAB_SAMPLES)
+
+
+def lab_transverse(theta, phi, theta_d, phi_d):
+    """``(xi, y, y_d)`` of a state relative to the lab orbit, from the constraint and Y(phi) directly."""
+    orbit = lab_orbit()
+    Theta, Theta_1, _ = (float(v) for v in orbit.vhc.derivatives(phi))
+    Y = float(orbit.Y_spline()(np.mod(phi, orbit.phi_period)))
+    return phi_d**2 - Y, theta - Theta, theta_d - Theta_1 * phi_d

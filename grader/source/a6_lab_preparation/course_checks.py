@@ -1,0 +1,99 @@
+"""Visible-test helpers, shipped with every assignment as ``course_checks.py``.
+
+``build_sources.py`` copies this file into each ``source/<assignment>/``, so
+nbgrader releases it next to the notebook. It holds no reference answer: it
+only says clearly when an answer is missing or has the wrong type or shape,
+and, in the grader's course only, finds the hidden checks.
+"""
+import os
+import sys
+
+
+def _fail(message):
+    """Raise for the student; in the grader's course only print, so the hidden check still runs.
+
+    A traceback there would print the hidden test lines next to the failing line.
+    """
+    try:
+        course_root()
+    except RuntimeError:
+        raise AssertionError(message) from None
+    print(f"✗ visible test: {message}")
+
+
+def expect(condition, message):
+    """A visible test: ``condition`` is a callable returning a bool."""
+    try:
+        ok = bool(condition())
+    except Exception as error:  # noqa: BLE001 - a failing answer is reported, not raised
+        ok, message = False, f"{message} ({type(error).__name__}: {error})"
+    if not ok:
+        _fail(message)
+
+
+def require(name, namespace, kind=None, shape=None):
+    """Fail with a clear message unless ``name`` is defined with the right kind and shape.
+
+    Parameters
+    ----------
+    name : str
+    namespace : dict
+        The notebook's ``globals()``.
+    kind : {"matrix", "expression", "function", "number", "pair", "dict", "array", "path"}, optional
+    shape : tuple of int, optional
+        For matrices.
+    """
+    if name not in namespace:
+        return _fail(f"not implemented yet: define {name} in the solution cell above")
+    try:
+        _check_kind(name, namespace[name], kind, shape)
+    except AssertionError as error:
+        _fail(str(error))
+
+
+def _check_kind(name, value, kind, shape):
+    import sympy as sp
+
+    if kind == "matrix":
+        assert isinstance(value, sp.MatrixBase), f"{name} must be a sympy Matrix, got a {type(value).__name__}"
+        assert tuple(value.shape) == tuple(shape), f"{name} has shape {tuple(value.shape)}; expected {tuple(shape)}"
+    elif kind == "expression":
+        assert isinstance(value, sp.Expr), f"{name} must be a sympy expression, got a {type(value).__name__}"
+    elif kind == "function":
+        assert callable(value), f"{name} must be a function, got a {type(value).__name__}"
+    elif kind == "number":
+        assert isinstance(value, (int, float)) and not isinstance(value, bool), (
+            f"{name} must be a number, got a {type(value).__name__}")
+    elif kind == "dict":
+        assert isinstance(value, dict), f"{name} must be a dict, got a {type(value).__name__}"
+    elif kind == "array":
+        import numpy as np
+
+        assert isinstance(value, np.ndarray), f"{name} must be a numpy array, got a {type(value).__name__}"
+    elif kind == "path":
+        assert isinstance(value, (str, os.PathLike)), f"{name} must be a file path, got a {type(value).__name__}"
+        assert os.path.isfile(value), f"{name} = {value!r} does not exist: save the file first"
+    elif kind == "pair":
+        assert isinstance(value, tuple) and len(value) == 2, f"{name} must be a pair (a, b)"
+
+
+def course_root(start=None):
+    """The grader's course directory (holding ``nbgrader_config.py`` and ``checks/``), searched upwards."""
+    here = os.path.abspath(start or os.getcwd())
+    while True:
+        if os.path.isfile(os.path.join(here, "nbgrader_config.py")) and os.path.isdir(os.path.join(here, "checks")):
+            return here
+        parent = os.path.dirname(here)
+        if parent == here:
+            raise RuntimeError("the hidden checks are only available in the grader's course directory")
+        here = parent
+
+
+def hidden_checks():
+    """The module of hidden checks (only inside the grader's course; students never call it)."""
+    root = course_root()
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    from checks import items
+
+    return items
