@@ -9,6 +9,7 @@ a plain serial `nbgrader autograde` of the same submissions. Short limits
 from __future__ import annotations
 
 import csv
+import getpass
 import shutil
 import subprocess
 import sys
@@ -26,6 +27,7 @@ pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook]
 
 ROOT = Path(__file__).resolve().parents[1]
 A1, NAME = "a1_curve_geometry", "curve_geometry"
+COURSE_ID = "butterfly-edu"
 NORMAL = ("normal_master", "normal_released", "normal_wrong")
 OPTIONS = api.Options(jobs=2, cell_timeout=10, notebook_timeout=45, memory_mb=1500, progress=False)
 
@@ -195,6 +197,84 @@ def test_zip_collect(tmp_path):
     assert cli.main(["--course", str(course), "collect", A1, "--zip", str(archive)]) == 0
     for student in ("alice", "bob"):
         assert (course / "submitted" / student / A1 / f"{NAME}.ipynb").exists()
+    later = tmp_path / "lms-later.zip"  # a second download: alice resubmitted
+    with zipfile.ZipFile(later, "w") as zf:
+        zf.writestr(f"download/alice/{NAME}.ipynb",
+                    (course / "source" / A1 / f"{NAME}.ipynb").read_text().replace("\"cells\"", "\"cells\" ", 1))
+    assert cli.main(["--course", str(course), "collect", A1, "--zip", str(later)]) == 0
+    assert '"cells" ' in (course / "submitted" / "alice" / A1 / f"{NAME}.ipynb").read_text()
+    assert (course / "submitted" / "bob" / A1 / f"{NAME}.ipynb").exists()  # not in the later download: kept
+    assert sorted(p.name for p in (course / "downloaded" / A1 / "previous").iterdir()) == ["lms.zip"]
+    twice = tmp_path / "twice.zip"  # two copies of one file and no timestamps: nbgrader cannot choose
+    with zipfile.ZipFile(twice, "w") as zf:
+        for folder in ("first", "second"):
+            zf.write(course / "source" / A1 / f"{NAME}.ipynb", f"{folder}/carol/{NAME}.ipynb")
+    with pytest.raises(api.GradingError, match="Duplicate submission file"):
+        api.collect(course, A1, twice)
+
+
+def exchange_command(args, cwd, exchange):
+    """An nbgrader exchange command (release_assignment, fetch_assignment, submit) against ``exchange``."""
+    env = grading_environment()
+    env["JUPYTER_CONFIG_DIR"] = str(exchange.parent / "jupyter-config")  # no user-level nbgrader config
+    done = subprocess.run([sys.executable, "-m", "nbgrader", *args, "--course", COURSE_ID,
+                           f"--Exchange.root={exchange}", f"--Exchange.cache={exchange.parent / 'cache'}"],
+                          cwd=cwd, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, (args, done.stdout[-2000:], done.stderr[-3000:])
+    return done
+
+
+def test_collect_from_the_exchange_takes_the_latest_submission_and_grades_it(tmp_path):
+    course = copy_course(tmp_path)
+    exchange = tmp_path / "exchange"
+    exchange.mkdir()
+    assert cli.main(["--course", str(course), "release", A1]) == 0
+    exchange_command(["release_assignment", A1], course, exchange)  # as OPERATIONS.md says, from the course
+    home = tmp_path / "student-home"  # the student's side: no course config here
+    home.mkdir()
+    exchange_command(["fetch_assignment", A1], home, exchange)
+    fetched = home / A1 / f"{NAME}.ipynb"
+    assert fetched.exists()
+    exchange_command(["submit", A1], home, exchange)  # the untouched stubs first: 0 points
+    shutil.copyfile(course / "source" / A1 / f"{NAME}.ipynb", fetched)  # then the finished work
+    exchange_command(["submit", A1], home, exchange)
+    inbound = sorted((exchange / COURSE_ID / "inbound").iterdir())
+    assert len(inbound) == 2
+    latest = max(path.name.split("+")[2] for path in inbound)
+
+    assert cli.main(["--course", str(course), "collect", A1, "--exchange", str(exchange)]) == 0
+    student = getpass.getuser()  # submit names the submission after the unix user
+    folder = course / "submitted" / student / A1
+    assert (folder / f"{NAME}.ipynb").exists() and (folder / "course_checks.py").exists()
+    assert (folder / "timestamp.txt").read_text().strip() == latest
+    assert cli.main(["--course", str(course), "collect", A1, "--exchange", str(exchange)]) == 0  # nothing newer
+    assert (folder / "timestamp.txt").read_text().strip() == latest
+
+    (result,) = api.autograde(course, A1, options=OPTIONS)
+    assert result["student"] == student and api.status_of(result["flags"]) == "graded", result["notes"]
+    assert sum(score for score, _, _ in final_scores(course, student).values()) == 10
+    with api.Course(course).gradebook() as gb:
+        assert [s.student.id for s in gb.assignment_submissions(A1)] == [student]
+
+
+def test_collect_names_what_is_missing(tmp_path):
+    course = copy_course(tmp_path)
+    with pytest.raises(api.GradingError, match="no exchange folder .*nowhere"):
+        api.collect(course, A1, exchange=tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(api.GradingError, match=f"no inbound folder .*{COURSE_ID}.*release"):
+        api.collect(course, A1, exchange=tmp_path / "empty")
+    with pytest.raises(api.GradingError, match="no archive .*missing.zip"):
+        api.collect(course, A1, tmp_path / "missing.zip")
+    assert cli.main(["--course", str(course), "collect", A1, "--exchange", str(tmp_path / "nowhere")]) == 1
+    config = course / "nbgrader_config.py"
+    text = config.read_text()
+    config.write_text(text + f"\nc.Exchange.root = {str(tmp_path / 'nowhere')!r}\n")  # nbgrader's own setting
+    with pytest.raises(api.GradingError, match="exchange root does not exist or is not writable"):
+        api.collect(course, A1)
+    config.write_text(text.replace(f'c.CourseDirectory.course_id = "{COURSE_ID}"', ""))
+    with pytest.raises(api.GradingError, match="sets no c.CourseDirectory.course_id"):
+        api.collect(course, A1)
 
 
 def test_records_load_without_running_code():

@@ -119,9 +119,18 @@ class Course:
         return result
 
 
+def _nbgrader_complaints(result):
+    """The CRITICAL and ERROR lines of an nbgrader run (what nbgrader itself says went wrong)."""
+    lines = (result.stdout + "\n" + result.stderr).splitlines()
+    return [line.strip() for line in lines if "| CRITICAL]" in line or ("| ERROR]" in line and " failed" not in line)]
+
+
 def _check(result, what):
     if result.returncode != 0:
-        raise GradingError(f"{what} failed:\n{result.stdout[-2000:]}\n{result.stderr[-4000:]}")
+        complaints = _nbgrader_complaints(result)
+        summary = ("\n".join(complaints[-5:]) + "\n") if complaints else ""
+        raise GradingError(f"{what} failed (nbgrader exit code {result.returncode}):\n{summary}"
+                           f"{result.stdout[-2000:]}\n{result.stderr[-4000:]}")
     return result
 
 
@@ -140,23 +149,94 @@ def release(course, assignments=None):
 DEFAULT_ZIP_REGEXP = r".*?(?P<student_id>[^/\\]+)[/\\](?P<file_id>[^/\\]+\.(?:ipynb|py))$"
 
 
-def collect(course, assignment, archive=None, regexp=DEFAULT_ZIP_REGEXP):
+def collect(course, assignment, archive=None, regexp=DEFAULT_ZIP_REGEXP, exchange=None):
     """Collect submissions: from the nbgrader exchange, or from a zip (LMS download) via ``zip_collect``.
 
-    The default ``regexp`` reads ``<student>/<file>`` inside the archive; pass an
-    LMS-specific one with the named groups ``student_id`` and ``file_id``.
+    Parameters
+    ----------
+    course : str, Path or Course
+        The course folder (holding ``nbgrader_config.py``).
+    assignment : str
+        The assignment, a folder of ``source/``.
+    archive : str or Path, optional
+        A zip of submissions. Without it, ``nbgrader collect --update`` takes the latest
+        submission of every student from ``<exchange>/<course_id>/inbound`` (a student's newer
+        submission replaces the one collected before; an older or equal one is left alone).
+    regexp : str
+        How ``zip_collect`` reads a path in the archive: named groups ``student_id`` and
+        ``file_id`` (optionally ``timestamp``). The default reads ``<student>/<file>``.
+    exchange : str or Path, optional
+        The exchange root (``Exchange.root``); default: nbgrader's configuration (e.g. a
+        system-wide ``/etc/jupyter/nbgrader_config.py``).
+
+    Returns
+    -------
+    list of str
+        Every student with a submission of ``assignment`` in ``submitted/`` afterwards.
+
+    Raises
+    ------
+    GradingError
+        Unknown assignment, missing archive, no course id, no exchange or no inbound folder of
+        this course in it, or nbgrader failing (its own complaint is quoted).
+
+    Notes
+    -----
+    Each zip replaces the previous downloads of the assignment: older archives are moved to
+    ``downloaded/<assignment>/previous/`` so that only this one is extracted (nbgrader would
+    refuse two copies of a student's file without timestamps). Students in the zip get its
+    files; the others keep what they had.
     """
     course = Course(course) if not isinstance(course, Course) else course
     course.notebooks(assignment)
     if archive is None:
-        _check(course.nbgrader("collect", assignment, "--update"), f"collect of {assignment}")
+        _collect_from_exchange(course, assignment, exchange)
     else:
+        archive = Path(archive).resolve()
+        if not archive.is_file():
+            raise GradingError(f"no archive {archive} to collect {assignment} from")
         target = course.root / "downloaded" / assignment / "archive"
         target.mkdir(parents=True, exist_ok=True)
-        shutil.copy(archive, target / Path(archive).name)
+        previous = course.root / "downloaded" / assignment / "previous"
+        for old in sorted(target.iterdir()):
+            if old.resolve() != target / archive.name:
+                previous.mkdir(exist_ok=True)
+                shutil.move(str(old), str(previous / old.name))
+        if archive.parent != target:
+            shutil.copy(archive, target / archive.name)
         _check(course.nbgrader("zip_collect", assignment, "--force", f"--FileNameCollectorPlugin.named_regexp={regexp}"),
-               f"zip_collect of {assignment}")
+               f"zip_collect of {assignment} from {archive}")
     return course.students(assignment)
+
+
+def _collect_from_exchange(course, assignment, exchange):
+    """``nbgrader collect --update`` in the course folder, with the exchange checked first when it is given."""
+    config = course.root / "nbgrader_config.py"
+    if not course.course_id:
+        raise GradingError(f"{config} sets no c.CourseDirectory.course_id: the exchange keeps submissions under "
+                           "<exchange>/<course_id>/inbound, so collect needs the course id")
+    args = ["collect", assignment, "--update"]
+    if exchange is not None:
+        exchange = Path(exchange).resolve()
+        inbound = exchange / course.course_id / "inbound"
+        if not exchange.is_dir():
+            raise GradingError(f"no exchange folder {exchange}")
+        if not inbound.is_dir():
+            raise GradingError(f"the exchange {exchange} has no inbound folder {inbound} for course "
+                               f"{course.course_id!r}: release an assignment to this exchange first "
+                               "(nbgrader release_assignment) or pass the exchange the students submit to")
+        args.append(f"--Exchange.root={exchange}")
+    result = course.nbgrader(*args)
+    if result.returncode != 0:
+        complaints = " ".join(_nbgrader_complaints(result))
+        where = f"exchange {exchange}" if exchange else "the exchange configured for nbgrader (c.Exchange.root)"
+        hint = ""
+        if "Unwritable directory" in complaints:
+            hint = ("the exchange root does not exist or is not writable; set c.Exchange.root in a Jupyter "
+                    "config (e.g. /etc/jupyter/nbgrader_config.py) or pass --exchange PATH\n")
+        elif "Course not found" in complaints:
+            hint = f"no submission folder of course {course.course_id!r} in the exchange (nothing released there yet?)\n"
+        raise GradingError(f"collect of {assignment} from {where} failed: {hint}{complaints or result.stderr[-2000:]}")
 
 
 # -- autograde --------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """``butterfly-edu grade ...``: the grading steps of an nbgrader course.
 
     butterfly-edu grade release [ASSIGNMENT ...]
-    butterfly-edu grade collect ASSIGNMENT [--zip FILE [--regexp RE]]
+    butterfly-edu grade collect ASSIGNMENT [--exchange DIR | --zip FILE [--regexp RE]]
     butterfly-edu grade autograde ASSIGNMENT [--student S ...] [--jobs N] [--cell-timeout S]
                                    [--notebook-timeout S] [--memory-mb MB] [--cpu-seconds S] [--no-verify]
     butterfly-edu grade verify ASSIGNMENT [--student S ...]
@@ -47,8 +47,9 @@ def build_parser():
     p.add_argument("assignments", nargs="*")
     p = sub.add_parser("collect", help="collect submissions from the exchange or a zip")
     p.add_argument("assignment")
-    p.add_argument("--zip", type=Path)
-    p.add_argument("--regexp", default=api.DEFAULT_ZIP_REGEXP)
+    p.add_argument("--zip", type=Path, help="an LMS download instead of the exchange")
+    p.add_argument("--regexp", default=api.DEFAULT_ZIP_REGEXP, help="student_id/file_id of a path in the zip")
+    p.add_argument("--exchange", type=Path, help="the nbgrader exchange root (default: nbgrader's Exchange.root)")
     p = sub.add_parser("autograde", help="autograde all students in parallel")
     p.add_argument("assignment")
     p.add_argument("--student", action="append")
@@ -83,7 +84,9 @@ def main(argv=None) -> int:
             for assignment in api.release(course, args.assignments or None):
                 print(f"released {assignment}")
         elif args.command == "collect":
-            students = api.collect(course, args.assignment, args.zip, args.regexp)
+            if args.zip and args.exchange:
+                raise api.GradingError("collect takes --zip or --exchange, not both")
+            students = api.collect(course, args.assignment, args.zip, args.regexp, exchange=args.exchange)
             print(f"{len(students)} submissions of {args.assignment}")
         elif args.command == "autograde":
             options = api.Options(jobs=args.jobs, cell_timeout=args.cell_timeout,
