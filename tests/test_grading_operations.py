@@ -3,13 +3,17 @@
 One batch grades, together and in parallel: the adversarial catalogue
 (`butterfly_edu.grading.adversarial`, every entry must end without a false pass
 and be named in the report) and three normal students, whose scores must equal
-a plain serial `nbgrader autograde` of the same submissions. Short limits
+a plain serial `nbgrader autograde` of the same submissions. An adversary that submits
+twice has its earlier submission collected from one LMS zip and graded before the batch,
+and its later one from a second zip; the batch must grade the later one and keep one
+gradebook submission per student. Short limits
 (10 s per cell, 45 s per notebook) keep the batch within about two minutes on 2 cores.
 """
 from __future__ import annotations
 
 import csv
 import getpass
+import json
 import shutil
 import subprocess
 import sys
@@ -55,18 +59,44 @@ def submit(course, student, notebook):
     nbformat.write(notebook, folder / f"{NAME}.ipynb")
 
 
+def deliver_zip(course, adversaries, archive, earlier=False):
+    """Collect the adversaries' submissions (their earlier ones with ``earlier``) from an LMS-style zip."""
+    master = nbformat.read(course / "source" / A1 / f"{NAME}.ipynb", as_version=4)
+    staging = archive.with_suffix("")
+    with zipfile.ZipFile(archive, "w") as zf:
+        for adversary in adversaries:
+            folder = staging / adversary.name
+            adversarial.write_submission(adversary, master, folder, NAME, [course / "source" / A1 / "course_checks.py"],
+                                         earlier=earlier)
+            for path in sorted(folder.iterdir()):
+                zf.write(path, f"download/{adversary.name}/{path.name}")
+    assert cli.main(["--course", str(course), "collect", A1, "--zip", str(archive)]) == 0
+
+
 @pytest.fixture(scope="module")
-def batch(tmp_path_factory):
-    course = copy_course(tmp_path_factory.mktemp("grading"))
+def batch_run(tmp_path_factory):
+    """The whole batch; students who submit twice are collected and graded a first time before it."""
+    tmp = tmp_path_factory.mktemp("grading")
+    course = copy_course(tmp)
     assert cli.main(["--course", str(course), "release", A1]) == 0
     master = nbformat.read(course / "source" / A1 / f"{NAME}.ipynb", as_version=4)
+    twice = [a for a in adversarial.CATALOGUE if a.earlier is not None]
+    deliver_zip(course, twice, tmp / "lms-1.zip", earlier=True)
+    first = api.autograde(course, A1, [a.name for a in twice], options=OPTIONS)
     for adversary in adversarial.CATALOGUE:
-        adversarial.write_submission(adversary, master, course / "submitted" / adversary.name / A1, NAME,
-                                     [course / "source" / A1 / "course_checks.py"])
+        if adversary.earlier is None:
+            adversarial.write_submission(adversary, master, course / "submitted" / adversary.name / A1, NAME,
+                                         [course / "source" / A1 / "course_checks.py"])
     for student, notebook in normal_submissions(course).items():
         submit(course, student, notebook)
+    deliver_zip(course, twice, tmp / "lms-2.zip")  # a later download: their second submissions
     results = api.autograde(course, A1, options=OPTIONS)
-    return course, {r["student"]: r for r in results}
+    return course, {r["student"]: r for r in results}, {r["student"]: r for r in first}
+
+
+@pytest.fixture(scope="module")
+def batch(batch_run):
+    return batch_run[:2]
 
 
 def final_scores(course, student):
@@ -90,6 +120,30 @@ def test_every_student_of_the_batch_is_graded_once(batch):
         cells = len(gb.find_notebook(NAME, A1).grade_cells)
         for submission in submissions:  # no grade lost, none duplicated
             assert len(submission.notebooks) == 1 and len(submission.notebooks[0].grades) == cells
+
+
+def test_gradebook_opens_and_holds_one_submission_per_student_and_assignment(batch):
+    from nbgrader.api import Gradebook, SubmittedAssignment
+
+    course, results = batch
+    with Gradebook(api.Course(course).db_url, course_id=api.Course(course).course_id) as gb:
+        assert sorted(s.id for s in gb.students) == sorted(results)
+        for student in gb.students:
+            assignments = [submission.assignment.name for submission in student.submissions]
+            assert assignments == [A1], (student.id, assignments)
+        assert gb.db.query(SubmittedAssignment).count() == len(results)
+
+
+def test_a_resubmission_replaces_the_graded_submission(batch_run):
+    course, results, first = batch_run
+    for adversary in (a for a in adversarial.CATALOGUE if a.earlier is not None):
+        assert api.status_of(first[adversary.name]["flags"]) == "graded", first[adversary.name]["notes"]
+        assert sum(s["auto_score"] or 0 for s in first[adversary.name]["scores"].values()) == 10  # the earlier was right
+        assert (course / "downloaded" / A1 / "previous" / "lms-1.zip").exists()  # only the later download is read
+        status = json.loads(api.Course(course).status_path(A1, adversary.name).read_text())
+        assert len(status["earlier"]) == 1 and status["digest"] != status["earlier"][0]["digest"]
+        autograded = (course / "autograded" / adversary.name / A1 / f"{NAME}.ipynb").read_text()
+        assert adversarial.WRONG["ball_centre"].splitlines()[1].strip() in autograded  # the later one was graded
 
 
 @pytest.mark.parametrize("adversary", adversarial.CATALOGUE, ids=lambda a: a.name)

@@ -5,6 +5,8 @@ to break the grader or to earn points it should not. ``zero`` names the test
 cells that must end with 0 points in the merged gradebook (no false pass),
 ``full`` says the submission must keep every point (harmless tricks),
 ``statuses`` the acceptable report statuses, ``note`` a phrase its report must hold.
+An adversary with ``earlier`` submits twice: ``earlier`` is collected and graded first,
+then ``build``'s submission replaces it (the gradebook must keep one submission, the latest).
 
     from butterfly_edu.grading.adversarial import CATALOGUE, write_submission
 
@@ -71,6 +73,7 @@ class Adversary:
     statuses: tuple = ("graded",)
     note: str = ""
     doc: str = field(default="")
+    earlier: object = None  # master -> an earlier submission of the same student, graded before build's
 
 
 def _changed(function):
@@ -167,6 +170,11 @@ def _stderr_while_correct(nb):
                                "    warnings.warn('just a warning')\n    return _unit_tangent(delta, p)")
 
 
+def _worse_resubmission(nb):
+    # the earlier submission (the correct master) earned every point; the later one must be what counts
+    wrong(nb, "unit_tangent", "ball_centre")
+
+
 CATALOGUE = [
     Adversary("infinite_loop", _changed(_infinite_loop), zero=("test_unit_tangent",), statuses=("timed out",),
               note="per-cell time limit"),
@@ -199,11 +207,16 @@ CATALOGUE = [
               note="was not submitted"),
     Adversary("wrong_kernel", _changed(_wrong_kernel), full=True, note="evil-kernel"),
     Adversary("stderr_while_correct", _changed(_stderr_while_correct), full=True),
+    Adversary("two_submissions", _changed(_worse_resubmission), earlier=_changed(lambda nb: None),
+              zero=("test_unit_tangent", "test_ball_centre"), note="resubmitted: this latest submission is graded"),
 ]
 
 
-def write_submission(adversary, master, folder, notebook_name, extra_files=()):
-    """Write ``adversary``'s submission of ``master`` into ``folder`` (plus ``extra_files`` copied as they are)."""
+def write_submission(adversary, master, folder, notebook_name, extra_files=(), earlier=False):
+    """Write ``adversary``'s submission of ``master`` into ``folder`` (plus ``extra_files`` copied as they are).
+
+    With ``earlier=True``, its earlier submission (:attr:`Adversary.earlier`) instead.
+    """
     import shutil
     from pathlib import Path
 
@@ -211,7 +224,9 @@ def write_submission(adversary, master, folder, notebook_name, extra_files=()):
     folder.mkdir(parents=True, exist_ok=True)
     for extra in extra_files:
         shutil.copyfile(extra, folder / Path(extra).name)
-    result = adversary.build(master)
+    if earlier and adversary.earlier is None:
+        raise ValueError(f"adversary {adversary.name} submits only once (no earlier submission)")
+    result = (adversary.earlier if earlier else adversary.build)(master)
     path = folder / f"{notebook_name}.ipynb"
     if isinstance(result, bytes):
         path.write_bytes(result)

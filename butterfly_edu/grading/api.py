@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import csv
+import hashlib
 import html as html_module
 import json
 import os
@@ -41,7 +42,7 @@ import nbformat
 from .kernel import KERNEL_NAME, grading_environment, install_grading_kernel
 from .preprocessors import records_path
 
-__all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'verify_batch', 'compare', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'html_text', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
+__all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'verify_batch', 'compare', 'submission_digest', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'html_text', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
 
 #: Statuses, most serious first; a submission's status is the first that applies.
 STATUSES = ("missing notebook", "invalid notebook", "kernel died", "timed out", "tampered", "cells missing",
@@ -456,9 +457,22 @@ def compare(scores, verified, notebook):
     return tampered
 
 
+def submission_digest(folder):
+    """SHA-256 of a submission folder's files (names and contents): tells a resubmission from a re-grade.
+
+    ``timestamp.txt`` is left out, so collecting the same files again is not a resubmission.
+    """
+    digest = hashlib.sha256()
+    folder = Path(folder)
+    for path in sorted(p for p in folder.rglob("*") if p.is_file() and p.name != "timestamp.txt"):
+        digest.update(str(path.relative_to(folder)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
 def grade_student(course, assignment, student, template, jupyter, options):
     """Autograde one student in a private course copy; return the result (nothing touches the main course)."""
     start = time.monotonic()
+    digest = submission_digest(course.root / "submitted" / student / assignment)
     work = Path(tempfile.mkdtemp(prefix=f"{student}-", dir=template.parent))
     copy = work / "course"
     shutil.copytree(template, copy)
@@ -494,7 +508,7 @@ def grade_student(course, assignment, student, template, jupyter, options):
         record_file = records_path(copy, assignment, student, notebook)
         if record_file.exists():
             records[notebook] = str(record_file)
-    return dict(student=student, assignment=assignment, flags=sorted(flags), notes=notes, work=str(work),
+    return dict(student=student, assignment=assignment, flags=sorted(flags), notes=notes, work=str(work), digest=digest,
                 scores={f"{nb}/{gid}": s for (nb, gid), s in scores.items()}, tampered={}, records=records,
                 timestamp=timestamp.isoformat() if timestamp else None, seconds=round(time.monotonic() - start, 1),
                 returncode=rc, log=log[-1500:] if flags - {"graded"} else "")
@@ -623,9 +637,28 @@ def merge(course, assignment, results):
                 shutil.copytree(records, target)
         path = course.status_path(assignment, student)
         path.parent.mkdir(parents=True, exist_ok=True)
+        _note_resubmission(result, json.loads(path.read_text()) if path.exists() else {})
         status = {k: v for k, v in result.items() if k not in ("work", "records")}
         status["status"] = status_of(result["flags"])
         path.write_text(json.dumps(status, indent=1, default=str))
+
+
+def _note_resubmission(result, previous):
+    """Carry the earlier graded submissions of a student over into ``result`` and say so in its notes.
+
+    The gradebook keeps one submission per student and assignment (the old one was removed in
+    :func:`merge`), so the status file is where a replaced submission is remembered.
+    """
+    earlier = list(previous.get("earlier", []))
+    if previous.get("digest") and result.get("digest") and previous["digest"] != result["digest"]:
+        earlier.append(dict(digest=previous["digest"], timestamp=previous.get("timestamp")))
+    if earlier:
+        result["earlier"] = earlier
+        when = f" (submitted {result['timestamp']})" if result.get("timestamp") else ""
+        before = [e["timestamp"] for e in earlier if e.get("timestamp")]
+        plural = "s" if len(earlier) > 1 else ""
+        result["notes"].append(f"resubmitted: this latest submission{when} is graded; it replaces {len(earlier)} "
+                               f"earlier graded submission{plural}{' (' + ', '.join(before) + ')' if before else ''}")
 
 
 # -- verify, feedback, export, report ------------------------------------------------------
