@@ -18,12 +18,33 @@ Examples
 >>> robot.params.name
 'icra2015'
 """
-from .geometry import BallCurve, Butterfly, CosineSeries, GeometryError, PolarProfile, SampledContour
-from .parameters import ActuatorSpec, ParameterError, RobotParameters, SensorSpec, preset
-from .reduced import ReducedDynamics, SingularServoConstraintError, alpha_beta_gamma
-from .robot import ButterflyRobot
-from .servo import ServoConstraint, ServoConstraintError
-from .simulation import SimulationError, SimulationResult, simulate
+import importlib
+
+#: Public name -> module that defines it. Imported on first use (PEP 562), so that
+#: ``import butterfly_edu.symbolic`` does not pay for scipy (graders start many kernels).
+_EXPORTS = {
+    "geometry": ("BallCurve", "Butterfly", "CosineSeries", "GeometryError", "PolarProfile", "SampledContour"),
+    "parameters": ("ActuatorSpec", "ParameterError", "RobotParameters", "SensorSpec", "preset"),
+    "reduced": ("ReducedDynamics", "SingularServoConstraintError", "alpha_beta_gamma"),
+    "robot": ("ButterflyRobot",),
+    "servo": ("ServoConstraint", "ServoConstraintError"),
+    "simulation": ("SimulationError", "SimulationResult", "simulate"),
+}
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+
+
+def __getattr__(name):
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'butterfly_edu' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_MODULE_OF))
+
 
 __version__ = "0.1.0"
 

@@ -32,7 +32,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import interpolate
 
 __all__ = [
     "GeometryError",
@@ -190,6 +189,8 @@ class SampledContour(PolarProfile):
         # Close the period explicitly for splrep(per=1).
         p = np.append(p, p[0] + 2 * np.pi)
         r = np.append(r, r[0])
+        from scipy import interpolate  # here, so that importing the geometry does not load scipy
+
         self._tck = interpolate.splrep(p, r, k=5, s=smoothing * p.size, per=1)
 
     @classmethod
@@ -210,6 +211,8 @@ class SampledContour(PolarProfile):
 
     def radius(self, p, order=0):
         p = np.asarray(p, dtype=float)
+        from scipy import interpolate
+
         return np.asarray(interpolate.splev(np.mod(p, 2 * np.pi), self._tck, der=order))
 
 

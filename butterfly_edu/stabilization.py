@@ -31,7 +31,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import control
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
@@ -120,6 +119,8 @@ def periodic_riccati(linearization, Q=None, R=10.0, tolerance=1e-8, max_sweeps=6
     B = CubicSpline(closed_tau, np.concatenate([linearization.B, linearization.B[:1]]), bc_type="periodic")
     A_mean, B_mean = linearization.A.mean(axis=0), linearization.B.mean(axis=0)
     try:
+        import control  # here: python-control loads matplotlib, which deploying a solution does not need
+
         _, P_end, _ = control.lqr(A_mean, B_mean, Q, R)
     except Exception:  # the averaged system may be uncontrollable: start from Q
         P_end = Q.copy()
@@ -328,6 +329,8 @@ def equilibrium_lqr(robot, phi_eq=0.0, Q=None, R=1e3, torque_limit="preset"):
     h = 1e-6
     A = np.column_stack([(f(x_eq + h * e, u_eq) - f(x_eq - h * e, u_eq)) / (2 * h) for e in np.eye(4)])
     B = ((f(x_eq, u_eq + h) - f(x_eq, u_eq - h)) / (2 * h))[:, None]
+    import control
+
     rank = np.linalg.matrix_rank(control.ctrb(A, B))
     if rank < 4:
         raise ValueError(f"the linearization at phi = {phi_eq} is not controllable (rank {rank} of 4)")
