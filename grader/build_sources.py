@@ -473,7 +473,8 @@ PERIODIC_GAINS = (
 A6 = [
     md("# Assignment 6: lab preparation\n\n"
        "Before the lab session you stabilize the orbit you planned and save it as the solution file that the rig "
-       "adapter deploys (`butterfly-edu rig run lab_solution.json`). The lab orbit is the reference plan of "
+       "adapter deploys: at the lab, `butterfly-edu rig check lab_solution.json` rehearses it on the digital twin, "
+       "then `butterfly-edu rig run lab_solution.json --rig udp://HOST:PORT` runs it on the rig. The lab orbit is the reference plan of "
        "assignment 5 (`nearly_level`, c = 0.03, 1.5 rad/s on `icra2015`), given below with the linearized "
        "transverse dynamics `x_dot = A(tau) x + B(tau) v` of `x = (xi, y, y_d)`, where the servo loop realises "
        "`y_dd = v` by partial feedback linearization. The hidden tests judge your controller by what it does: "
@@ -548,9 +549,12 @@ def build_notebook(cells):
     return notebook
 
 
-def write_sources(target=HERE / "source"):
-    """Write every master notebook and its ``course_checks.py``; return the written paths."""
-    written = []
+def write_sources(target=HERE / "source", precomputed=HERE / "checks" / "precomputed_references.json"):
+    """Write every master notebook and its ``course_checks.py``, and the precomputed references; return the paths."""
+    sys.path.insert(0, str(HERE))
+    from checks import reference
+
+    written = [reference.write_precomputed(precomputed)]
     for assignment, (name, cells) in ASSIGNMENTS.items():
         folder = target / assignment
         folder.mkdir(parents=True, exist_ok=True)

@@ -177,3 +177,18 @@ def test_using_the_library_design_costs_the_gain_items(monkeypatch, capsys):
     assert items.check_convergence(np.zeros((ref.LAB_SAMPLES, 3))) == 0.0
     assert items.check_robustness(np.zeros((ref.LAB_SAMPLES, 3))) == 0.0
     assert ".design(" in capsys.readouterr().out
+
+
+def test_precomputed_references_are_fresh_and_equal_the_derivation():
+    """The srepr file that spares each grading kernel the derivation holds exactly the derived terms."""
+    import json
+
+    assert json.loads(ref.PRECOMPUTED_FILE.read_text())["key"] == ref.precomputed_key(), (
+        "grader/checks/precomputed_references.json is stale: run python grader/build_sources.py")
+    for terms in ref.PRECOMPUTED:
+        loaded, derived = vars(terms()), vars(terms.build())
+        assert loaded.keys() == derived.keys()
+        for name in derived:  # rebuilding distributes -1 over sums, so compare the difference
+            difference = sp.expand(loaded[name] - derived[name])
+            assert difference == (sp.zeros(*difference.shape) if hasattr(difference, "shape") else 0), (
+                terms.__name__, name)

@@ -276,7 +276,10 @@ def test_master_notebooks_validate(graded):
 
 
 def test_committed_sources_and_exercises_match_the_build(tmp_path):
-    build_sources.write_sources(tmp_path / "source")
+    build_sources.write_sources(tmp_path / "source", tmp_path / "precomputed_references.json")
+    committed = GRADER / "checks" / "precomputed_references.json"
+    assert committed.read_text() == (tmp_path / "precomputed_references.json").read_text(), (
+        f"{committed} is out of date: run python grader/build_sources.py")
     for path in (tmp_path / "source").rglob("*.*"):
         committed = GRADER / "source" / path.relative_to(tmp_path / "source")
         assert committed.exists() and committed.read_text() == path.read_text(), (
@@ -295,3 +298,12 @@ def test_committed_exercises_match_generate_assignment(graded):
                     f"{committed} drifted from its master: run python grader/build_sources.py --release")
             else:
                 assert path.read_text() == committed.read_text()
+
+
+def test_lab_solution_of_the_master_passes_the_rig_preflight(graded):
+    """The file assignment 6 writes is what the lab deploys: ``butterfly-edu rig check`` must accept it."""
+    course = graded["a6_lab_preparation"]
+    path = course / "autograded" / "master" / "a6_lab_preparation" / "lab_solution.json"
+    result = subprocess.run([sys.executable, "-m", "butterfly_edu.cli", "rig", "check", str(path), "--duration", "10"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0 and "ready for the rig" in result.stdout, result.stdout + result.stderr

@@ -205,10 +205,10 @@ ARGUMENTS = {
     "unit_tangent": (lambda d, p: (d, p), (2, 1)),
     "outward_normal": (lambda d, p: (d, p), (2, 1)),
     "signed_curvature": (lambda d, p: (d, p), ()),
-    "ball_centre": (lambda d, p: (d, p, sp.nsimplify(ref.HIDDEN_R)), (2, 1)),
-    "centre_speed": (lambda d, p: (d, p, sp.nsimplify(ref.HIDDEN_R)), ()),
-    "ball_position": (lambda d, p: (d, p, sp.nsimplify(ref.HIDDEN_R), sp.nsimplify(ref.HIDDEN_THETA),
-                                    sp.nsimplify(ref.HIDDEN_W)), (2, 1)),
+    "ball_centre": (lambda d, p: (d, p, ref.exact(ref.HIDDEN_R)), (2, 1)),
+    "centre_speed": (lambda d, p: (d, p, ref.exact(ref.HIDDEN_R)), ()),
+    "ball_position": (lambda d, p: (d, p, ref.exact(ref.HIDDEN_R), ref.exact(ref.HIDDEN_THETA),
+                                    ref.exact(ref.HIDDEN_W)), (2, 1)),
 }
 
 

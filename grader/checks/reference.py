@@ -9,14 +9,16 @@ This module is not shipped to students.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from functools import lru_cache
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import sympy as sp
 
-from butterfly_edu.geometry import BallCurve, Butterfly, CosineSeries, edge_geometry
 from butterfly_edu.parameters import preset
 from butterfly_edu.symbolic import (
     christoffel_matrix,
@@ -69,14 +71,23 @@ HIDDEN_R = 0.0108
 HIDDEN_THETA, HIDDEN_W = 0.4, 0.002
 
 
+def exact(value):
+    """The exact rational of a decimal constant (``Rational("0.1095")``; ``nsimplify`` is 100x slower)."""
+    return sp.Rational(repr(float(value)))
+
+
+@lru_cache(maxsize=None)
 def symbolic_curve(coefficients, p):
     """``delta(p) = r(p) (sin p, cos p)`` with ``r = sum c_k cos 2kp``, exact rational coefficients."""
-    r = sum(sp.nsimplify(c) * sp.cos(2 * k * p) for k, c in enumerate(coefficients))
+    r = sum(exact(c) * sp.cos(2 * k * p) for k, c in enumerate(coefficients))
     return sp.Matrix([r * sp.sin(p), r * sp.cos(p)])
 
 
+@lru_cache(maxsize=None)
 def library_geometry(coefficients):
     """Tangent, normal, curvature, rho, ds/dp and world position on HIDDEN_P, from the library."""
+    from butterfly_edu.geometry import BallCurve, CosineSeries, edge_geometry  # scipy: only when needed
+
     profile = CosineSeries(coefficients)
     p = np.array(HIDDEN_P)
     edge = edge_geometry(profile, p)
@@ -90,8 +101,11 @@ def library_geometry(coefficients):
     }
 
 
+@lru_cache(maxsize=None)
 def icra2015_lengths():
     """Arc length of the ball-centre curve (and of the wrong curves) for the icra2015 preset."""
+    from butterfly_edu.geometry import BallCurve, Butterfly
+
     params = preset("icra2015")
     shape = Butterfly(0.1095, 0.0405)
     return {
@@ -99,6 +113,61 @@ def icra2015_lengths():
         "edge": BallCurve(shape, 0.0).length,
         "ball_radius": BallCurve(shape, params.ball_radius).length,
     }
+
+
+# -- precomputed symbolic references ---------------------------------------------------------
+#: ``srepr`` of the symbolic references, written by ``build_sources.py``: every grading kernel
+#: would otherwise spend ~1 s deriving them again. Used only when its key matches this file,
+#: the library's symbolic module and sympy's version; otherwise the references are derived.
+PRECOMPUTED_FILE = Path(__file__).with_name("precomputed_references.json")
+_PRECOMPUTED = {}
+
+
+def precomputed_key():
+    """Hash of what the references are derived from."""
+    import butterfly_edu.symbolic
+
+    digest = hashlib.sha256(sp.__version__.encode())
+    for path in (Path(__file__), Path(butterfly_edu.symbolic.__file__)):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _load_precomputed():
+    if "data" not in _PRECOMPUTED:
+        try:
+            data = json.loads(PRECOMPUTED_FILE.read_text())
+            _PRECOMPUTED["data"] = data["terms"] if data.get("key") == precomputed_key() else {}
+        except (OSError, ValueError, KeyError, TypeError):
+            _PRECOMPUTED["data"] = {}
+    return _PRECOMPUTED["data"]
+
+
+def precomputed(build):
+    """Cache ``build()`` (a namespace of sympy objects) in memory, read from the precomputed file if fresh."""
+
+    @lru_cache(maxsize=None)
+    def terms():
+        from butterfly_edu.grading.recorder import _safe_sympy  # only sympy calls, never arbitrary code
+
+        stored = _load_precomputed().get(build.__name__)
+        if stored:
+            try:
+                return SimpleNamespace(**{name: _safe_sympy(text) for name, text in stored.items()})
+            except (ValueError, SyntaxError, TypeError):
+                pass
+        return build()
+
+    terms.build = build
+    terms.__doc__, terms.__name__ = build.__doc__, build.__name__
+    return terms
+
+
+def write_precomputed(path=PRECOMPUTED_FILE):
+    """Derive every precomputed reference afresh and write them (called by ``build_sources.py``)."""
+    terms = {f.__name__: {name: sp.srepr(value) for name, value in vars(f.build()).items()} for f in PRECOMPUTED}
+    Path(path).write_text(json.dumps({"key": precomputed_key(), "terms": terms}, indent=0, sort_keys=True) + "\n")
+    return Path(path)
 
 
 # -- assignments 2 and 3: symbols and models in the lecture's coordinates ----------------
@@ -120,7 +189,7 @@ def symbols():
     return SimpleNamespace(curve=c, **{f: getattr(c, f) for f in c.__dataclass_fields__}, **extra)
 
 
-@lru_cache(maxsize=None)
+@precomputed
 def lecture_terms():
     """K, M, U, G, C of the free model in (theta, s, w, psi), unsimplified."""
     S = symbols()
@@ -147,7 +216,7 @@ def lecture_terms():
     )
 
 
-@lru_cache(maxsize=None)
+@precomputed
 def rolling_terms_s():
     """M and G of the rolling model (w = 0, psi = -s/R) in (theta, s)."""
     c = symbols().curve
@@ -201,7 +270,7 @@ FEASIBILITY_CASES = (
 # -- assignment 4: the rolling model in (theta, phi) and the reduced dynamics --------------
 
 
-@lru_cache(maxsize=None)
+@precomputed
 def rolling_terms_phi():
     """M, C and G of the rolling model in (theta, phi), from the library's primitives, unsimplified.
 
@@ -256,6 +325,8 @@ def hidden_robots():
     from butterfly_edu.planning import fourier_constraint, nearly_level_constraint, sinusoidal_constraint
     from butterfly_edu.robot import ButterflyRobot
 
+    from butterfly_edu.geometry import CosineSeries
+
     icra = ButterflyRobot.preset("icra2015")
     rig = ButterflyRobot(preset("icra2015").replace(
         shape=CosineSeries((0.1148, -0.04023, -0.001535, 0.001152)), ball_radius=0.0166, rail_half_gap=0.0135))
@@ -293,7 +364,18 @@ def reduced_functions(key):
     """Vectorised callables alpha(phi), beta(phi), gamma(phi) of one hidden case, from the library."""
     robot, vhc = hidden_robots()[key]
     reduced = robot.reduced_dynamics(vhc)
-    return tuple((lambda phi, k=k: reduced.coefficients(phi)[k]) for k in range(3)), reduced
+    last = {}
+
+    def coefficient(phi, k):
+        # a student's right-hand side asks alpha, beta, gamma at the same phi in turn: compute the three once
+        if isinstance(phi, float) or np.ndim(phi) == 0:
+            phi = float(phi)
+            if last.get("phi") != phi:
+                last.update(phi=phi, values=reduced.coefficients(phi))
+            return last["values"][k]
+        return reduced.coefficients(phi)[k]
+
+    return tuple((lambda phi, k=k: coefficient(phi, k)) for k in range(3)), reduced
 
 
 # -- assignments 5 and 6: the rig the students plan for --------------------------------------
@@ -337,3 +419,7 @@ def lab_transverse(theta, phi, theta_d, phi_d):
     Theta, Theta_1, _ = (float(v) for v in orbit.vhc.derivatives(phi))
     Y = float(orbit.Y_spline()(np.mod(phi, orbit.phi_period)))
     return phi_d**2 - Y, theta - Theta, theta_d - Theta_1 * phi_d
+
+
+#: The references that ``write_precomputed`` stores.
+PRECOMPUTED = (lecture_terms, rolling_terms_s, rolling_terms_phi)

@@ -1,0 +1,102 @@
+"""Autograde time of one full submission per assignment against the same notebook with trivial tests.
+
+Run: ``python benchmarks/bench_autograde.py [--repeat 2] [--assignments a1_curve_geometry ...]``.
+
+For every assignment a temporary copy of the course gets a twin assignment
+``<assignment>_trivial``: the same cells and the same solution code, but every
+test cell is ``assert True`` with the same points. The master notebook is
+submitted to both and graded by nbgrader's own ``nbgrader autograde`` (one
+process per call, the course's configuration), alternating the two so that
+machine noise hits both alike; the best of ``--repeat`` runs counts. The ratio
+full/trivial is the cost of the hidden tests (target: at most 1.3).
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import nbformat
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "grader"))
+
+import build_sources  # noqa: E402
+
+TARGET = 1.3
+
+
+def _trivial_copy(notebook):
+    """The notebook with every test cell replaced by ``assert True`` (same grade ids and points)."""
+    trivial = nbformat.from_dict(notebook)
+    for cell in trivial.cells:
+        meta = cell.metadata.get("nbgrader", {})
+        if meta.get("grade") and cell.cell_type == "code":
+            cell.source = "assert True"
+    return trivial
+
+
+def prepare(workdir, assignment):
+    """A course copy with the assignment, its trivial twin, and the master submitted to both."""
+    course = workdir / assignment / "grader"
+    shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns("__pycache__", "gradebook.db"))
+    name = build_sources.ASSIGNMENTS[assignment][0]
+    master = nbformat.read(course / "source" / assignment / f"{name}.ipynb", as_version=4)
+    trivial = f"{assignment}_trivial"
+    shutil.copytree(course / "source" / assignment, course / "source" / trivial)
+    nbformat.write(_trivial_copy(master), course / "source" / trivial / f"{name}.ipynb")
+    for variant, notebook in ((assignment, master), (trivial, _trivial_copy(master))):
+        _nbgrader(course, "generate_assignment", variant, "--force")
+        folder = course / "submitted" / "student" / variant
+        folder.mkdir(parents=True)
+        nbformat.write(notebook, folder / f"{name}.ipynb")
+        shutil.copyfile(course / "source" / assignment / "course_checks.py", folder / "course_checks.py")
+    return course, trivial
+
+
+def _nbgrader(course, *args):
+    done = subprocess.run([sys.executable, "-m", "nbgrader", *args], cwd=course, capture_output=True, text=True,
+                          env=build_sources.nbgrader_env(), timeout=1800)
+    if done.returncode != 0:
+        raise RuntimeError(f"nbgrader {' '.join(args)} failed in {course}:\n{done.stderr[-3000:]}")
+
+
+def timed_autograde(course, assignment):
+    start = time.perf_counter()
+    _nbgrader(course, "autograde", assignment, "--force")
+    return time.perf_counter() - start
+
+
+def run(assignments, repeat):
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for assignment in assignments:
+            course, trivial = prepare(Path(tmp), assignment)
+            full, baseline = [], []
+            for _ in range(repeat):  # alternate, so that load changes hit both
+                full.append(timed_autograde(course, assignment))
+                baseline.append(timed_autograde(course, trivial))
+            rows.append((assignment, min(full), min(baseline), min(full) / min(baseline)))
+    return rows
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=2, help="runs of each variant; the best counts (default 2)")
+    parser.add_argument("--assignments", nargs="+", default=list(build_sources.ASSIGNMENTS),
+                        choices=list(build_sources.ASSIGNMENTS), metavar="ASSIGNMENT")
+    arguments = parser.parse_args(argv)
+    rows = run(arguments.assignments, arguments.repeat)
+    print(f"| assignment | full autograde (s) | trivial tests (s) | ratio | target <= {TARGET} |")
+    print("|---|---|---|---|---|")
+    for assignment, full, baseline, ratio in rows:
+        print(f"| {assignment} | {full:.1f} | {baseline:.1f} | {ratio:.2f} | {'PASS' if ratio <= TARGET else 'FAIL'} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
