@@ -331,6 +331,27 @@ def test_collect_names_what_is_missing(tmp_path):
         api.collect(course, A1)
 
 
+def test_a_worker_that_runs_over_its_time_is_killed_and_replaced(tmp_path):
+    import psutil
+
+    from butterfly_edu.grading.worker import Worker
+
+    worker = Worker(grading_environment(), max_runs=2)
+    try:
+        rc, _, timed_out = worker.run(tmp_path, ["--help-all"], tmp_path / "slow.log", timeout=0.2)  # imports take longer
+        assert timed_out and rc == -9 and worker.process is None
+        rc, log, timed_out = worker.run(tmp_path, ["--version"], tmp_path / "fast.log", timeout=120)
+        assert (rc, timed_out) == (0, False) and log.strip(), log
+        pid = worker.process.pid
+        rc, log, _ = worker.run(tmp_path, ["autograde", "no_such_assignment"], tmp_path / "fail.log", timeout=120)
+        assert rc != 0 and worker.process.pid == pid  # a failing nbgrader run does not end the worker
+        worker.run(tmp_path, ["--version"], tmp_path / "again.log", timeout=120)
+        assert worker.process.pid != pid  # replaced after max_runs students
+    finally:
+        worker.close()
+    assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+
+
 def test_records_load_without_running_code():
     import sympy as sp
 

@@ -5,6 +5,7 @@ Modules, split by role as in nbgrader:
 * :mod:`.cli` the commands (``main(argv) -> int``); :mod:`.api` the steps as functions;
 * :mod:`.preprocessors` the nbgrader preprocessors of the hardened pipeline;
 * :mod:`.kernel` / :mod:`.launcher` the resource-limited grading kernel, created at run time;
+* :mod:`.worker` long-lived nbgrader processes that parallel autograde hands students to;
 * :mod:`.recorder` / :mod:`.verify` answer records and their fresh-interpreter re-check;
 * :mod:`.adversarial` a catalogue of hostile submissions, for dry runs and tests.
 

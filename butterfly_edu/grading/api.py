@@ -7,11 +7,15 @@ module adds to nbgrader's lives in ``<course>/grading/``: ``status/<assignment>/
 
 Parallel autograde: nbgrader grades serially and its SQLite gradebook does not
 take concurrent writers. So each student is autograded by its own
-``nbgrader autograde`` process in its own temporary course copy (with its own
-gradebook holding only the assignments, no student), at most ``jobs`` at a time;
-afterwards the results are merged into the course's gradebook by this process
-alone, through nbgrader's :class:`~nbgrader.api.Gradebook` (the old submission is
-removed first, so a re-run cannot duplicate a grade).
+``nbgrader autograde --student`` run in its own temporary course copy (with its own
+gradebook holding only the assignments, no student), at most ``jobs`` at a time.
+The runs happen in ``jobs`` long-lived nbgrader processes (:mod:`.worker`; starting
+nbgrader costs about 2 s of CPU, as much as half a notebook), or, with
+``Options(reuse_processes=False)``, in one new process per student. Afterwards the
+answer records are re-checked in ``jobs`` fresh interpreters and the results are
+merged into the course's gradebook by this process alone, through nbgrader's
+:class:`~nbgrader.api.Gradebook` (the old submission is removed first, so a re-run
+cannot duplicate a grade).
 
 Examples
 --------
@@ -27,6 +31,7 @@ import hashlib
 import html as html_module
 import json
 import os
+import queue
 import re
 import shutil
 import signal
@@ -41,6 +46,7 @@ import nbformat
 
 from .kernel import KERNEL_NAME, grading_environment, install_grading_kernel
 from .preprocessors import records_path
+from .worker import Worker
 
 __all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'verify_batch', 'compare', 'submission_digest', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'html_text', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
 
@@ -62,7 +68,12 @@ STATE_DIRS = ("submitted", "autograded", "feedback", "downloaded", "release", "g
 
 @dataclass
 class Options:
-    """Limits of one autograde run (per-cell and whole-notebook wall time, kernel memory and CPU)."""
+    """Limits of one autograde run (per-cell and whole-notebook wall time, kernel memory and CPU).
+
+    ``notebook_timeout`` bounds one student's whole nbgrader run (the worker's start-up
+    included, when a new one is needed); ``reuse_processes=False`` starts a new nbgrader
+    process per student instead of reusing ``jobs`` workers (slower, for comparison).
+    """
 
     jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
     cell_timeout: int = 120
@@ -71,6 +82,7 @@ class Options:
     cpu_seconds: int = 0  # 0: the notebook timeout
     verify: bool = True
     progress: bool = True
+    reuse_processes: bool = True
 
 
 class GradingError(RuntimeError):
@@ -413,20 +425,31 @@ def _verify(course_root, records_file, timeout, memory_mb, batch=False):
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def verify_batch(course_root, results, timeout, memory_mb):
-    """Re-check the records of all ``results`` in ONE fresh interpreter; add "tampered" flags and notes."""
+def verify_batch(course_root, results, timeout, memory_mb, jobs=1):
+    """Re-check the records of all ``results`` in fresh interpreters; add "tampered" flags and notes.
+
+    The results are split into ``jobs`` chunks, each re-checked by ONE interpreter, the
+    chunks at the same time (one interpreter per student would pay its start-up each time).
+    ``timeout`` is per chunk. A chunk whose interpreter fails leaves its students flagged
+    "needs manual grading", the others are unaffected.
+    """
+    with_records = [r for r in results if r.get("records")]
+    chunks = [with_records[index::max(1, jobs)] for index in range(max(1, jobs))]
+    chunks = [chunk for chunk in chunks if chunk]
+    with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(chunks))) as pool:
+        list(pool.map(lambda item: _verify_chunk(course_root, item[1], item[0], timeout, memory_mb), enumerate(chunks)))
+
+
+def _verify_chunk(course_root, results, index, timeout, memory_mb):
     manifest = {f"{r['student']}/{nb}": path for r in results for nb, path in r.get("records", {}).items()}
-    if not manifest:
-        return
-    manifest_file = Path(course_root) / "verify-manifest.json"
+    manifest_file = Path(course_root) / f"verify-manifest-{index}.json"
     manifest_file.write_text(json.dumps(manifest))
     try:
         verified = _verify(course_root, manifest_file, timeout, memory_mb, batch=True)
     except GradingError as error:
         for result in results:
-            if result.get("records"):
-                result["flags"] = sorted(set(result["flags"]) | {"needs manual grading"})
-                result["notes"].append(f"the fresh re-check failed ({error}): verify by hand")
+            result["flags"] = sorted(set(result["flags"]) | {"needs manual grading"})
+            result["notes"].append(f"the fresh re-check failed ({error}): verify by hand")
         return
     for result in results:
         scores = {tuple(k.split("/", 1)): v for k, v in result["scores"].items()}
@@ -469,8 +492,12 @@ def submission_digest(folder):
     return digest.hexdigest()
 
 
-def grade_student(course, assignment, student, template, jupyter, options):
-    """Autograde one student in a private course copy; return the result (nothing touches the main course)."""
+def grade_student(course, assignment, student, template, jupyter, options, worker=None):
+    """Autograde one student in a private course copy; return the result (nothing touches the main course).
+
+    nbgrader runs in ``worker`` (a :class:`~butterfly_edu.grading.worker.Worker`, started with
+    :func:`grading_environment` of ``jupyter``) if one is given, else in a new process.
+    """
     start = time.monotonic()
     digest = submission_digest(course.root / "submitted" / student / assignment)
     work = Path(tempfile.mkdtemp(prefix=f"{student}-", dir=template.parent))
@@ -479,11 +506,15 @@ def grade_student(course, assignment, student, template, jupyter, options):
     target = copy / "submitted" / student / assignment
     shutil.copytree(course.root / "submitted" / student / assignment, target)
     flags, notes = prescan(course, assignment, target)
-    env = grading_environment(jupyter)
-    command = [sys.executable, "-m", "nbgrader", "autograde", assignment, "--student", student, "--force",
-               f"--Execute.timeout={options.cell_timeout}", f"--Execute.kernel_name={KERNEL_NAME}"]
-    rc, out, err, timed_out = _run_limited(command, copy, env, options.notebook_timeout)
-    log = (out + err)[-6000:]
+    args = ["autograde", assignment, "--student", student, "--force", f"--Execute.timeout={options.cell_timeout}",
+            f"--Execute.kernel_name={KERNEL_NAME}"]
+    if worker is not None:
+        rc, log, timed_out = worker.run(copy, args, work / "nbgrader.log", options.notebook_timeout)
+    else:
+        rc, out, err, timed_out = _run_limited([sys.executable, "-m", "nbgrader", *args], copy,
+                                               grading_environment(jupyter), options.notebook_timeout)
+        log = out + err
+    log = log[-6000:]
     if timed_out:
         flags.add("timed out")
         notes.append(f"the whole notebook ran longer than {options.notebook_timeout} s and was stopped (0 points)")
@@ -560,15 +591,31 @@ def autograde(course, assignment, students=None, options=None):
     if not (course.root / "gradebook.db").exists():
         release(course, [assignment])
     workdir = Path(tempfile.mkdtemp(prefix="butterfly-grade-"))
+    idle, workers = queue.SimpleQueue(), []
     try:
         template = _template(course, workdir)
         jupyter = workdir / "jupyter"
         install_grading_kernel(jupyter, memory_mb=options.memory_mb,
                                cpu_seconds=options.cpu_seconds or options.notebook_timeout)
         results = []
+
+        def grade(student):
+            # at most `jobs` threads run this, so at most `jobs` workers are ever started
+            try:
+                worker = idle.get_nowait()
+            except queue.Empty:
+                worker = Worker(grading_environment(jupyter))
+                workers.append(worker)
+            try:
+                return grade_student(course, assignment, student, template, jupyter, options, worker)
+            finally:
+                idle.put(worker)
+
+        task = grade if options.reuse_processes else (
+            lambda student: grade_student(course, assignment, student, template, jupyter, options))
         _progress(0, len(students), "", options.progress)
         with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, options.jobs)) as pool:
-            futures = [pool.submit(grade_student, course, assignment, s, template, jupyter, options) for s in students]
+            futures = [pool.submit(task, s) for s in students]
             for future in concurrent.futures.as_completed(futures):
                 try:
                     result = future.result()
@@ -580,12 +627,17 @@ def autograde(course, assignment, students=None, options=None):
                 results.append(result)
                 _progress(len(results), len(students), f"{result['student']}: {status_of(result['flags'])}",
                           options.progress)
+        for worker in workers:
+            worker.close()
         results.sort(key=lambda r: r["student"])
         if options.verify:
-            verify_batch(template, results, max(120, 10 * len(results)), options.memory_mb)
+            jobs = max(1, options.jobs)
+            verify_batch(template, results, max(120, 10 * -(-len(results) // jobs)), options.memory_mb, jobs)
         merge(course, assignment, results)
         return results
     finally:
+        for worker in workers:
+            worker.kill()
         shutil.rmtree(workdir, ignore_errors=True)
 
 

@@ -4,6 +4,7 @@
     butterfly-edu grade collect ASSIGNMENT [--exchange DIR | --zip FILE [--regexp RE]]
     butterfly-edu grade autograde ASSIGNMENT [--student S ...] [--jobs N] [--cell-timeout S]
                                    [--notebook-timeout S] [--memory-mb MB] [--cpu-seconds S] [--no-verify]
+                                   [--fresh-processes]
     butterfly-edu grade verify ASSIGNMENT [--student S ...]
     butterfly-edu grade feedback ASSIGNMENT [--student S ...]
     butterfly-edu grade export [ASSIGNMENT ...] [--output grades.csv]
@@ -61,6 +62,8 @@ def build_parser():
     p.add_argument("--cpu-seconds", type=int, default=defaults.cpu_seconds)
     p.add_argument("--no-verify", action="store_true")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--fresh-processes", action="store_true",
+                   help="one new nbgrader process per student instead of --jobs long-lived workers")
     for name, text in (("verify", "re-check recorded answers in a fresh interpreter"),
                        ("feedback", "HTML feedback without hidden tests")):
         p = sub.add_parser(name, help=text)
@@ -92,7 +95,7 @@ def main(argv=None) -> int:
             options = api.Options(jobs=args.jobs, cell_timeout=args.cell_timeout,
                                   notebook_timeout=args.notebook_timeout, memory_mb=args.memory_mb,
                                   cpu_seconds=args.cpu_seconds, verify=not args.no_verify,
-                                  progress=not args.no_progress)
+                                  progress=not args.no_progress, reuse_processes=not args.fresh_processes)
             results = api.autograde(course, args.assignment, args.student, options)
             bad = [r for r in results if api.status_of(r["flags"]) != "graded"]
             print(f"autograded {len(results)} submissions of {args.assignment}; {len(bad)} need attention")

@@ -1,0 +1,180 @@
+"""Long-lived nbgrader processes that autograde one student after the other (for parallel autograde).
+
+Starting ``python -m nbgrader`` costs about 2 s of CPU (imports) per student, a third
+to a half of grading one notebook of this course, while nbgrader's own serial
+``autograde`` pays it once. :func:`butterfly_edu.grading.api.autograde` therefore
+keeps at most ``jobs`` :class:`Worker` processes and hands each the next student.
+Isolation is as before: student code runs only in the kernel that nbgrader starts
+for each notebook (a separate process, under the grading kernel's limits), each
+student is graded in a private course copy with that copy's configuration, and a
+student who runs over the wall-clock limit has the worker and its kernel killed
+(the next student gets a fresh worker).
+
+Protocol (one JSON object a line on the worker's stdin and stdout): the parent sends
+``{"cwd": DIR, "args": [...], "log": FILE}``; the worker changes to ``DIR``, sends its
+stdout and stderr to ``FILE``, runs ``nbgrader ARGS`` in-process and answers
+``{"returncode": N}``.
+
+Examples
+--------
+>>> from butterfly_edu.grading.worker import exit_code
+>>> exit_code(SystemExit(None)), exit_code(SystemExit(1)), exit_code(SystemExit("failed"))
+(0, 1, 1)
+"""
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+
+__all__ = ['exit_code', 'run_nbgrader', 'serve', 'Worker']
+
+
+def exit_code(error):
+    """The process exit code a :class:`SystemExit` stands for."""
+    if error.code is None:
+        return 0
+    return error.code if isinstance(error.code, int) else 1
+
+
+def run_nbgrader(args):
+    """Run ``nbgrader ARGS`` in this process, as ``python -m nbgrader`` would; returns its exit code.
+
+    The application is reset afterwards (as nbgrader's own test helper does), so the
+    next call reads its configuration afresh from the current directory.
+    """
+    from jupyter_core.application import NoStart
+    from nbgrader.apps import NbGraderApp
+
+    app = NbGraderApp.instance()
+    try:
+        app.initialize(list(args))
+        app.start()
+        return 0
+    except NoStart:  # raised by jupyter's base start() once the subcommand has run: success
+        return 0
+    except SystemExit as error:
+        return exit_code(error)
+    except Exception:  # noqa: BLE001 - reported in the student's log, the worker goes on
+        traceback.print_exc()
+        return 1
+    finally:
+        app.reset()
+
+
+def serve(requests=None, replies=None):
+    """The worker's loop: one request line in, one reply line out, until ``requests`` ends."""
+    # replies go to a private copy of stdout; fd 1 itself is pointed at each student's log
+    replies = replies or os.fdopen(os.dup(1), "w")
+    requests = requests or sys.stdin
+    for line in requests:
+        request = json.loads(line)
+        os.chdir(request["cwd"])
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = os.dup(1), os.dup(2)
+        with open(request["log"], "w") as log:
+            os.dup2(log.fileno(), 1)
+            os.dup2(log.fileno(), 2)
+            try:
+                returncode = run_nbgrader(request["args"])
+            finally:
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os.dup2(saved[0], 1)
+                os.dup2(saved[1], 2)
+                os.close(saved[0])
+                os.close(saved[1])
+        replies.write(json.dumps({"returncode": returncode}) + "\n")
+        replies.flush()
+
+
+class Worker:
+    """The parent's handle on one worker process (started on first use, restarted after a kill).
+
+    A worker grows by well under 1 MB per student (nbgrader and SQLAlchemy caches); it is
+    replaced after ``max_runs`` students so that a large class cannot make it grow without bound.
+    """
+
+    def __init__(self, env, max_runs=100):
+        self.env = env
+        self.max_runs = max_runs
+        self.process = None
+        self.runs = 0
+
+    def _start(self):
+        # stderr of the worker itself (not of the students) is dropped: nothing there is needed
+        self.process = subprocess.Popen([sys.executable, "-m", "butterfly_edu.grading.worker"], env=self.env,
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                        text=True, bufsize=1, start_new_session=True, cwd=Path.home())
+
+    def run(self, cwd, args, log, timeout):
+        """``nbgrader ARGS`` in ``cwd`` with its output in ``log``: returns (returncode, log text, timed out)."""
+        if self.process is not None and self.runs >= self.max_runs:
+            self.close()
+        if self.process is None or self.process.poll() is not None:
+            self._start()
+            self.runs = 0
+        self.runs += 1
+        self.process.stdin.write(json.dumps({"cwd": str(cwd), "args": list(args), "log": str(log)}) + "\n")
+        self.process.stdin.flush()
+        reply = self._reply(timeout)
+        text = Path(log).read_text(errors="replace") if Path(log).exists() else ""
+        if reply is None:  # timed out: the worker and the kernel it started go
+            self.kill()
+            return -9, text, True
+        if reply == "":  # the worker itself died (not the kernel: nbgrader survives a dead kernel)
+            self.process = None
+            return -1, text + "\nthe grading worker process died", False
+        return json.loads(reply)["returncode"], text, False
+
+    def _reply(self, timeout):
+        deadline = time.monotonic() + timeout
+        with selectors.DefaultSelector() as selector:
+            selector.register(self.process.stdout, selectors.EVENT_READ)
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                if selector.select(left):
+                    return self.process.stdout.readline()
+
+    def kill(self):
+        """Kill the worker and every process it started (the kernel included)."""
+        if self.process is None:
+            return
+        import psutil
+
+        try:
+            parent = psutil.Process(self.process.pid)
+            victims = parent.children(recursive=True) + [parent]
+        except psutil.NoSuchProcess:
+            victims = []
+        for victim in victims:
+            try:
+                victim.send_signal(signal.SIGKILL)
+            except psutil.NoSuchProcess:
+                pass
+        self.process.wait()
+        self.process = None
+
+    def close(self):
+        """End the worker: its stdin closes and its loop returns (killed if it does not within 10 s)."""
+        if self.process is None:
+            return
+        try:
+            self.process.stdin.close()
+            self.process.wait(timeout=10)
+        except (subprocess.TimeoutExpired, OSError):
+            self.kill()
+        self.process = None
+
+
+if __name__ == "__main__":
+    serve()
