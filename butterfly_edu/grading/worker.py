@@ -29,6 +29,7 @@ import selectors
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import traceback
 from pathlib import Path
@@ -70,8 +71,11 @@ def run_nbgrader(args):
 
 def serve(requests=None, replies=None):
     """The worker's loop: one request line in, one reply line out, until ``requests`` ends."""
-    # replies go to a private copy of stdout; fd 1 itself is pointed at each student's log
-    replies = replies or os.fdopen(os.dup(1), "w")
+    # replies go to a private copy of stdout; fd 1 itself is pointed at each student's log while
+    # nbgrader runs and at stderr (the parent drops it) in between, so no stray print breaks a reply
+    if replies is None:
+        replies = os.fdopen(os.dup(1), "w")
+        os.dup2(2, 1)
     requests = requests or sys.stdin
     for line in requests:
         request = json.loads(line)
@@ -112,7 +116,7 @@ class Worker:
         # stderr of the worker itself (not of the students) is dropped: nothing there is needed
         self.process = subprocess.Popen([sys.executable, "-m", "butterfly_edu.grading.worker"], env=self.env,
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                        text=True, bufsize=1, start_new_session=True, cwd=Path.home())
+                                        text=True, bufsize=1, start_new_session=True, cwd=tempfile.gettempdir())
 
     def run(self, cwd, args, log, timeout):
         """``nbgrader ARGS`` in ``cwd`` with its output in ``log``: returns (returncode, log text, timed out)."""
