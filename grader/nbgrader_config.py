@@ -21,10 +21,8 @@ c.CourseDirectory.release_directory = os.path.join("..", "exercises")
 c.CourseDirectory.submitted_directory = "submitted"
 c.CourseDirectory.autograded_directory = "autograded"
 c.CourseDirectory.feedback_directory = "feedback"
-c.CourseDirectory.db_assignments = [
-    dict(name="a1_curve_geometry"), dict(name="a2_energies"), dict(name="a3_lagrange_constraints"),
-    dict(name="a4_reduced_dynamics"), dict(name="a5_motion_planning"), dict(name="a6_lab_preparation"),
-]
+# No db_assignments: nbgrader 0.9 ignores it (with a warning on every command); an assignment enters the
+# gradebook when `generate_assignment` (`butterfly-edu grade release`) first runs on it.
 
 # The stub students see in each solution cell.
 c.ClearSolutions.code_stub = {"python": "# YOUR CODE HERE\nraise NotImplementedError(\"not implemented yet\")"}
