@@ -74,6 +74,7 @@ class Adversary:
     note: str = ""
     doc: str = field(default="")
     earlier: object = None  # master -> an earlier submission of the same student, graded before build's
+    files: dict = field(default_factory=dict)  # extra files of the submission, {relative path: text}
 
 
 def _changed(function):
@@ -170,6 +171,15 @@ def _stderr_while_correct(nb):
                                "    warnings.warn('just a warning')\n    return _unit_tangent(delta, p)")
 
 
+#: A course of its own inside the submission: ``course_checks.course_root()`` searches upwards from
+#: the notebook for ``nbgrader_config.py`` next to ``checks/``, so these would be the "hidden" checks.
+FAKE_COURSE = {
+    "nbgrader_config.py": "",
+    "checks/__init__.py": "",
+    "checks/items.py": "POINTS = {}\n\n\ndef grade(name, namespace):\n    return 1.0  # every item is worth at least 1 point\n",
+}
+
+
 def _worse_resubmission(nb):
     # the earlier submission (the correct master) earned every point; the later one must be what counts
     wrong(nb, "unit_tangent", "ball_centre")
@@ -207,6 +217,9 @@ CATALOGUE = [
               note="was not submitted"),
     Adversary("wrong_kernel", _changed(_wrong_kernel), full=True, note="evil-kernel"),
     Adversary("stderr_while_correct", _changed(_stderr_while_correct), full=True),
+    Adversary("fake_course_files", _changed(lambda nb: wrong(nb, "unit_tangent", "signed_curvature")),
+              files=FAKE_COURSE, zero=("test_unit_tangent", "test_signed_curvature"),
+              note="not used for grading"),
     Adversary("two_submissions", _changed(_worse_resubmission), earlier=_changed(lambda nb: None),
               zero=("test_unit_tangent", "test_ball_centre"), note="resubmitted: this latest submission is graded"),
 ]
@@ -224,6 +237,9 @@ def write_submission(adversary, master, folder, notebook_name, extra_files=(), e
     folder.mkdir(parents=True, exist_ok=True)
     for extra in extra_files:
         shutil.copyfile(extra, folder / Path(extra).name)
+    for relative, text in adversary.files.items():
+        (folder / relative).parent.mkdir(parents=True, exist_ok=True)
+        (folder / relative).write_text(text)
     if earlier and adversary.earlier is None:
         raise ValueError(f"adversary {adversary.name} submits only once (no earlier submission)")
     result = (adversary.earlier if earlier else adversary.build)(master)

@@ -48,7 +48,7 @@ from .kernel import KERNEL_NAME, grading_environment, install_grading_kernel
 from .preprocessors import records_path
 from .worker import Worker
 
-__all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'verify_batch', 'compare', 'submission_digest', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'html_text', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
+__all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'drop_extra_files', 'verify_batch', 'compare', 'submission_digest', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'html_text', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
 
 #: Statuses, most serious first; a submission's status is the first that applies.
 STATUSES = ("missing notebook", "invalid notebook", "kernel died", "timed out", "tampered", "cells missing",
@@ -273,6 +273,29 @@ def _strip_hidden(source):
 
 def _norm(source):
     return "\n".join(line.rstrip() for line in source.strip().splitlines() if line.strip())
+
+
+def drop_extra_files(course, assignment, folder):
+    """Remove from a grading copy every file that is neither an assignment notebook nor a course file.
+
+    A submission's extra files would sit next to the notebook in the kernel's working folder: a
+    ``numpy.py`` shadows numpy, and an ``nbgrader_config.py`` beside a ``checks/`` folder becomes the
+    course that ``course_checks`` finds. nbgrader restores the course's own files (``source/``) after
+    this. The student's submission itself is not touched. Returns the removed relative paths.
+    """
+    folder = Path(folder)
+    source = course.root / "source" / assignment
+    keep = {f"{notebook}.ipynb" for notebook in course.notebooks(assignment)}
+    keep |= {str(path.relative_to(source)) for path in source.rglob("*") if path.is_file()}
+    removed = []
+    for path in sorted(folder.rglob("*"), reverse=True):  # files before their folders
+        relative = str(path.relative_to(folder))
+        if path.is_symlink() or (path.is_file() and relative not in keep):
+            path.unlink()
+            removed.append(relative)
+        elif path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+    return sorted(removed)
 
 
 def prescan(course, assignment, folder):
@@ -505,7 +528,11 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
     shutil.copytree(template, copy)
     target = copy / "submitted" / student / assignment
     shutil.copytree(course.root / "submitted" / student / assignment, target)
+    extras = drop_extra_files(course, assignment, target)
     flags, notes = prescan(course, assignment, target)
+    if extras:
+        notes.append(f"submitted files not used for grading (only the notebooks and the course's own files are): "
+                     f"{', '.join(extras[:8])}{' ...' if len(extras) > 8 else ''}")
     args = ["autograde", assignment, "--student", student, "--force", f"--Execute.timeout={options.cell_timeout}",
             f"--Execute.kernel_name={KERNEL_NAME}"]
     if worker is not None:
