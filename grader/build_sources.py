@@ -475,17 +475,18 @@ A6 = [
        "Before the lab session you stabilize the orbit you planned and save it as the solution file that the rig "
        "adapter deploys: at the lab, `butterfly-edu rig check lab_solution.json` rehearses it on the digital twin, "
        "then `butterfly-edu rig run lab_solution.json --rig udp://HOST:PORT` runs it on the rig. The lab orbit is the reference plan of "
-       "assignment 5 (`nearly_level`, c = 0.03, 1.5 rad/s on `icra2015`), given below with the linearized "
-       "transverse dynamics `x_dot = A(tau) x + B(tau) v` of `x = (xi, y, y_d)`, where the servo loop realises "
-       "`y_dd = v` by partial feedback linearization. The hidden tests judge your controller by what it does: "
+       "assignment 5 (`nearly_level`, $c = 0.03$, 1.5 rad/s on `icra2015`), given below with the linearized "
+       "transverse dynamics $\\dot x = A(\\tau) x + B(\\tau) v$ of $x = (\\xi, y, \\dot y)$, where the servo loop "
+       "realises $\\ddot y = v$ by partial feedback linearization. The hidden tests judge your controller by what it does: "
        "closed-loop runs from perturbed starts on the model, and on the digital twin with camera noise and "
        "delay. Design it yourself: the library's own design (`OrbitalStabilizer.design`, `periodic_riccati`, "
        "`Solution.from_plan`) must not be used; a notebook that calls it earns no points for the gains."),
     setup(SETUP_LAB),
     md("**6.1 (3 points, 1 per coordinate)** Write `transverse_coordinates(theta, phi, theta_d, phi_d)` returning "
-       "`(xi, y, y_d)` for the lab orbit: `xi = phi_d^2 - Y*(phi)` with `Y*` the orbit's `phi_d^2` "
-       "(`orbit.Y_spline()` on one period `orbit.phi_period`; the orbit repeats), `y = theta - Theta(phi)` and "
-       "`y_d` its time derivative (`orbit.vhc.derivatives(phi)` gives `Theta, Theta', Theta''`)."),
+       "$(\\xi, y, \\dot y)$ for the lab orbit: $\\xi = \\dot\\varphi^2 - Y^*(\\varphi)$ with $Y^*$ the orbit's "
+       "$\\dot\\varphi^2$ (`orbit.Y_spline()` on one period `orbit.phi_period`; the orbit repeats), "
+       "$y = \\theta - \\Theta(\\varphi)$ and $\\dot y$ its time derivative (`orbit.vhc.derivatives(phi)` gives "
+       "$\\Theta, \\Theta', \\Theta''$)."),
     solution("transverse_coordinates", code_solution(
         "Y_star = orbit.Y_spline()\n\n\n"
         "def transverse_coordinates(theta, phi, theta_d, phi_d):\n"
@@ -495,10 +496,11 @@ A6 = [
     test("transverse_coordinates", 3, 'require("transverse_coordinates", globals(), kind="function")\n'
          'expect(lambda: abs(transverse_coordinates(float(orbit.vhc(0.0)), 0.0, 0.0, orbit.phi_d_at(0.0))[0]) < 1e-6, '
          '"on the orbit, at its own speed, xi is zero")'),
-    md("**6.2 (2 + 2 points)** Design `gains`, a `(200, 3)` array: the row `i` holds `K(tau_i) = (k_xi, k_y, k_yd)` "
-       "at `lin.tau[i]`, for `v = -K(tau) x`. A time-varying LQR of the periodic system is the classic choice: "
-       "solve the periodic Riccati equation `-P' = A^T P + P A - P B R^-1 B^T P + Q` (backwards in time, sweep "
-       "after sweep, until `P(0) = P(T)`) and take `K = R^-1 B^T P`. The hidden tests check (2 points) that the "
+    md("**6.2 (2 + 2 points)** Design `gains`, a `(200, 3)` array: the row `i` holds "
+       "$K(\\tau_i) = (k_\\xi, k_y, k_{\\dot y})$ "
+       "at `lin.tau[i]`, for $v = -K(\\tau) x$. A time-varying LQR of the periodic system is the classic choice: "
+       "solve the periodic Riccati equation $-\\dot P = A^\\top P + P A - P B R^{-1} B^\\top P + Q$ (backwards in "
+       "time, sweep after sweep, until $P(0) = P(T)$) and take $K = R^{-1} B^\\top P$. The hidden tests check (2 points) that the "
        "transverse error shrinks at least 10 times in 4 periods from three perturbed starts on the model, and "
        "(2 points) that on the digital twin through the rig loop the ball keeps rolling for 6 s with the "
        "preset's camera and with a noisier camera of 3.5-6.5 ms latency. High gains converge fast on the model "
