@@ -79,7 +79,7 @@ A1 = [
        "`rho = delta + R n` and s is the arc length of rho. Work with sympy only: the library's geometry "
        "module must not be used for the graded answers. The hidden tests call your functions on curves you "
        "have not seen."),
-    setup("import math\n\nimport numpy as np\nimport sympy as sp\nfrom course_checks import expect, require\n\n"
+    setup("import math\n\nimport numpy as np\nimport sympy as sp\nfrom course_checks import expect, require, vanishes\n\n"
           "p = sp.Symbol(\"p\", real=True)\ntheta, w = sp.symbols(\"theta w\", real=True)\n"
           "R = sp.Symbol(\"R\", positive=True)\nJ = sp.Matrix([[0, -1], [1, 0]])\n\n"
           "def polar_curve(radius):\n    \"\"\"delta(p) = r(p) (sin p, cos p) for an expression r(p).\"\"\"\n"
@@ -100,11 +100,11 @@ A1 = [
         "    # p runs clockwise, so a convex arc has a negative cross product\n"
         "    return -cross / sp.sqrt(velocity.dot(velocity)) ** 3")),
     test("unit_tangent", 1, 'require("unit_tangent", globals(), kind="function")\n'
-         'expect(lambda: sp.simplify(unit_tangent(circle, p).dot(unit_tangent(circle, p)) - 1) == 0, "the tangent must have unit length")'),
+         'expect(lambda: vanishes(unit_tangent(circle, p).dot(unit_tangent(circle, p)) - 1), "the tangent must have unit length")'),
     test("outward_normal", 1, 'require("outward_normal", globals(), kind="function")\n'
-         'expect(lambda: sp.simplify(outward_normal(circle, p).dot(circle) - sp.Rational(1, 10)) == 0, "on a circle the outward normal is the outward radial direction")'),
+         'expect(lambda: vanishes(outward_normal(circle, p).dot(circle) - sp.Rational(1, 10)), "on a circle the outward normal is the outward radial direction")'),
     test("signed_curvature", 2, 'require("signed_curvature", globals(), kind="function")\n'
-         'expect(lambda: sp.simplify(signed_curvature(circle, p) - 10) == 0, "a circle of radius 1/10, run clockwise, must have kappa = +10")'),
+         'expect(lambda: vanishes(signed_curvature(circle, p) - 10), "a circle of radius 1/10, run clockwise, must have kappa = +10")'),
     md("**1.3 (1 + 2 points)** Write `ball_centre(delta, p, R)`, the offset curve rho, and `centre_speed(delta, p, R)`, "
        "its arc-length element `ds/dp`."),
     solution("offset_curve", code_solution(
@@ -228,7 +228,7 @@ import sympy as sp
 from scipy.integrate import quad, solve_ivp
 from scipy.interpolate import CubicSpline
 from scipy.optimize import brentq
-from course_checks import expect, require
+from course_checks import expect, require, vanishes
 
 # the rolling model's coordinates q = (theta, phi), their rates, and the parameters
 theta, phi, theta_d, phi_d = sp.symbols("theta phi theta_d phi_d", real=True)
@@ -273,7 +273,7 @@ A4 = [
         "# s_d = s_phi phi_d: q_dot in (theta, s) is Q (theta_d, phi_d)\n"
         "Q = sp.diag(1, s_phi)\n_inertia = Q.T * M_s * Q\nM_phi = _inertia")),
     test("M_phi", 3, 'require("M_phi", globals(), kind="matrix", shape=(2, 2))\n'
-         'expect(lambda: sp.simplify(M_phi - M_phi.T) == sp.zeros(2, 2), "an inertia matrix is symmetric")'),
+         'expect(lambda: vanishes(M_phi - M_phi.T), "an inertia matrix is symmetric")'),
     md("**4.2 (4 points, 1 per entry)** The matrix `C_phi(q, q_dot)` from the Christoffel symbols, so that "
        "`M_phi q_dd + C_phi q_dot + G_phi = (u, 0)`. Remember that `M_phi` depends on phi also through `s_phi`."),
     solution("C_phi", code_solution(

@@ -31,6 +31,22 @@ def expect(condition, message):
         _fail(message)
 
 
+def vanishes(expression, tolerance=1e-9):
+    """True when a sympy expression (or every entry of a matrix) is ~0 at two fixed points.
+
+    Cheaper than ``simplify`` for a visible test: each free symbol takes the values
+    ``0.31 + 0.17 k`` and ``1.23 - 0.11 k`` (k its index by name).
+    """
+    import sympy as sp
+
+    entries = list(expression) if isinstance(expression, sp.MatrixBase) else [sp.sympify(expression)]
+    symbols = sorted(set().union(*(e.free_symbols for e in entries)), key=str)
+    for point in ({x: 0.31 + 0.17 * k for k, x in enumerate(symbols)}, {x: 1.23 - 0.11 * k for k, x in enumerate(symbols)}):
+        if any(abs(complex(e.xreplace(point).evalf())) > tolerance for e in entries):
+            return False
+    return True
+
+
 def require(name, namespace, kind=None, shape=None):
     """Fail with a clear message unless ``name`` is defined with the right kind and shape.
 
