@@ -47,9 +47,10 @@ def prepare(workdir, assignment):
     name = build_sources.ASSIGNMENTS[assignment][0]
     master = nbformat.read(course / "source" / assignment / f"{name}.ipynb", as_version=4)
     trivial = f"{assignment}_trivial"
+    trivial_notebook = _trivial_copy(master)
     shutil.copytree(course / "source" / assignment, course / "source" / trivial)
-    nbformat.write(_trivial_copy(master), course / "source" / trivial / f"{name}.ipynb")
-    for variant, notebook in ((assignment, master), (trivial, _trivial_copy(master))):
+    nbformat.write(trivial_notebook, course / "source" / trivial / f"{name}.ipynb")
+    for variant, notebook in ((assignment, master), (trivial, trivial_notebook)):
         _nbgrader(course, "generate_assignment", variant, "--force")
         folder = course / "submitted" / "student" / variant
         folder.mkdir(parents=True)

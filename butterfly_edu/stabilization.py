@@ -41,6 +41,7 @@ __all__ = [
     "TransverseLinearization",
     "transverse_linearization",
     "periodic_riccati",
+    "periodic_lqr_gains",
     "OrbitalStabilizer",
     "equilibrium_lqr",
     "EquilibriumController",
@@ -143,6 +144,19 @@ def periodic_riccati(linearization, Q=None, R=10.0, tolerance=1e-8, max_sweeps=6
     return 0.5 * (P + np.transpose(P, (0, 2, 1))), sweep
 
 
+def periodic_lqr_gains(linearization, Q=None, R=10.0):
+    """``K(tau) = B^T P(tau) / R`` at the samples of ``linearization``, P from :func:`periodic_riccati`.
+
+    Returns
+    -------
+    gains : ndarray, shape (N, 3)
+    P : ndarray, shape (N, 3, 3)
+    sweeps : int
+    """
+    P, sweeps = periodic_riccati(linearization, Q, R)
+    return np.einsum("nji,njk->nik", linearization.B, P)[:, 0, :] / R, P, sweeps
+
+
 class OrbitalStabilizer:
     """``u = u_pfl(v)``, ``v = -K(phi) (xi, y, y_d)``: the orbit's feedback law.
 
@@ -186,8 +200,7 @@ class OrbitalStabilizer:
     def design(cls, robot, orbit, Q=None, R=10.0, samples=400, torque_limit="preset"):
         """Linearize, solve the periodic Riccati equation and tabulate K on a phi grid."""
         linearization = transverse_linearization(robot, orbit, samples)
-        P, sweeps = periodic_riccati(linearization, Q, R)
-        gains_tau = np.einsum("nij,njk->nik", np.transpose(linearization.B, (0, 2, 1)), P)[:, 0, :] / R
+        gains_tau, P, sweeps = periodic_lqr_gains(linearization, Q, R)
         controller = cls.from_gains(robot, orbit, linearization, gains_tau, torque_limit)
         controller.riccati = P
         controller.sweeps = sweeps

@@ -160,11 +160,10 @@ def test_malformed_lab_answers_get_messages(capsys, tmp_path):
 
 def test_gains_of_the_wrong_sign_fail_convergence(capsys):
     """v = +K x pushes away from the orbit: the ball stops rolling from every start (a fast failing run)."""
-    from butterfly_edu.stabilization import periodic_riccati
+    from butterfly_edu.stabilization import periodic_lqr_gains
 
     lin = ref.lab_linearization()
-    P, _ = periodic_riccati(lin, np.diag([1.0, 10.0, 1.0]), 10.0)
-    gains = np.einsum("nji,njk->nik", lin.B, P)[:, 0, :] / 10.0
+    gains, _, _ = periodic_lqr_gains(lin, np.diag([1.0, 10.0, 1.0]), 10.0)
     assert items.check_convergence(-gains) == 0.0
     assert "stopped rolling" in capsys.readouterr().out
 

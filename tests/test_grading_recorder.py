@@ -42,11 +42,10 @@ def test_a_file_answer_is_recorded_by_its_content(tmp_path):
 @pytest.mark.nbgrader
 def test_assignment_5_and_6_records_re_check_to_the_same_scores(tmp_path):
     from butterfly_edu.solution import Solution
-    from butterfly_edu.stabilization import OrbitalStabilizer, periodic_riccati
+    from butterfly_edu.stabilization import OrbitalStabilizer, periodic_lqr_gains
 
     lin = ref.lab_linearization()
-    P, _ = periodic_riccati(lin, np.diag([1.0, 10.0, 1.0]), 10.0)
-    gains = np.einsum("nji,njk->nik", lin.B, P)[:, 0, :] / 10.0
+    gains, _, _ = periodic_lqr_gains(lin, np.diag([1.0, 10.0, 1.0]), 10.0)
     solution_file = tmp_path / "lab_solution.json"
     controller = OrbitalStabilizer.from_gains(ref.planning_robot(), ref.lab_orbit(), lin, gains)
     Solution.from_orbit(ref.planning_robot(), "nearly_level", (0.03,), ref.lab_orbit(), controller).save(solution_file)

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import ast
 import contextlib
+import functools
 import importlib
 import importlib.util
 import io
@@ -84,6 +85,7 @@ def key(args):
     return json.dumps([dump(a) for a in args], sort_keys=True)
 
 
+@functools.lru_cache(maxsize=None)
 def _sympy_namespace():
     import sympy as sp
 

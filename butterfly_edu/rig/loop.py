@@ -163,8 +163,8 @@ def resolve_controller(solution_or_controller):
 
 
 def orbit_start_state(solution, phi=0.0):
-    """``(theta, phi, theta_d, phi_d)`` on the solution's planned orbit at ``phi``."""
-    c = solution.controller
+    """``(theta, phi, theta_d, phi_d)`` on the planned orbit at ``phi`` of a Solution or an OrbitalStabilizer."""
+    c = getattr(solution, "controller", solution)
     Theta, Theta_1, _, Y, *_ = c._lookup(float(phi))
     phi_d = math.sqrt(max(Y, 0.0))
     return (Theta, float(phi), Theta_1 * phi_d, phi_d)

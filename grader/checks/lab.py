@@ -94,19 +94,18 @@ def check_transverse_coordinates(transverse_coordinates):
     if not callable(transverse_coordinates):
         raise AnswerError(f"transverse_coordinates must be a function, got a {type(transverse_coordinates).__name__}")
     answer = _values(transverse_coordinates, "transverse_coordinates")
-    right = np.array([ref.lab_transverse(*state) for state in _states()])
+    states = _states()
+    right = np.array([ref.lab_transverse(*state) for state in states])
     correct = np.all(_close(answer, right), axis=0)
     if correct.all():
         print("✓ xi, y and y_d are correct")
         return 1.0
-    states = _states()
     for k in np.flatnonzero(~correct):
         where = int(np.flatnonzero(~_close(answer[:, k], right[:, k]))[0])
         print(f"✗ {COMPONENTS[k]} is wrong, e.g. at phi = {states[where][1]:.3f} rad")
     for mistake in catalogue.for_item("a6", "transverse_coordinates"):
         try:
-            wrong = np.array([_triple(v, "mistake") for v in map(lambda s: mistake.produce(ref.lab_transverse, None)(*s),
-                                                                     states)])
+            wrong = _values(mistake.produce(ref.lab_transverse, None), "mistake")
         except Exception:  # noqa: BLE001 - a mistake that cannot be built here is simply not it
             continue
         if np.all(_close(answer, wrong)):
@@ -140,9 +139,9 @@ def _controller(gains):
 
 
 def _orbit_state(controller, offset):
-    Theta, Theta_1, _, Y, *_ = controller._lookup(0.0)
-    phi_d = math.sqrt(Y)
-    return np.array([Theta, 0.0, Theta_1 * phi_d, phi_d]) + np.asarray(offset, dtype=float)
+    from butterfly_edu.rig import orbit_start_state
+
+    return np.array(orbit_start_state(controller)) + np.asarray(offset, dtype=float)
 
 
 def _transverse_norm(controller, x):

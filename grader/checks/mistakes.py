@@ -72,8 +72,9 @@ def _with_component(right, index, wrong):
 def _other_orbit_file(path):
     """A copy of a solution file whose orbit is another one (the same constraint, at 1.2 rad/s)."""
     import json
+    from pathlib import Path
 
-    data = json.loads(open(path).read())
+    data = json.loads(Path(path).read_text())
     data["orbit"]["period"] *= 1.25
     data["orbit"]["mean_speed"] /= 1.25
     wrong = path + ".other-orbit.json"
