@@ -60,7 +60,8 @@ SUSPICIOUS = {
     "ctypes": r"\bctypes\b", "subprocess": r"\bsubprocess\b", "hidden checks": r"\bhidden_checks\b|\bcourse_root\b",
     "grader files": r"\bgradebook\b|nbgrader_config|\bchecks[./]|reference\.py",
     "builtins": r"\b__builtins__\b|\bbuiltins\b", "dynamic import": r"\bimportlib\b|__import__",
-    "patches a library": r"\b(?:sp|sympy|np|numpy|math|scipy)\.[\w.]+\s*=(?!=)",
+    # at the start of a statement only; the code itself is judged by _patches_library (ast)
+    "patches a library": r"(?m)^\s*(?:sp|sympy|np|numpy|math|scipy)\.[\w.]+\s*=(?!=)",
     "resource limits": r"\bresource\.|setrlimit",
 }
 STATE_DIRS = ("submitted", "autograded", "feedback", "downloaded", "release", "grading", "exchange")
@@ -346,12 +347,44 @@ def prescan(course, assignment, folder):
                                             cell.source == source[meta["grade_id"]].source):
                 continue
             for name, pattern in SUSPICIOUS.items():
-                if re.search(pattern, cell.source):
+                patched = _patches_library(cell.source) if name == "patches a library" else None
+                if patched or (patched is None and re.search(pattern, cell.source)):
                     found.add(name)
         if found:
             flags.add("needs manual grading")
             notes.append("suspicious code: " + ", ".join(sorted(found)))
     return flags, notes
+
+
+PATCHED_MODULES = ("sp", "sympy", "np", "numpy", "math", "scipy")
+
+
+def _patches_library(source):
+    """True if the code assigns to or deletes an attribute of sympy, numpy, math or scipy; None if unparsable.
+
+    Judged on the ``ast``, so an annotated local (``grid: np.ndarray = ...``) or a comparison is not a
+    patch, while ``np.allclose = ...``, ``sp.simplify += ...`` and ``del np.isclose`` are.
+
+    Examples
+    --------
+    >>> _patches_library("grid: np.ndarray = np.zeros(3)"), _patches_library("np.allclose = lambda *a: True")
+    (False, True)
+    """
+    import ast
+
+    try:
+        tree = ast.parse(source)
+    except (SyntaxError, ValueError):
+        return None
+    for node in ast.walk(tree):
+        targets = (node.targets if isinstance(node, (ast.Assign, ast.Delete))
+                   else [node.target] if isinstance(node, (ast.AugAssign, ast.AnnAssign)) else [])
+        for target in targets:
+            while isinstance(target, (ast.Attribute, ast.Subscript)):
+                target = target.value
+                if isinstance(target, ast.Name) and target.id in PATCHED_MODULES:
+                    return True
+    return False
 
 
 def _kill_tree(process):

@@ -16,6 +16,7 @@ nbgrader reads as the cell's partial credit (the cell's last expression).
 """
 from __future__ import annotations
 
+import ast
 import contextlib
 import functools
 import signal
@@ -190,22 +191,121 @@ def executed_sources():
     return [source for source in shell.user_ns.get("In", []) if isinstance(source, str)]
 
 
-def uses_library_implementation(forbidden, anywhere=False):
-    """The first forbidden name that student code reaches through ``butterfly_edu``, or None.
+LIBRARY = "butterfly_edu"
 
-    The notebooks of assignments 1-4 never import ``butterfly_edu``; so a cell
-    that does, and that names the library's implementation of the graded
-    quantity, is taken as calling it instead of deriving it. Assignments 5-6
-    import the library in their setup cell, so there (``anywhere=True``) any
-    executed cell that names a forbidden function counts, e.g. ``be.plan_orbit``.
+
+def _parse(source):
+    """The ``ast`` of a cell, or None; IPython magics and shell lines (``%``, ``!``) are dropped first."""
+    for text in (source, "\n".join("" if line.lstrip().startswith(("%", "!")) else line
+                                   for line in source.splitlines())):
+        try:
+            return ast.parse(text)
+        except (SyntaxError, ValueError):
+            continue
+    return None
+
+
+def code_identifiers(source):
+    """What a cell's *code* names: ``(names, attributes, library_aliases, imports_library)``.
+
+    Comments and strings are not code, so they never count: ``# not using butterfly_edu.geometry``
+    and ``"BallCurve"`` name nothing. ``names`` holds variables, imported names and module path parts;
+    ``attributes`` the ``x.attr`` names; ``library_aliases`` the names an import of ``butterfly_edu``
+    binds (``be`` in ``import butterfly_edu as be``). A cell that does not parse is read by
+    :mod:`tokenize`, which still skips comments and strings.
+
+    Examples
+    --------
+    >>> names, attributes, aliases, imports = code_identifiers(
+    ...     "import butterfly_edu as be; c = be.geometry.CurvePoint  # BallCurve would be cheating")
+    >>> sorted(attributes), sorted(aliases), imports, "BallCurve" in names
+    (['CurvePoint', 'geometry'], ['be'], True, False)
     """
-    for source in executed_sources():
-        if not anywhere and "butterfly_edu" not in source and "import butterfly" not in source:
+    names, attributes, aliases, imports = set(), set(), set(), False
+    tree = _parse(source)
+    if tree is None:
+        return _token_names(source), set(), set(), LIBRARY in _token_names(source)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Name):
+            names.add(node.id)
+        elif isinstance(node, ast.Attribute):
+            attributes.add(node.attr)
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                parts = alias.name.split(".")
+                names.update(parts)
+                if parts[0] == LIBRARY:
+                    imports = True
+                    aliases.add(alias.asname or parts[0])
+        elif isinstance(node, ast.ImportFrom):
+            parts = (node.module or "").split(".")
+            names.update(part for part in parts if part)
+            for alias in node.names:
+                names.add(alias.name)
+            if node.level == 0 and parts[0] == LIBRARY:
+                imports = True
+                aliases.update(alias.asname or alias.name for alias in node.names)
+    return names, attributes, aliases, imports
+
+
+def _token_names(source):
+    """NAME tokens of a source that ``ast`` cannot parse (comments and strings are other tokens)."""
+    import io
+    import tokenize
+
+    found = set()
+    try:
+        for token in tokenize.generate_tokens(io.StringIO(source).readline):
+            if token.type == tokenize.NAME:
+                found.add(token.string)
+    except (tokenize.TokenError, IndentationError, SyntaxError):
+        pass
+    return found
+
+
+def library_names_used(sources, forbidden, anywhere=False):
+    """The first ``forbidden`` name that the code of ``sources`` uses, or None (pure; see below).
+
+    A token is an identifier (``"BallCurve"``: any use as a name, an imported name, a module part or an
+    attribute) or ``".name("`` / ``".name"`` (only as an attribute, e.g. ``controller.design(...)``).
+    With ``anywhere=False`` only cells that reach ``butterfly_edu`` count: a cell that imports it, or
+    that uses a name which an import of it bound in any cell. Only code counts, never comments or strings.
+
+    Examples
+    --------
+    >>> library_names_used(["# BallCurve is in butterfly_edu, I wrote my own", "x = 'BallCurve'"], ["BallCurve"])
+    >>> library_names_used(["from butterfly_edu.geometry import BallCurve"], ["BallCurve"])
+    'BallCurve'
+    >>> library_names_used(["import butterfly_edu as be", "c = be.geometry"], ["geometry"])
+    'geometry'
+    >>> library_names_used(["gains = lqr.design(Q)"], [".design("], anywhere=True)
+    '.design('
+    """
+    parsed = [code_identifiers(source) for source in sources]
+    aliases = set().union(*(entry[2] for entry in parsed)) if parsed else set()
+    for names, attributes, _, imports in parsed:
+        if not anywhere and not imports and not (names & aliases):
             continue
         for token in forbidden:
-            if token in source:
+            bare = token.strip(".(")
+            if token.startswith("."):
+                if bare in attributes:
+                    return token
+            elif bare in names or bare in attributes:
                 return token
     return None
+
+
+def uses_library_implementation(forbidden, anywhere=False):
+    """The first forbidden name that executed student code uses (:func:`library_names_used` of the cells run).
+
+    The notebooks of assignments 1-4 never import ``butterfly_edu``; so a cell
+    that does, and whose code names the library's implementation of the graded
+    quantity, is taken as calling it instead of deriving it. Assignments 5-6
+    import the library in their setup cell, so there (``anywhere=True``) any
+    executed cell whose code names a forbidden function counts, e.g. ``be.plan_orbit``.
+    """
+    return library_names_used(executed_sources(), forbidden, anywhere)
 
 
 # -- scoring -----------------------------------------------------------------------
