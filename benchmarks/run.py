@@ -80,6 +80,11 @@ class LambdifyBaseline:
             self.G(theta, theta_d, phi_d, *frenet))
         return np.linalg.solve(M, rhs)
 
+    def contact_forces_at_state(self, theta, phi, theta_d, phi_d, u):
+        """Forces at one arbitrary state: lambdified dynamics, then the frame acceleration's forces."""
+        theta_dd, _ = self.forward_dynamics(theta, phi, theta_d, phi_d, u)
+        return self.robot.contact_forces_from_acceleration((theta, phi), (theta_d, phi_d), theta_dd)
+
     def contact_forces(self, phi, phi_d, vhc_robot):
         Theta, Theta_1, Theta_2 = self.Theta(phi)
         alpha, beta, gamma = self.alpha_beta_gamma(phi)
@@ -112,6 +117,21 @@ def run(quick=False):
     points = [(grid_phi[i % 500], grid_phi_d[(7 * i) % 500]) for i in range(subset)]
     base = best_time(lambda: [baseline.contact_forces(a, b, robot) for a, b in points], 1) * 250_000 / subset
     rows.append(("contact_forces, 500x500 grid", ours, base, 50e-3))
+
+    # 2b. contact forces on a 500 x 500 grid of arbitrary states (250,000 distinct phi, no constraint)
+    rng = np.random.default_rng(7)
+    states = (rng.uniform(-1, 1, (500, 500)), rng.uniform(-np.pi, np.pi, (500, 500)),
+              rng.uniform(-2, 2, (500, 500)), rng.uniform(-4, 4, (500, 500)))
+    torque = 0.01
+    ours = best_time(lambda: robot.contact_forces(states[:2], states[2:], torque))
+    flat = [s.ravel() for s in states]
+    base = best_time(lambda: [baseline.contact_forces_at_state(*(f[i] for f in flat), torque)
+                              for i in range(subset)], 1) * 250_000 / subset
+    F_n, F_t = robot.contact_forces(states[:2], states[2:], torque)
+    for i in (0, 4321, 249_999):
+        expected = baseline.contact_forces_at_state(*(f[i] for f in flat), torque)
+        assert np.allclose((F_n.ravel()[i], F_t.ravel()[i]), expected, rtol=1e-9, atol=1e-12), (i, expected)
+    rows.append(("contact_forces, 500x500 arbitrary states", ours, base, 50e-3))
 
     # 3. one right-hand side of the rolling model
     system = _RollingSystem(robot, None, None)
@@ -161,15 +181,16 @@ def run_control(quick=False):
     linearization = transverse_linearization(robot, plan.orbit)
     ours = best_time(lambda: periodic_riccati(linearization), 1)
     # Baseline: the same sweeps from a cold start P = Q instead of the frozen-time LQR.
-    import butterfly_edu.stabilization as stabilization
+    # stabilization imports python-control where it is used, so the patch goes on the module itself.
+    import control
 
     def cold():
-        original = stabilization.control.lqr
-        stabilization.control.lqr = lambda *a: (_ for _ in ()).throw(RuntimeError("cold start"))
+        original = control.lqr
+        control.lqr = lambda *a: (_ for _ in ()).throw(RuntimeError("cold start"))
         try:
             periodic_riccati(linearization)
         finally:
-            stabilization.control.lqr = original
+            control.lqr = original
 
     base = best_time(cold, 1)
     rows.append(("periodic Riccati (warm vs cold start)", ours, base, 5.0))

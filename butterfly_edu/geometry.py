@@ -74,6 +74,11 @@ class PolarProfile:
         """Return ``(r, r', r'', r''')`` at p."""
         return tuple(self.radius(p, k) for k in range(4))
 
+    def derivatives_and_trig(self, p):
+        """``(r, r', r'', r''', sin p, cos p)`` at p: the edge maps need both."""
+        p = np.asarray(p, dtype=float)
+        return (*self.derivatives(p), np.sin(p), np.cos(p))
+
     def derivatives_scalar(self, p):
         """The same four derivatives at one float p, as floats (simulator fast path)."""
         return tuple(float(self.radius(p, k)) for k in range(4))
@@ -118,12 +123,30 @@ class CosineSeries(PolarProfile):
         return np.cos(phase) @ weights
 
     def derivatives(self, p):
-        # One phase matrix for all four derivatives (the hot path of every map).
+        return self.derivatives_and_trig(p)[:4]
+
+    def derivatives_and_trig(self, p):
+        # The hot path of every map: cos 2kp and sin 2kp by angle addition from sin p and cos p,
+        # two transcendental calls per point instead of 2 + 2K (rounding grows like k eps).
         p = np.asarray(p, dtype=float)
-        phase = np.multiply.outer(p, self._frequencies)
-        cosine, sine = np.cos(phase), np.sin(phase)
-        c, w = self.coefficients, self._frequencies
-        return cosine @ c, -(sine @ (c * w)), -(cosine @ (c * w * w)), sine @ (c * w**3)
+        sin_p, cos_p = np.sin(p), np.cos(p)
+        cos_2p = (cos_p - sin_p) * (cos_p + sin_p)
+        sin_2p = 2.0 * sin_p * cos_p
+        r = np.full_like(p, self.coefficients[0])
+        r1, r2, r3 = np.zeros_like(p), np.zeros_like(p), np.zeros_like(p)
+        cosine, sine = cos_2p, sin_2p
+        last = self.coefficients.size - 1
+        for k in range(1, last + 1):
+            c = self.coefficients[k]
+            if c != 0.0:
+                w = 2.0 * k
+                r += c * cosine
+                r1 -= (c * w) * sine
+                r2 -= (c * w * w) * cosine
+                r3 += (c * w * w * w) * sine
+            if k < last:
+                cosine, sine = cosine * cos_2p - sine * sin_2p, sine * cos_2p + cosine * sin_2p
+        return r, r1, r2, r3, sin_p, cos_p
 
     def derivatives_scalar(self, p):
         r = r1 = r2 = r3 = 0.0
@@ -274,8 +297,8 @@ def edge_geometry(profile, p):
     True
     """
     p = np.asarray(p, dtype=float)
-    r, r1, r2, r3 = profile.derivatives(p)
-    d_x, d_y, t_x, t_y, kappa, kappa_p, speed, speed_p = _edge_terms(r, r1, r2, r3, np.sin(p), np.cos(p), np.sqrt)
+    r, r1, r2, r3, sin_p, cos_p = profile.derivatives_and_trig(p)
+    d_x, d_y, t_x, t_y, kappa, kappa_p, speed, speed_p = _edge_terms(r, r1, r2, r3, sin_p, cos_p, np.sqrt)
     tangent = np.stack([t_x, t_y])
     normal = np.stack([-t_y, t_x])
     return EdgePoint(p, np.stack([d_x, d_y]), tangent, normal, kappa, kappa_p, speed, speed_p)
@@ -412,6 +435,50 @@ class BallCurve:
         self._arc_mean = mean
         self.length = 2 * np.pi * mean
         self.min_stretch = float(np.min(stretch))
+        self._tabulate_p_of_phi()
+
+    def _tabulate_p_of_phi(self):
+        # p(phi) on a uniform phi grid with dp/dphi and d2p/dphi2, for a quintic Hermite first
+        # guess of p_from_phi: its error (~1e-15 rad on the presets) leaves Newton one step to
+        # take, where a linear guess needed several (the force map on arbitrary states).
+        phi0 = self._table_phi[0]
+        self._uniform_phi0 = phi0
+        self._uniform_step = 2 * np.pi / _GRID
+        phi = phi0 + self._uniform_step * np.arange(_GRID + 1)
+        p = self._newton_p_from_phi(phi, np.interp(phi, self._table_phi, self._table_p), 1e-15)
+        point = self.at_p(p, with_s=False)
+        p_phi = point.s_phi / point.s_p  # dp/dphi = (ds/dphi) / (ds/dp)
+        p_phiphi = point.s_phiphi / point.s_p - point.s_phi**2 * point.s_pp / point.s_p**3
+        # Tabulate the periodic part q = p - phi, so neighbouring turns share one table.
+        self._uniform_q = p - phi
+        self._uniform_q1 = p_phi - 1.0
+        self._uniform_q2 = p_phiphi
+        # The guess's worst error, measured against Newton at points inside every interval: where
+        # it is below the tolerance asked for, p_from_phi needs no Newton step at all.
+        inside = phi[:-1, None] + self._uniform_step * np.array([0.125, 0.375, 0.5, 0.625, 0.875])
+        inside = inside.ravel()
+        guess = self._first_guess_p(inside)
+        exact = self._newton_p_from_phi(inside, guess, 1e-16)
+        self._first_guess_error = float(np.max(np.abs(guess - exact)))
+
+    def _first_guess_p(self, reduced):
+        """p at ``reduced`` phi (within one turn from the table's start) by quintic Hermite."""
+        h = self._uniform_step
+        x = (reduced - self._uniform_phi0) / h
+        i = np.clip(np.floor(x).astype(np.intp), 0, _GRID - 1)
+        t = x - i
+        t2 = t * t
+        t3 = t2 * t
+        t4, t5 = t3 * t, t3 * t2
+        q, q1, q2 = self._uniform_q, self._uniform_q1, self._uniform_q2
+        j = i + 1
+        value = (
+            (1 - 10 * t3 + 15 * t4 - 6 * t5) * q[i]
+            + (10 * t3 - 15 * t4 + 6 * t5) * q[j]
+            + h * ((t - 6 * t3 + 8 * t4 - 3 * t5) * q1[i] + (-4 * t3 + 7 * t4 - 3 * t5) * q1[j])
+            + (0.5 * h * h) * ((t2 - 3 * t3 + 3 * t4 - t5) * q2[i] + (t3 - 2 * t4 + t5) * q2[j])
+        )
+        return value + reduced
 
     # -- maps between p, s and phi ----------------------------------------------
     def s_from_p(self, p):
@@ -461,11 +528,16 @@ class BallCurve:
         phi0 = self._table_phi[0]
         turns = np.floor((phi - phi0) / (2 * np.pi))
         reduced = phi - 2 * np.pi * turns
-        p = np.interp(reduced, self._table_phi, self._table_p)
+        guess = self._first_guess_p(reduced)
+        if 2 * self._first_guess_error > tolerance:  # a rough shape or a tight tolerance: refine
+            guess = self._newton_p_from_phi(reduced, guess, tolerance)
+        return guess + 2 * np.pi * turns
+
+    def _newton_p_from_phi(self, reduced, p, tolerance):
         R = self.rolling_radius
         for _ in range(20):
-            r, r1, r2, r3 = self.profile.derivatives(p)
-            d_x, d_y, t_x, t_y, kappa, _, speed, _ = _edge_terms(r, r1, r2, r3, np.sin(p), np.cos(p), np.sqrt)
+            r, r1, r2, r3, sin_p, cos_p = self.profile.derivatives_and_trig(p)
+            d_x, d_y, t_x, t_y, kappa, _, speed, _ = _edge_terms(r, r1, r2, r3, sin_p, cos_p, np.sqrt)
             rho_x, rho_y = d_x - R * t_y, d_y + R * t_x
             residual = np.remainder(np.arctan2(rho_x, rho_y) - reduced + np.pi, 2 * np.pi) - np.pi
             # dphi/dp = s_p (t x rho) / |rho|^2
@@ -473,7 +545,7 @@ class BallCurve:
             p = p - step
             if np.all(np.abs(step) < tolerance):
                 break
-        return p + 2 * np.pi * turns
+        return p
 
     def _p_from_phi_scalar(self, phi, tolerance):
         turns = math.floor((phi - self._table_phi[0]) / (2 * math.pi))
@@ -497,8 +569,12 @@ class BallCurve:
         return self.phi_from_p(self.p_from_s(s))
 
     # -- local geometry ----------------------------------------------------
-    def at_p(self, p, with_s=True):
-        """All local quantities of rho at edge angles p. See :class:`CurvePoint`."""
+    def at_p(self, p, with_s=True, phi=None):
+        """All local quantities of rho at edge angles p. See :class:`CurvePoint`.
+
+        ``phi``, when the caller knows it (:meth:`at_phi`), is used as it is instead of being
+        recomputed from rho.
+        """
         p = np.asarray(p, dtype=float)
         R = self.rolling_radius
         edge = edge_geometry(self.profile, p)
@@ -516,7 +592,7 @@ class BallCurve:
         s_phi = rho_sq / c
         # d/dp(|rho|^2 / c) / phi_p, with dc/dp = kappa_edge * speed * (rho . t).
         s_phiphi = rho_sq * rho_dot_t * (2 * s_p * c - rho_sq * edge.curvature * edge.speed) / (s_p * c**3)
-        phi = self._phi_from_rho(p, rho)
+        phi = self._phi_from_rho(p, rho) if phi is None else np.broadcast_to(phi, p.shape)
         s = self.s_from_p(p) if with_s else None
         return CurvePoint(
             p, phi, s, rho, edge.tangent, edge.normal, curvature, curvature_ds, s_p, s_pp, s_phi, s_phiphi
@@ -556,7 +632,8 @@ class BallCurve:
 
     def at_phi(self, phi, with_s=False):
         """Local quantities of rho at ball polar angles phi."""
-        return self.at_p(self.p_from_phi(phi), with_s=with_s)
+        phi = np.asarray(phi, dtype=float)
+        return self.at_p(self.p_from_phi(phi), with_s=with_s, phi=phi)
 
     def at_s(self, s):
         """Local quantities of rho at arc lengths s."""

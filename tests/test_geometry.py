@@ -602,3 +602,35 @@ def test_rig_contour_is_reproduced_by_spline(rig_contour):
     x, y = rig_contour
     contour = SampledContour(x, y)
     assert np.max(np.abs(contour.radius(np.arctan2(x, y)) - np.hypot(x, y))) < 1e-4
+
+
+@pytest.mark.parametrize("preset", ["icra2015", "ntnu2021"])
+def test_p_from_phi_on_many_turns_matches_newton_and_inverts_phi_from_p(preset):
+    """The fast map (quintic Hermite table, no Newton step when the table is accurate enough)
+    against two independent answers: plain Newton iterations from a crude first guess, and the
+    forward map phi_from_p, on 20,000 random angles over five turns either way."""
+    from butterfly_edu.robot import ButterflyRobot
+
+    curve = ButterflyRobot.preset(preset).curve
+    phi = np.random.default_rng(3).uniform(-5 * 2 * np.pi, 5 * 2 * np.pi, 20_000)
+    p = curve.p_from_phi(phi)
+    assert np.max(np.abs(curve.phi_from_p(p) - phi)) < 1e-12
+    newton = phi.copy()  # Newton on the public forward map from the crude guess p = phi
+    for _ in range(40):
+        point = curve.at_p(newton, with_s=False)
+        newton = newton - (curve.phi_from_p(newton) - phi) * point.s_phi / point.s_p  # dp/dphi = s_phi / s_p
+    assert np.max(np.abs(p - newton)) < 1e-13
+
+
+def test_cosine_series_derivatives_by_recurrence_match_direct_trig():
+    """cos 2kp, sin 2kp by angle addition against numpy's trig, on a 40-term series."""
+    coefficients = np.random.default_rng(5).normal(0, 1e-3, 40)
+    coefficients[0] = 0.2
+    series = CosineSeries(coefficients)
+    p = np.linspace(-20, 20, 2001)
+    w = 2.0 * np.arange(coefficients.size)
+    phase = np.multiply.outer(p, w)
+    direct = (np.cos(phase) @ coefficients, -(np.sin(phase) @ (coefficients * w)),
+              -(np.cos(phase) @ (coefficients * w**2)), np.sin(phase) @ (coefficients * w**3))
+    for ours, expected in zip(series.derivatives(p), direct):
+        assert np.allclose(ours, expected, rtol=0, atol=1e-12 * np.max(np.abs(expected)))
