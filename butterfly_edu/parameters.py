@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields, replace
 
-from .geometry import Butterfly, CosineSeries, PolarProfile
+from .geometry import Butterfly, CosineSeries, PolarProfile, SampledContour
 
 __all__ = [
     "ParameterError",
@@ -34,7 +34,32 @@ __all__ = [
     "preset",
     "PRESETS",
     "NTNU2021_WAIST_FIT",
+    "MAX_SHAPE_TERMS",
+    "MAX_SPLINE_KNOTS",
+    "PLAUSIBLE_RANGES",
+    "shape_to_dict",
+    "shape_from_dict",
 ]
+
+#: Longest cosine series and spline a parameter file may hold (the presets use 16 terms; a fitted
+#: contour spline has a few hundred knots). Longer ones are refused before anything is built.
+MAX_SHAPE_TERMS = 64
+MAX_SPLINE_KNOTS = 4096
+
+#: Ranges (inclusive) of what a parameter file may carry: far wider than any tabletop rig, but they keep
+#: numbers like ``ball_radius = 1e308`` out of the arithmetic (SI units; ``None``: no bound).
+PLAUSIBLE_RANGES = {
+    "ball_radius": (1e-4, 1.0), "rail_half_gap": (0.0, 1.0), "mass": (1e-6, 100.0),
+    "frame_inertia": (1e-9, 100.0), "ball_inertia": (1e-15, 10.0), "friction_coefficient": (1e-3, 10.0),
+    "gravity": (0.1, 100.0),
+    "sensors.encoder_counts": (1, 1 << 24), "sensors.camera_rate": (0.1, 1e5),
+    "sensors.camera_accuracy": (0.0, 1.0), "sensors.camera_latency": (0.0, 1.0),
+    "sensors.camera_drop_rate": (0.0, 1.0),
+    "actuator.torque_limit": (1e-6, 1e3), "actuator.coulomb_friction": (0.0, 1e3),
+    "actuator.viscous_friction": (0.0, 1e3), "actuator.current_loop_time_constant": (0.0, 1.0),
+    "actuator.control_period": (1e-6, 1.0),
+    "shape.radius": (1e-3, 10.0),
+}
 
 
 class ParameterError(ValueError):
@@ -193,12 +218,182 @@ class RobotParameters:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
 
+    def to_dict(self):
+        """Every parameter as plain JSON data (the ``parameters`` block of solution and preset files).
+
+        Examples
+        --------
+        >>> params = preset("ntnu2021")
+        >>> RobotParameters.from_dict(params.to_dict()).to_dict() == params.to_dict()
+        True
+        >>> RobotParameters.from_dict(dict(params.to_dict(), ball_radius=1e308))
+        Traceback (most recent call last):
+        ...
+        butterfly_edu.parameters.ParameterError: field 'parameters.ball_radius' is 1e+308, outside the plausible range [0.0001, 1]
+        """
+        return {
+            "name": self.name,
+            "shape": shape_to_dict(self.shape),
+            **{name: getattr(self, name) for name in ("ball_radius", "rail_half_gap", "mass", "frame_inertia",
+                                                      "ball_inertia", "friction_coefficient", "gravity")},
+            "sensors": {
+                "encoder_counts": self.sensors.encoder_counts,
+                "camera_rate": self.sensors.camera_rate,
+                "camera_accuracy": self.sensors.camera_accuracy,
+                "camera_latency": list(self.sensors.camera_latency),
+                "camera_drop_rate": list(self.sensors.camera_drop_rate),
+            },
+            "actuator": {name: getattr(self.actuator, name) for name in (
+                "torque_limit", "coulomb_friction", "viscous_friction", "current_loop_time_constant",
+                "control_period")},
+        }
+
+    @classmethod
+    def from_dict(cls, data, prefix="parameters"):
+        """Parameters from :meth:`to_dict` data, strictly checked (data from a file is untrusted).
+
+        Every number must be finite and within :data:`PLAUSIBLE_RANGES`, the
+        encoder counts an integer, the shape a cosine series of at most
+        :data:`MAX_SHAPE_TERMS` terms or a periodic spline of at most
+        :data:`MAX_SPLINE_KNOTS` knots with a positive, bounded radius.
+
+        Parameters
+        ----------
+        data : dict
+        prefix : str
+            How the block is named in messages (``parameters.mass``).
+
+        Raises
+        ------
+        ParameterError
+            Naming the field (``prefix.field``) and what is wrong with it.
+        """
+        return _parameters_from_dict(data, prefix)
+
     def as_dict(self):
         """Scalar parameters by name (shape and specs omitted)."""
         skip = {"shape", "sensors", "actuator"}
         values = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
         values.update(rolling_radius=self.rolling_radius, effective_friction=self.effective_friction)
         return values
+
+
+# -- plain data, strictly read (files from students are untrusted) ------------------------------------
+def shape_to_dict(shape):
+    """A frame shape as plain data: a cosine series, or the periodic spline of a sampled contour."""
+    if isinstance(shape, CosineSeries):
+        return {"type": "cosine_series", "coefficients": shape.coefficients.tolist()}
+    if isinstance(shape, SampledContour):
+        knots, coefficients, degree = shape.spline()
+        return {"type": "periodic_spline", "knots": knots.tolist(), "coefficients": coefficients.tolist(),
+                "degree": degree}
+    raise ParameterError(f"cannot write a frame shape of type {type(shape).__name__} (only cosine series and "
+                         "sampled contours)")
+
+
+def _field(data, name, prefix):
+    node = data
+    for part in name.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise ParameterError(f"field '{prefix}.{name}' is missing")
+        node = node[part]
+    return node
+
+
+def _number(data, name, prefix, integer=False):
+    value = _field(data, name, prefix)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ParameterError(f"field '{prefix}.{name}' must be a finite number, got {value!r:.40}")
+    if integer and value != int(value):
+        raise ParameterError(f"field '{prefix}.{name}' must be an integer, got {value!r}")
+    low, high = PLAUSIBLE_RANGES.get(name, (None, None))
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise ParameterError(f"field '{prefix}.{name}' is {value!r}, outside the plausible range [{low:g}, {high:g}]")
+    return int(value) if integer else float(value)
+
+
+def _numbers(data, name, prefix, length=None, max_length=None):
+    values = _field(data, name, prefix)
+    if not isinstance(values, list) or not values:
+        raise ParameterError(f"field '{prefix}.{name}' must be a non-empty list of numbers")
+    if length is not None and len(values) != length:
+        raise ParameterError(f"field '{prefix}.{name}' must have {length} values, got {len(values)}")
+    if max_length is not None and len(values) > max_length:
+        raise ParameterError(f"field '{prefix}.{name}' has {len(values)} values; at most {max_length} are accepted")
+    for i, value in enumerate(values):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ParameterError(f"field '{prefix}.{name}' has a non-number or non-finite value at index {i}")
+    low, high = PLAUSIBLE_RANGES.get(name, (None, None))
+    if low is not None and not all(low <= v <= high for v in values):
+        raise ParameterError(f"field '{prefix}.{name}' has values outside the plausible range [{low:g}, {high:g}]")
+    return [float(v) for v in values]
+
+
+def shape_from_dict(data, prefix="parameters.shape"):
+    """A frame shape from :func:`shape_to_dict` data, bounded in size and checked to be a sane edge.
+
+    Raises
+    ------
+    ParameterError
+        Naming the field: unknown type, too many terms or knots, a radius that
+        is not positive and finite or outside :data:`PLAUSIBLE_RANGES` anywhere.
+    """
+    import numpy as np
+
+    if not isinstance(data, dict):
+        raise ParameterError(f"field '{prefix}' must be an object")
+    kind = data.get("type")
+    if kind == "cosine_series":
+        shape = CosineSeries(_numbers(data, "coefficients", prefix, max_length=MAX_SHAPE_TERMS))
+    elif kind == "periodic_spline":
+        degree = _number(data, "degree", prefix, integer=True)
+        if not 1 <= degree <= 5:
+            raise ParameterError(f"field '{prefix}.degree' must be 1 to 5, got {degree}")
+        knots = _numbers(data, "knots", prefix, max_length=MAX_SPLINE_KNOTS)
+        coefficients = _numbers(data, "coefficients", prefix, max_length=MAX_SPLINE_KNOTS)
+        if len(knots) < 2 * degree + 2 or len(coefficients) > len(knots) or np.any(np.diff(knots) < 0):
+            raise ParameterError(f"field '{prefix}.knots' must be >= {2 * degree + 2} non-decreasing knots, with no "
+                                 "more coefficients than knots")
+        shape = SampledContour.from_spline(knots, coefficients, degree)
+    else:
+        raise ParameterError(f"field '{prefix}.type' is {kind!r:.40}; this version reads 'cosine_series' and "
+                             "'periodic_spline'")
+    p = np.linspace(0.0, 2 * np.pi, 1441)
+    with np.errstate(all="ignore"):
+        radius = np.asarray(shape.radius(p), dtype=float)
+        slope = np.asarray(shape.radius(p, 1), dtype=float)
+    low, high = PLAUSIBLE_RANGES["shape.radius"]
+    if not (np.all(np.isfinite(radius)) and np.all(np.isfinite(slope))) or radius.min() < low or radius.max() > high:
+        raise ParameterError(f"field '{prefix}' gives an edge radius outside [{low:g}, {high:g}] m (from "
+                             f"{np.nanmin(radius):.3g} to {np.nanmax(radius):.3g} m)")
+    return shape
+
+
+def _parameters_from_dict(data, prefix):
+    if not isinstance(data, dict):
+        raise ParameterError(f"field '{prefix}' must be an object")
+    name = _field(data, "name", prefix)
+    if not isinstance(name, str) or len(name) > 200:
+        raise ParameterError(f"field '{prefix}.name' must be text of at most 200 characters")
+    shape = shape_from_dict(_field(data, "shape", prefix), f"{prefix}.shape")
+    number = lambda key, **kw: _number(data, key, prefix, **kw)  # noqa: E731
+    try:
+        sensors = SensorSpec(
+            encoder_counts=number("sensors.encoder_counts", integer=True),
+            camera_rate=number("sensors.camera_rate"),
+            camera_accuracy=number("sensors.camera_accuracy"),
+            camera_latency=tuple(_numbers(data, "sensors.camera_latency", prefix, length=2)),
+            camera_drop_rate=tuple(_numbers(data, "sensors.camera_drop_rate", prefix, length=2)),
+        )
+        actuator = ActuatorSpec(**{key: number(f"actuator.{key}") for key in (
+            "torque_limit", "coulomb_friction", "viscous_friction", "current_loop_time_constant", "control_period")})
+        return RobotParameters(
+            shape=shape, sensors=sensors, actuator=actuator, name=name,
+            **{key: number(key) for key in ("ball_radius", "rail_half_gap", "mass", "frame_inertia", "ball_inertia",
+                                            "friction_coefficient", "gravity")})
+    except ParameterError as error:
+        message = str(error)
+        raise ParameterError(message if message.startswith("field '") else f"{prefix}: {message}") from None
 
 
 #: Cosine series ``r(p) = sum_k c_k cos(2 k p)`` (m) of the 2021 rig's edge: a

@@ -27,11 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import CosineSeries, SampledContour
-from .parameters import ActuatorSpec, RobotParameters, SensorSpec
+from .geometry import GeometryError
+from .parameters import ParameterError, RobotParameters
 from .planning import FAMILIES
 from .robot import ButterflyRobot
 from .stabilization import OrbitalStabilizer
+from .untrusted import MiB, UntrustedFileError, find_non_finite, read_bounded
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "Solution", "SolutionFileError", "load_solution"]
 
@@ -43,42 +44,19 @@ class SolutionFileError(ValueError):
     """A solution file that cannot be used; the message names the file and the field."""
 
 
-def _shape_to_dict(shape):
-    if isinstance(shape, CosineSeries):
-        return {"type": "cosine_series", "coefficients": shape.coefficients.tolist()}
-    if isinstance(shape, SampledContour):
-        knots, coefficients, degree = shape.spline()
-        return {"type": "periodic_spline", "knots": knots.tolist(), "coefficients": coefficients.tolist(),
-                "degree": degree}
-    raise SolutionFileError(f"cannot save a frame shape of type {type(shape).__name__}")
+#: Largest solution file accepted (a 400-sample design is about 170 kB).
+MAX_FILE_BYTES = 8 * MiB
+#: Bounds on the tables of a solution file (a design uses 400 rows and a 2001-point orbit grid).
+MAX_CONTROLLER_ROWS = 20_000
+MIN_CONTROLLER_ROWS = 8
+MAX_ORBIT_SAMPLES = 200_001
+MAX_CONSTRAINT_PARAMETERS = 64
+MAX_MARGINS = 64
 
 
 def _parameters_to_dict(params):
-    return {
-        "name": params.name,
-        "shape": _shape_to_dict(params.shape),
-        "ball_radius": params.ball_radius,
-        "rail_half_gap": params.rail_half_gap,
-        "mass": params.mass,
-        "frame_inertia": params.frame_inertia,
-        "ball_inertia": params.ball_inertia,
-        "friction_coefficient": params.friction_coefficient,
-        "gravity": params.gravity,
-        "sensors": {
-            "encoder_counts": params.sensors.encoder_counts,
-            "camera_rate": params.sensors.camera_rate,
-            "camera_accuracy": params.sensors.camera_accuracy,
-            "camera_latency": list(params.sensors.camera_latency),
-            "camera_drop_rate": list(params.sensors.camera_drop_rate),
-        },
-        "actuator": {
-            "torque_limit": params.actuator.torque_limit,
-            "coulomb_friction": params.actuator.coulomb_friction,
-            "viscous_friction": params.actuator.viscous_friction,
-            "current_loop_time_constant": params.actuator.current_loop_time_constant,
-            "control_period": params.actuator.control_period,
-        },
-    }
+    # kept for older callers; the public form is RobotParameters.to_dict
+    return params.to_dict()
 
 
 class _Reader:
@@ -91,7 +69,7 @@ class _Reader:
     def error(self, field, problem):
         return SolutionFileError(f"{self.path}: field '{field}' {problem}")
 
-    def get(self, field, kind=None):
+    def get(self, field, kind=None, max_size=None, ndim=None):
         node = self.data
         for part in field.split("."):
             if not isinstance(node, dict) or part not in node:
@@ -99,50 +77,34 @@ class _Reader:
             node = node[part]
         if kind == "number":
             if isinstance(node, bool) or not isinstance(node, (int, float)) or not math.isfinite(node):
-                raise self.error(field, f"must be a finite number, got {node!r}")
+                raise self.error(field, f"must be a finite number, got {node!r:.40}")
+            node = float(node)
         elif kind == "array":
+            if not isinstance(node, list):
+                raise self.error(field, "must be an array of numbers")
+            if max_size is not None and len(node) > max_size:
+                raise self.error(field, f"has {len(node)} rows; at most {max_size} are accepted")
             try:
                 node = np.asarray(node, dtype=float)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 raise self.error(field, "must be an array of numbers") from None
             if node.size == 0:
                 raise self.error(field, "is empty")
+            if ndim is not None and node.ndim != ndim:
+                raise self.error(field, f"must be a {ndim}-D array, got shape {node.shape}")
             if not np.all(np.isfinite(node)):
                 bad = np.argwhere(~np.isfinite(node))[0].tolist()
                 raise self.error(field, f"has a non-finite value at index {bad}")
         elif kind == "text" and not isinstance(node, str):
-            raise self.error(field, f"must be text, got {node!r}")
+            raise self.error(field, f"must be text, got {node!r:.40}")
         return node
 
 
 def _parameters_from(reader):
-    shape_type = reader.get("parameters.shape.type", "text")
-    if shape_type == "cosine_series":
-        shape = CosineSeries(reader.get("parameters.shape.coefficients", "array"))
-    elif shape_type == "periodic_spline":
-        shape = SampledContour.from_spline(reader.get("parameters.shape.knots", "array"),
-                                           reader.get("parameters.shape.coefficients", "array"),
-                                           int(reader.get("parameters.shape.degree", "number")))
-    else:
-        raise reader.error("parameters.shape.type",
-                           f"is {shape_type!r}; this version reads 'cosine_series' and 'periodic_spline'")
-    number = lambda name: reader.get(f"parameters.{name}", "number")  # noqa: E731
-    sensors = SensorSpec(
-        encoder_counts=int(number("sensors.encoder_counts")),
-        camera_rate=number("sensors.camera_rate"),
-        camera_accuracy=number("sensors.camera_accuracy"),
-        camera_latency=tuple(reader.get("parameters.sensors.camera_latency", "array").tolist()),
-        camera_drop_rate=tuple(reader.get("parameters.sensors.camera_drop_rate", "array").tolist()),
-    )
-    actuator = ActuatorSpec(**{k: number(f"actuator.{k}") for k in (
-        "torque_limit", "coulomb_friction", "viscous_friction", "current_loop_time_constant", "control_period")})
+    """The ``parameters`` block of a solution or preset file, strictly checked (SolutionFileError)."""
     try:
-        return RobotParameters(
-            shape=shape, sensors=sensors, actuator=actuator, name=reader.get("parameters.name", "text"),
-            **{k: number(k) for k in ("ball_radius", "rail_half_gap", "mass", "frame_inertia", "ball_inertia",
-                                      "friction_coefficient", "gravity")},
-        )
-    except ValueError as error:
+        return RobotParameters.from_dict(reader.get("parameters"), "parameters")
+    except (ParameterError, GeometryError) as error:
         raise SolutionFileError(f"{reader.path}: invalid parameters: {error}") from None
 
 
@@ -207,7 +169,7 @@ class Solution:
             "schema": SCHEMA,
             "version": SCHEMA_VERSION,
             "preset": self.robot.params.name,
-            "parameters": _parameters_to_dict(self.robot.params),
+            "parameters": self.robot.params.to_dict(),
             "constraint": {"family": self.family, "parameters": list(self.constraint_parameters)},
             "orbit": {"phi_period": self.phi_period, "period": self.period, "mean_speed": self.mean_speed,
                       "phi": np.asarray(self.orbit_phi).tolist(), "Y": np.asarray(self.orbit_Y).tolist()},
@@ -215,6 +177,8 @@ class Solution:
                 "phi": c.phi.tolist(), "gains": c.gains.tolist(), "Theta": c.Theta.tolist(),
                 "Theta_1": c.Theta_1.tolist(), "Theta_2": c.Theta_2.tolist(), "Y": c.Y.tolist(),
                 "torque_limit": c.torque_limit,
+                "integral_limit": getattr(c, "integral_limit", None),
+                "friction_feedforward": list(getattr(c, "friction_feedforward", (0.0, 0.0))),
             },
             "margins": {k: float(v) for k, v in self.margins.items()},
         }
@@ -230,51 +194,126 @@ class Solution:
 def load_solution(path):
     """Read a solution file and rebuild the robot and its controller.
 
+    The file is untrusted (it comes from a student): it is read with
+    :func:`~butterfly_edu.untrusted.read_bounded` (regular files of at most
+    :data:`MAX_FILE_BYTES`), every table is bounded in length before it is
+    converted, every number anywhere must be finite, and every field is
+    checked for what the controller needs (a uniform phi grid over one
+    period, ``Y > 0``, matching sizes, ``phi_period`` pi or 2 pi). The
+    file's ``margins`` are kept for display only; ``rig check`` recomputes them.
+
     Raises
     ------
     SolutionFileError
-        For a missing or unreadable file, another schema or version, a
-        missing field, a non-finite number or inconsistent array sizes; the
-        message names the file and the field.
+        For every bad input: a missing, unreadable, oversized or special
+        file, text that is not UTF-8 JSON or is nested too deeply, another
+        schema or version, a missing field, a non-finite number, an
+        implausible parameter or inconsistent array sizes; the message names
+        the file and the field.
     """
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as error:
-        raise SolutionFileError(f"{path}: cannot read the solution file ({error.strerror})") from None
+        raw = read_bounded(path, MAX_FILE_BYTES, "solution file")
+    except UntrustedFileError as error:
+        raise SolutionFileError(str(error)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise SolutionFileError(f"{path}: not UTF-8 text (byte {error.start}); a solution file is JSON") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as error:
         raise SolutionFileError(f"{path}: not valid JSON (line {error.lineno}: {error.msg})") from None
-    reader = _Reader(path, data)
+    except RecursionError:
+        raise SolutionFileError(f"{path}: not a solution file (JSON nested too deeply)") from None
+    except ValueError as error:  # e.g. an integer literal of more than 4300 digits
+        raise SolutionFileError(f"{path}: not valid JSON ({' '.join(str(error).split())[:120]})") from None
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
-        raise SolutionFileError(f"{path}: not a butterfly-edu solution file (schema {data.get('schema') if isinstance(data, dict) else None!r})")
+        schema = data.get("schema") if isinstance(data, dict) else None
+        raise SolutionFileError(f"{path}: not a butterfly-edu solution file (schema {schema!r:.60})")
+    reader = _Reader(path, data)
     version = reader.get("version")
     if version != SCHEMA_VERSION:
-        raise SolutionFileError(f"{path}: schema version {version!r}; this package reads version {SCHEMA_VERSION}")
+        raise SolutionFileError(f"{path}: schema version {version!r:.40}; this package reads version {SCHEMA_VERSION}")
+    bad = find_non_finite(data)
+    if bad is not None:
+        raise reader.error(bad, "must be a finite number, got NaN or infinity")
+    try:
+        return _solution_from(reader)
+    except SolutionFileError:
+        raise
+    except (ValueError, ArithmeticError, TypeError, IndexError, np.linalg.LinAlgError) as error:
+        # a last line of defence: whatever the checks above missed is still one line naming the file
+        raise SolutionFileError(f"{path}: cannot be used ({type(error).__name__}: "
+                                f"{' '.join(str(error).split())[:160]})") from None
+
+
+def _solution_from(reader):
     robot = ButterflyRobot(_parameters_from(reader))
     family = reader.get("constraint.family", "text")
     if family not in FAMILIES:
-        raise reader.error("constraint.family", f"is {family!r}; known families are {sorted(FAMILIES)}")
-    constraint_parameters = tuple(reader.get("constraint.parameters", "array").tolist())
-    phi = reader.get("controller.phi", "array")
-    gains = reader.get("controller.gains", "array")
-    tables = {name: reader.get(f"controller.{name}", "array") for name in ("Theta", "Theta_1", "Theta_2", "Y")}
-    if gains.shape != (phi.size, 3):
-        raise reader.error("controller.gains", f"must have shape ({phi.size}, 3), got {gains.shape}")
+        raise reader.error("constraint.family", f"is {family!r:.40}; known families are {sorted(FAMILIES)}")
+    constraint_parameters = tuple(reader.get("constraint.parameters", "array", MAX_CONSTRAINT_PARAMETERS,
+                                             ndim=1).tolist())
+    phi_period = reader.get("orbit.phi_period", "number")
+    if not any(abs(phi_period - k * math.pi) <= 1e-9 * math.pi for k in (1, 2)):
+        raise reader.error("orbit.phi_period", f"is {phi_period!r}; it must be pi or 2 pi (one period of the frame)")
+    period = reader.get("orbit.period", "number")
+    if not 0 < period <= 1e4:
+        raise reader.error("orbit.period", f"is {period!r}; it must be > 0 s (and at most 1e4 s)")
+    if "mean_speed" in reader.data.get("orbit", {}):
+        mean_speed = reader.get("orbit.mean_speed", "number")
+        if abs(mean_speed - phi_period / period) > 1e-9 * (phi_period / period):
+            raise reader.error("orbit.mean_speed", f"is {mean_speed!r} but phi_period / period is "
+                                                   f"{phi_period / period!r}")
+    phi = reader.get("controller.phi", "array", MAX_CONTROLLER_ROWS, ndim=1)
+    n = phi.size
+    if n < MIN_CONTROLLER_ROWS:
+        raise reader.error("controller.phi", f"has {n} rows; a controller table needs at least {MIN_CONTROLLER_ROWS}")
+    step = phi_period / n
+    if abs(phi[0]) > 1e-12 or np.max(np.abs(np.diff(phi) - step)) > 1e-9 * step:
+        raise reader.error("controller.phi", f"must be the uniform grid 0, T/{n}, ..., (n-1) T/{n} over one period "
+                                             f"T = orbit.phi_period")
+    gains = reader.get("controller.gains", "array", MAX_CONTROLLER_ROWS)
+    if gains.ndim != 2 or gains.shape[0] != n or gains.shape[1] not in (3, 4):
+        raise reader.error("controller.gains", f"must have shape ({n}, 3), or ({n}, 4) with the integral gain, "
+                                               f"got {gains.shape}")
+    tables = {name: reader.get(f"controller.{name}", "array", MAX_CONTROLLER_ROWS)
+              for name in ("Theta", "Theta_1", "Theta_2", "Y")}
     for name, table in tables.items():
         if table.shape != phi.shape:
-            raise reader.error(f"controller.{name}", f"must have {phi.size} values like controller.phi, got {table.size}")
+            raise reader.error(f"controller.{name}", f"must have {n} values like controller.phi, got {table.size}")
+    if np.min(tables["Y"]) <= 0:
+        raise reader.error("controller.Y", "must be > 0 everywhere (phi_d^2 on a one-directional orbit)")
     limit = reader.get("controller.torque_limit")
     if limit is not None:
         limit = reader.get("controller.torque_limit", "number")
-    phi_period = reader.get("orbit.phi_period", "number")
-    controller = OrbitalStabilizer(robot, phi_period, phi, gains, tables["Theta"], tables["Theta_1"],
-                                   tables["Theta_2"], tables["Y"], limit)
-    orbit_phi = reader.get("orbit.phi", "array")
-    orbit_Y = reader.get("orbit.Y", "array")
-    if orbit_phi.shape != orbit_Y.shape:
-        raise reader.error("orbit.Y", "must have as many values as orbit.phi")
-    margins = {k: reader.get(f"margins.{k}", "number") for k in reader.get("margins")}
-    return Solution(robot, family, constraint_parameters, orbit_phi, orbit_Y, phi_period,
-                    reader.get("orbit.period", "number"), controller, margins)
+        if not 0 < limit <= 1e3:
+            raise reader.error("controller.torque_limit", f"is {limit!r}; it must be > 0 N m")
+    extras = {}
+    controller_data = reader.data.get("controller", {})
+    if controller_data.get("integral_limit") is not None:
+        extras["integral_limit"] = reader.get("controller.integral_limit", "number")
+        if not 0 < extras["integral_limit"] <= 1e6:
+            raise reader.error("controller.integral_limit", f"is {extras['integral_limit']!r}; it must be > 0")
+    if controller_data.get("friction_feedforward") is not None:
+        feedforward = reader.get("controller.friction_feedforward", "array", 2, ndim=1)
+        if feedforward.size != 2 or np.any(feedforward < 0) or np.any(feedforward > 1e3):
+            raise reader.error("controller.friction_feedforward", "must be [coulomb, viscous], each in [0, 1e3]")
+        extras["friction_feedforward"] = tuple(float(v) for v in feedforward)
+    orbit_phi = reader.get("orbit.phi", "array", MAX_ORBIT_SAMPLES, ndim=1)
+    orbit_Y = reader.get("orbit.Y", "array", MAX_ORBIT_SAMPLES, ndim=1)
+    if orbit_phi.shape != orbit_Y.shape or orbit_phi.size < MIN_CONTROLLER_ROWS:
+        raise reader.error("orbit.Y", f"must have as many values as orbit.phi (at least {MIN_CONTROLLER_ROWS})")
+    if np.any(np.diff(orbit_phi) <= 0) or np.min(orbit_Y) <= 0:
+        raise reader.error("orbit", "must have increasing orbit.phi and orbit.Y > 0")
+    margins = reader.data.get("margins", {})
+    if not isinstance(margins, dict) or len(margins) > MAX_MARGINS:
+        raise reader.error("margins", f"must be an object of at most {MAX_MARGINS} numbers")
+    margins = {str(k)[:80]: reader.get(f"margins.{k}", "number") for k in margins}
+    try:
+        controller = OrbitalStabilizer(robot, phi_period, phi, gains, tables["Theta"], tables["Theta_1"],
+                                       tables["Theta_2"], tables["Y"], limit, **extras)
+    except (ValueError, ArithmeticError, IndexError) as error:
+        raise reader.error("controller", f"cannot be built ({error})") from None
+    return Solution(robot, family, constraint_parameters, orbit_phi, orbit_Y, phi_period, period, controller, margins)

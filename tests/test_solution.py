@@ -68,7 +68,7 @@ def _broken(path, tmp_path, edit, name="broken.json"):
     (lambda d: d["controller"]["gains"][3].__setitem__(1, None), "field 'controller.gains' has a non-finite value at index [3, 1]"),
     (lambda d: d["orbit"].update(period=float("inf")), "field 'orbit.period' must be a finite number"),
     (lambda d: d["controller"]["Y"].pop(), "field 'controller.Y' must have 200 values"),
-    (lambda d: d["parameters"].update(mass=-1.0), "invalid parameters: mass must be > 0"),
+    (lambda d: d["parameters"].update(mass=-1.0), "invalid parameters: field 'parameters.mass' is -1.0, outside"),
     (lambda d: d["constraint"].update(family="spline"), "field 'constraint.family' is 'spline'"),
 ])
 def test_bad_files_fail_with_the_field_named(solution_file, tmp_path, edit, message):

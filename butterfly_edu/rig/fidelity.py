@@ -169,7 +169,7 @@ def _recording_from_columns(name, data, latency):
     return recording
 
 
-def load_recording(path, latency=None, discard_before=5.0):
+def load_recording(path, latency=None, discard_before=5.0, allow_restarts=False):
     """Read a 2021 text log into a :class:`Recording`.
 
     Parameters
@@ -179,13 +179,13 @@ def load_recording(path, latency=None, discard_before=5.0):
         controller compensated in its logged phi (:func:`compensation_latency`),
         or :data:`DEFAULT_LATENCY` when the frame does not turn.
     """
-    return _recording_from_columns(Path(path).name, parse_text_log(path, discard_before), latency)
+    return _recording_from_columns(Path(path).name, parse_text_log(path, discard_before, allow_restarts), latency)
 
 
 def split_runs(path, discard_before=0.0):
     """A log holding several runs (its time restarts) as one :class:`Recording` per run."""
-    data = parse_text_log(path, discard_before)
-    cuts = np.flatnonzero(np.diff(data["t"]) < -0.05) + 1
+    data = parse_text_log(path, discard_before, allow_restarts=True)
+    cuts = np.flatnonzero(np.diff(data["t"]) < 0) + 1
     runs = []
     for k, index in enumerate(np.split(np.arange(data["t"].size), cuts)):
         if index.size > 20:
@@ -269,11 +269,22 @@ def load_contour(path):
     """The digitised contour of a ``shape.json`` (flat x, y list in m) as a :class:`~butterfly_edu.geometry.SampledContour`."""
     import json
 
-    from ..geometry import SampledContour
+    from ..geometry import GeometryError, SampledContour
+    from ..untrusted import MiB, UntrustedFileError, read_bounded
 
-    data = json.loads(Path(path).read_text())
-    flat = np.asarray(data["shape"], dtype=float)
-    return SampledContour(flat[0::2], flat[1::2])
+    try:
+        data = json.loads(read_bounded(path, 16 * MiB, "contour file").decode("utf-8"))
+        flat = data["shape"]
+        if not isinstance(flat, list) or not 32 <= len(flat) <= 400_000 or len(flat) % 2:
+            raise ValueError("'shape' must be a flat x, y list of 16 to 200000 points")
+        flat = np.asarray(flat, dtype=float)
+        if not np.all(np.isfinite(flat)):
+            raise ValueError("'shape' has a non-finite value")
+        return SampledContour(flat[0::2], flat[1::2])
+    except UntrustedFileError as error:
+        raise RigError(str(error)) from None
+    except (ValueError, TypeError, KeyError, RecursionError, GeometryError) as error:
+        raise RigError(f"{path}: not a contour file ({type(error).__name__}: {' '.join(str(error).split())[:120]})") from None
 
 
 class RollingModel:

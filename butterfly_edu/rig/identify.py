@@ -56,7 +56,8 @@ from scipy.optimize import least_squares, minimize_scalar
 
 from ..geometry import BallCurve, CosineSeries
 from ..parameters import NTNU2021_WAIST_FIT, RobotParameters, preset
-from ..solution import SolutionFileError, _parameters_from, _parameters_to_dict, _Reader
+from ..solution import SolutionFileError, _parameters_from, _Reader
+from ..untrusted import MiB, UntrustedFileError, find_non_finite, read_bounded
 from .base import RigError
 from .fidelity import RollingModel, _camera_state, load_contour, load_recording, local_polynomial, split_runs
 
@@ -76,7 +77,7 @@ NTNU2021_FIVE_TERM = (0.1148, -0.04023, -0.001535, 0.001152, 0.0008215)
 # -- preset files ---------------------------------------------------------------------------
 def save_preset_file(params, path, identification=None):
     """Write parameters (and an optional identification report) as a preset JSON file."""
-    data = {"schema": PRESET_SCHEMA, "version": PRESET_VERSION, "parameters": _parameters_to_dict(params),
+    data = {"schema": PRESET_SCHEMA, "version": PRESET_VERSION, "parameters": params.to_dict(),
             "identification": identification or {}}
     path = Path(path)
     temporary = path.with_name(path.name + ".partial")
@@ -94,16 +95,25 @@ def load_preset_file(path):
     """
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
-    except OSError as error:
-        raise SolutionFileError(f"{path}: cannot read the preset file ({error.strerror})") from None
+        data = json.loads(read_bounded(path, 8 * MiB, "preset file").decode("utf-8"))
+    except UntrustedFileError as error:
+        raise SolutionFileError(str(error)) from None
+    except UnicodeDecodeError as error:
+        raise SolutionFileError(f"{path}: not UTF-8 text (byte {error.start}); a preset file is JSON") from None
     except json.JSONDecodeError as error:
         raise SolutionFileError(f"{path}: not valid JSON (line {error.lineno}: {error.msg})") from None
+    except RecursionError:
+        raise SolutionFileError(f"{path}: not a preset file (JSON nested too deeply)") from None
+    except ValueError as error:
+        raise SolutionFileError(f"{path}: not valid JSON ({' '.join(str(error).split())[:120]})") from None
     if not isinstance(data, dict) or data.get("schema") not in (PRESET_SCHEMA, "butterfly-edu/solution"):
         raise SolutionFileError(f"{path}: not a butterfly-edu preset file (schema "
                                 f"{data.get('schema') if isinstance(data, dict) else None!r})")
     if data["schema"] == PRESET_SCHEMA and data.get("version") != PRESET_VERSION:
         raise SolutionFileError(f"{path}: preset version {data.get('version')!r}; this package reads {PRESET_VERSION}")
+    bad = find_non_finite(data.get("parameters"), "parameters")
+    if bad is not None:
+        raise SolutionFileError(f"{path}: field '{bad}' must be a finite number, got NaN or infinity")
     return _parameters_from(_Reader(path, data))
 
 
@@ -117,8 +127,15 @@ def with_rolling_radius(params, rolling_radius):
 class FrameIdentification:
     """Result of :func:`identify_frame` (SI units; ``*_se`` are standard errors).
 
-    ``per_run`` holds ``(A, B)`` of each run fitted alone; ``spread_se`` is the
-    standard error of J_f from their scatter (std / sqrt(runs)).
+    ``levels`` are the distinct torque levels of the runs. With two or more,
+    the Coulomb friction ``coulomb`` is identified (``coulomb_identified``,
+    with ``coulomb_se``) together with J_f and b; with one it is assumed
+    (``coulomb_se`` is NaN) and ``dJ_dc`` says how J_f moves with it.
+    ``A`` and ``A_se`` are then per level (tuples). ``per_run`` holds
+    ``(A, B)`` of each run fitted alone; ``spread_se`` is the standard error
+    of J_f from their scatter (one level: std / sqrt(runs); several: the
+    standard error of a straight-line fit ``A = (u - c)/J_f`` through the runs'
+    A, which also gives ``coulomb_spread_se``).
     """
 
     torque: float
@@ -136,11 +153,22 @@ class FrameIdentification:
     runs: int
     per_run: list = field(default_factory=list)
     spread_se: float = math.nan
+    levels: tuple = ()
+    coulomb_se: float = math.nan
+    coulomb_identified: bool = False
+    coulomb_spread_se: float = math.nan
 
     def interval(self, z=1.96):
         """Approximate 95 % interval of J_f from the larger of the two standard errors."""
         se = max(self.frame_inertia_se, self.spread_se if math.isfinite(self.spread_se) else 0.0)
         return self.frame_inertia - z * se, self.frame_inertia + z * se
+
+    def coulomb_interval(self, z=1.96):
+        """Approximate 95 % interval of the Coulomb friction (NaN, NaN when it was assumed)."""
+        if not self.coulomb_identified:
+            return math.nan, math.nan
+        se = max(self.coulomb_se, self.coulomb_spread_se if math.isfinite(self.coulomb_spread_se) else 0.0)
+        return self.coulomb - z * se, self.coulomb + z * se
 
 
 def _step_model(x, t, A, B):
@@ -161,15 +189,47 @@ def _fit_steps(runs, guess):
     return fit.x, covariance, float(np.sqrt(np.mean(fit.fun**2)))
 
 
+def _fit_levels(runs, torques, guess):
+    """Joint fit in ``(J_f, c, b)`` and ``(theta_0, t_0)`` per run: ``A_k = (u_k - c)/J_f``, ``B = b/J_f``."""
+    def residuals(x):
+        J, c, b = x[:3]
+        return np.concatenate([_step_model(x[3 + 2 * j:5 + 2 * j], r.t, (u - c) / J, b / J) - r.theta
+                               for j, (r, u) in enumerate(zip(runs, torques))])
+
+    x0 = list(guess) + [v for r in runs for v in (r.theta[0], r.t[0])]
+    fit = least_squares(residuals, x0, x_scale="jac")
+    dof = max(1, fit.fun.size - fit.x.size)
+    covariance = np.linalg.pinv(fit.jac.T @ fit.jac) * float(np.sum(fit.fun**2)) / dof
+    return fit.x, covariance, float(np.sqrt(np.mean(fit.fun**2)))
+
+
+def _levels(torques, tolerance=1e-6):
+    levels = []
+    for u in sorted(torques):
+        if not levels or u - levels[-1] > tolerance:
+            levels.append(u)
+    return tuple(levels)
+
+
 def identify_frame(runs, coulomb=None):
-    """Frame inertia and viscous friction from torque-step runs without the ball.
+    """Frame inertia, viscous and (with two torque levels) Coulomb friction from torque-step runs without the ball.
+
+    Under a constant torque u with ``theta_d > 0``, ``J_f theta_dd = u - c - b theta_d``.
+    One torque level determines only ``A = (u - c)/J_f`` and ``B = b/J_f``,
+    so c must be assumed. Runs at two or more levels ``u_k`` separate them:
+    ``A_k = (u_k - c)/J_f``, and one joint least-squares fit in
+    ``(J_f, c, b)`` (with ``theta_0, t_0`` per run) gives all three with
+    standard errors from the residuals and the Jacobian.
 
     Parameters
     ----------
     runs : list of Recording
-        Runs under one constant torque (for example :func:`~butterfly_edu.rig.fidelity.split_runs`).
+        Runs, each under one constant positive torque (for example
+        :func:`~butterfly_edu.rig.fidelity.split_runs` of each log).
     coulomb : float, optional
-        Coulomb friction (N m); default the ``ntnu2021`` preset's.
+        Coulomb friction (N m) to assume with one level (default the
+        ``ntnu2021`` preset's). With two levels, giving it fixes c instead of
+        identifying it.
 
     Returns
     -------
@@ -177,9 +237,17 @@ def identify_frame(runs, coulomb=None):
     """
     if not runs:
         raise RigError("no torque-step runs to identify the frame from")
-    torque = float(np.median(np.concatenate([r.torque for r in runs])))
     if any(np.ptp(r.torque) > 1e-9 for r in runs):
-        raise RigError("identify_frame needs runs under one constant torque")
+        raise RigError("identify_frame needs runs each under one constant torque")
+    torques = [float(r.torque[0]) for r in runs]
+    if min(torques) <= 0:
+        raise RigError("identify_frame needs positive torque steps (the frame turning forwards)")
+    levels = _levels(torques)
+    if len(levels) >= 2 and coulomb is None:
+        return _identify_two_levels(runs, torques, levels)
+    torque = float(np.median(np.concatenate([r.torque for r in runs])))
+    if len(levels) > 1:
+        raise RigError("with an assumed Coulomb friction, give runs of one torque level only")
     coulomb = preset("ntnu2021").actuator.coulomb_friction if coulomb is None else float(coulomb)
     span = np.ptp(runs[0].theta) / np.ptp(runs[0].t)
     guess = (2 * span / np.ptp(runs[0].t), 0.05)
@@ -194,7 +262,45 @@ def identify_frame(runs, coulomb=None):
     spread = (float(np.std([(torque - coulomb) / a for a, _ in per_run], ddof=1) / math.sqrt(len(per_run)))
               if len(per_run) > 1 else math.nan)
     return FrameIdentification(torque, A, B, A_se, B_se, coulomb, J, J_se, b, b_se, -1.0 / A, rms, len(runs),
-                               per_run, spread)
+                               per_run, spread, levels)
+
+
+def _identify_two_levels(runs, torques, levels):
+    # Start from a straight line through each run's own (A, B): A = (u - c)/J_f.
+    per_run = []
+    for r in runs:
+        span = np.ptp(r.theta) / np.ptp(r.t)
+        per_run.append(tuple(float(v) for v in _fit_steps([r], (2 * span / np.ptp(r.t), 0.05))[0][:2]))
+    A_runs = np.array([a for a, _ in per_run])
+    design = np.stack([np.asarray(torques), -np.ones(len(runs))], axis=1)
+    line, *_ = np.linalg.lstsq(design, A_runs, rcond=None)
+    J0 = 1.0 / line[0]
+    c0 = line[1] * J0
+    b0 = float(np.median([B for _, B in per_run])) * J0
+    x, covariance, rms = _fit_levels(runs, torques, (J0, c0, max(b0, 1e-9)))
+    J, c, b = (float(v) for v in x[:3])
+    J_se, c_se, b_se = (float(math.sqrt(max(covariance[i, i], 0.0))) for i in range(3))
+    # the runs' scatter about the straight line, an independent standard error (needs more runs than 2)
+    spread_J = spread_c = math.nan
+    if len(runs) > 2:
+        residual = A_runs - design @ line
+        sigma2 = float(residual @ residual) / (len(runs) - 2)
+        cov = sigma2 * np.linalg.inv(design.T @ design)  # of (1/J, c/J)
+        gradient_J = np.array([-1.0 / line[0] ** 2, 0.0])
+        gradient_c = np.array([-line[1] / line[0] ** 2, 1.0 / line[0]])
+        spread_J = float(math.sqrt(max(gradient_J @ cov @ gradient_J, 0.0)))
+        spread_c = float(math.sqrt(max(gradient_c @ cov @ gradient_c, 0.0)))
+    A = tuple((u - c) / J for u in levels)
+    # A_k's standard error from the joint covariance of (J, c)
+    A_se = []
+    for u in levels:
+        g = np.array([-(u - c) / J**2, -1.0 / J])
+        A_se.append(float(math.sqrt(max(g @ covariance[:2, :2] @ g, 0.0))))
+    B = b / J
+    g = np.array([-b / J**2, 0.0, 1.0 / J])
+    B_se = float(math.sqrt(max(g @ covariance[:3, :3] @ g, 0.0)))
+    return FrameIdentification(float(np.median(torques)), A, B, tuple(A_se), B_se, c, J, J_se, b, b_se,
+                               -1.0 / A[0], rms, len(runs), per_run, spread_J, levels, c_se, True, spread_c)
 
 
 # -- shapes, rolling radius and ball inertia --------------------------------------------------------
@@ -381,18 +487,33 @@ class Identification:
         f = self.frame
         if f is not None:
             low, high = f.interval()
-            lines += [
-                "Frame (torque steps without the ball):", "",
-                "| quantity | value | standard error |", "|---|---|---|",
-                f"| runs, torque | {f.runs}, {f.torque:g} N m | |",
-                f"| A = (u - c)/J_f | {f.A:.5g} rad/s^2 | {f.A_se:.2g} (residual), per-run spread "
-                f"{np.std([a for a, _ in f.per_run], ddof=1) if len(f.per_run) > 1 else math.nan:.2g} |",
-                f"| B = b/J_f | {f.B:.4g} 1/s | {f.B_se:.2g} |",
-                f"| Coulomb c (assumed) | {f.coulomb:g} N m | dJ_f/dc = {f.dJ_dc:.3g} kg m^2 per N m |",
-                f"| J_f | {f.frame_inertia:.5g} kg m^2 | {f.frame_inertia_se:.2g} (residual), {f.spread_se:.2g} (runs); "
-                f"95 %: {low:.5g} - {high:.5g} |",
-                f"| viscous b | {f.viscous:.3g} N m s | {f.viscous_se:.2g} |",
-                f"| fit RMS | {f.rms * 1e3:.3g} mrad | |", ""]
+            if f.coulomb_identified:
+                c_low, c_high = f.coulomb_interval()
+                lines += [
+                    "Frame (torque steps without the ball, several levels: A_k = (u_k - c)/J_f):", "",
+                    "| quantity | value | standard error |", "|---|---|---|",
+                    f"| runs, torque levels | {f.runs}, {', '.join(f'{u:g}' for u in f.levels)} N m | |",
+                    *(f"| A at {u:g} N m | {a:.5g} rad/s^2 | {se:.2g} |" for u, a, se in zip(f.levels, f.A, f.A_se)),
+                    f"| B = b/J_f | {f.B:.4g} 1/s | {f.B_se:.2g} |",
+                    f"| Coulomb c (identified) | {f.coulomb:.4g} N m | {f.coulomb_se:.2g} (residual), "
+                    f"{f.coulomb_spread_se:.2g} (runs); 95 %: {c_low:.4g} - {c_high:.4g} |",
+                    f"| J_f | {f.frame_inertia:.5g} kg m^2 | {f.frame_inertia_se:.2g} (residual), {f.spread_se:.2g} "
+                    f"(runs); 95 %: {low:.5g} - {high:.5g} |",
+                    f"| viscous b | {f.viscous:.3g} N m s | {f.viscous_se:.2g} |",
+                    f"| fit RMS | {f.rms * 1e3:.3g} mrad | |", ""]
+            else:
+                lines += [
+                    "Frame (torque steps without the ball, one level: c assumed):", "",
+                    "| quantity | value | standard error |", "|---|---|---|",
+                    f"| runs, torque | {f.runs}, {f.torque:g} N m | |",
+                    f"| A = (u - c)/J_f | {f.A:.5g} rad/s^2 | {f.A_se:.2g} (residual), per-run spread "
+                    f"{np.std([a for a, _ in f.per_run], ddof=1) if len(f.per_run) > 1 else math.nan:.2g} |",
+                    f"| B = b/J_f | {f.B:.4g} 1/s | {f.B_se:.2g} |",
+                    f"| Coulomb c (assumed) | {f.coulomb:g} N m | dJ_f/dc = {f.dJ_dc:.3g} kg m^2 per N m |",
+                    f"| J_f | {f.frame_inertia:.5g} kg m^2 | {f.frame_inertia_se:.2g} (residual), {f.spread_se:.2g} "
+                    f"(runs); 95 %: {low:.5g} - {high:.5g} |",
+                    f"| viscous b | {f.viscous:.3g} N m s | {f.viscous_se:.2g} |",
+                    f"| fit RMS | {f.rms * 1e3:.3g} mrad | |", ""]
         if self.radius:
             lines += ["Rolling radius and ball inertia by waist shape (free oscillation, frame still):", "",
                       "| shape | waist dip radius (mm) | R fit (mm) | radial RMS (mm) | J_b/(m R^2) centre | "
@@ -465,7 +586,7 @@ def identify(paths, contour=None, base="ntnu2021", coulomb=None, preset_shape="w
     notes = []
     steps, balls, still = [], [], []
     for path in paths:
-        recording = load_recording(path, discard_before=0.0)
+        recording = load_recording(path, discard_before=0.0, allow_restarts=True)
         if not recording.has_ball:
             steps += split_runs(path)
         else:
@@ -476,9 +597,17 @@ def identify(paths, contour=None, base="ntnu2021", coulomb=None, preset_shape="w
     frame = None
     if steps:
         frame = identify_frame(steps, coulomb)
-        actuator = dataclasses.replace(params.actuator, coulomb_friction=frame.coulomb, viscous_friction=frame.viscous)
+        actuator = dataclasses.replace(params.actuator, coulomb_friction=max(frame.coulomb, 0.0),
+                                       viscous_friction=max(frame.viscous, 0.0))
         params = params.replace(frame_inertia=frame.frame_inertia, actuator=actuator)
-        notes.append(f"one torque level only: J_f assumes Coulomb friction {frame.coulomb:g} N m")
+        if frame.coulomb_identified:
+            notes.append(f"torque levels {', '.join(f'{u:g}' for u in frame.levels)} N m: J_f, Coulomb and viscous "
+                         "friction identified together")
+        elif len(frame.levels) > 1:
+            notes.append(f"Coulomb friction {frame.coulomb:g} N m given (--coulomb), not identified")
+        else:
+            notes.append(f"one torque level only ({frame.levels[0]:g} N m): J_f assumes Coulomb friction "
+                         f"{frame.coulomb:g} N m; a second level (e.g. 0.01 and 0.05 N m) would identify it")
     else:
         notes.append("no torque-step log: frame inertia and axle friction kept from the base preset")
     radius, ball = {}, {}

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..untrusted import MiB, UntrustedFileError, read_bounded
 from .base import Measurement, Rig, RigError, RigSpec
 
 __all__ = ["ReplayRig", "parse_text_log", "TEXT_LOG_FIELDS"]
@@ -47,23 +48,72 @@ _LINE = re.compile(r"\[inf\]\s*(t=[^\s\x1b]*)")
 _ESCAPE = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
 
-def parse_text_log(path, discard_before=5.0):
-    """Data lines of a 2021 text log as a dict of float arrays (``TEXT_LOG_FIELDS``), ``t >= discard_before``."""
-    rows = []
-    with open(path, encoding="utf-8", errors="replace") as handle:
-        for line in handle:
-            match = _LINE.search(_ESCAPE.sub("", line))
-            if not match:
-                continue
-            values = {}
-            for item in match.group(1).split(","):
-                key, _, value = item.partition("=")
-                try:
-                    values[key.strip()] = float(value)
-                except ValueError:
-                    break
-            if all(name in values for name in TEXT_LOG_FIELDS) and values["t"] >= discard_before:
-                rows.append([values[name] for name in TEXT_LOG_FIELDS])
+#: Largest text log accepted (the 2021 logs are 0.3-2.5 MB) and most data lines kept.
+MAX_TEXT_LOG_BYTES = 64 * MiB
+MAX_TEXT_LOG_ROWS = 1_000_000
+#: A backward time step of a multi-run log is a restart when it goes back to within this of the previous run's start.
+RESTART_TOLERANCE = 0.5
+
+
+def parse_text_log(path, discard_before=5.0, allow_restarts=False):
+    """Data lines of a 2021 text log as a dict of float arrays (``TEXT_LOG_FIELDS``), ``t >= discard_before``.
+
+    The log is untrusted: it is read with
+    :func:`~butterfly_edu.untrusted.read_bounded` (a regular file of at most
+    :data:`MAX_TEXT_LOG_BYTES`), at most :data:`MAX_TEXT_LOG_ROWS` data lines
+    are kept, and a data line with a NaN or infinite value, or whose time goes
+    back, is refused with the file and the line number. Repeated lines (the
+    same time again) are kept; :class:`~butterfly_edu.rig.fidelity.Recording` drops them.
+
+    Parameters
+    ----------
+    allow_restarts : bool
+        For logs of several runs (torque steps): time may go back to the
+        previous run's start (within :data:`RESTART_TOLERANCE`); anywhere else
+        a backward step is still refused.
+
+    Raises
+    ------
+    RigError
+        One line naming the file (and the line).
+    """
+    try:
+        raw = read_bounded(path, MAX_TEXT_LOG_BYTES, "rig log")
+    except UntrustedFileError as error:
+        raise RigError(str(error)) from None
+    rows, run_start, previous = [], None, None
+    for number, line in enumerate(raw.decode("utf-8", errors="replace").splitlines(), start=1):
+        if "[inf]" not in line:
+            continue
+        match = _LINE.search(_ESCAPE.sub("", line))
+        if not match:
+            continue
+        values = {}
+        for item in match.group(1).split(","):
+            key, _, value = item.partition("=")
+            try:
+                values[key.strip()] = float(value)
+            except ValueError:
+                break
+        if not all(name in values for name in TEXT_LOG_FIELDS):
+            continue
+        row = [values[name] for name in TEXT_LOG_FIELDS]
+        if not all(math.isfinite(v) for v in row):
+            bad = next(name for name, v in zip(TEXT_LOG_FIELDS, row) if not math.isfinite(v))
+            raise RigError(f"{path}: line {number}: {bad} = {values[bad]} is not a finite number")
+        t = row[0]
+        if previous is not None and t < previous:
+            if not (allow_restarts and t <= run_start + RESTART_TOLERANCE):
+                raise RigError(f"{path}: line {number}: time t = {t:g} s goes back from {previous:g} s "
+                               "(lines out of order)")
+            run_start = t
+        if run_start is None:
+            run_start = t
+        previous = t
+        if t >= discard_before:
+            if len(rows) >= MAX_TEXT_LOG_ROWS:
+                raise RigError(f"{path}: more than {MAX_TEXT_LOG_ROWS} data lines; at most that many are accepted")
+            rows.append(row)
     if not rows:
         raise RigError(f"{path}: no data lines '[inf] t=...,torque=...,x=...,y=...' at t >= {discard_before} s")
     table = np.array(rows)
