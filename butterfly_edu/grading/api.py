@@ -44,9 +44,10 @@ from pathlib import Path
 
 import nbformat
 
-from .kernel import KERNEL_NAME, grading_environment, install_grading_kernel
+from . import sandbox
+from .kernel import KERNEL_NAME, client_arguments, grading_environment, install_grading_kernel
 from .preprocessors import records_path
-from .worker import Worker
+from .worker import ChannelError, Worker
 
 __all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'drop_extra_files', 'verify_batch', 'compare', 'submission_digest', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'html_text', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
 
@@ -74,6 +75,8 @@ class Options:
     ``notebook_timeout`` bounds one student's whole nbgrader run (the worker's start-up
     included, when a new one is needed); ``reuse_processes=False`` starts a new nbgrader
     process per student instead of reusing ``jobs`` workers (slower, for comparison).
+    ``sandboxed=False`` runs student code without the bubblewrap sandbox (as the grader's
+    user, with every file it can read: only for machines without one; each result says so).
     """
 
     jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
@@ -84,6 +87,9 @@ class Options:
     verify: bool = True
     progress: bool = True
     reuse_processes: bool = True
+    sandboxed: bool = True
+    processes: int = 256  # processes and threads of one sandbox
+    file_mb: int = 64  # largest file a kernel may write
 
 
 class GradingError(RuntimeError):
@@ -548,11 +554,15 @@ def submission_digest(folder):
     return digest.hexdigest()
 
 
-def grade_student(course, assignment, student, template, jupyter, options, worker=None):
+def grade_student(course, assignment, student, template, jupyter, options, worker=None, slot=0):
     """Autograde one student in a private course copy; return the result (nothing touches the main course).
 
     nbgrader runs in ``worker`` (a :class:`~butterfly_edu.grading.worker.Worker`, started with
-    :func:`grading_environment` of ``jupyter``) if one is given, else in a new process.
+    :func:`grading_environment` of ``jupyter``) if one is given, else in a new process. With
+    ``options.sandboxed`` the kernel runs in the sandbox of job ``slot`` (the worker's own slot
+    if there is a worker), over ipc sockets in a private folder; afterwards every process
+    still running as that slot's uid is killed (there should be none: the PID namespace ends
+    with the kernel) and counted in the notes.
     """
     start = time.monotonic()
     digest = submission_digest(course.root / "submitted" / student / assignment)
@@ -568,13 +578,41 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
                      f"{', '.join(extras[:8])}{' ...' if len(extras) > 8 else ''}")
     args = ["autograde", assignment, "--student", student, "--force", f"--Execute.timeout={options.cell_timeout}",
             f"--Execute.kernel_name={KERNEL_NAME}"]
-    if worker is not None:
-        rc, log, timed_out = worker.run(copy, args, work / "nbgrader.log", options.notebook_timeout)
-    else:
-        rc, out, err, timed_out = _run_limited([sys.executable, "-m", "nbgrader", *args], copy,
-                                               grading_environment(jupyter), options.notebook_timeout)
-        log = out + err
+    private = None
+    if options.sandboxed:
+        # short path: an ipc socket path must fit in 107 bytes
+        private = Path(tempfile.mkdtemp(prefix="s-", dir=template.parent))
+        (private / "rt").mkdir()
+        args += client_arguments(private / "rt")
+    slot = worker.slot if worker is not None else slot
+    channel = None
+    try:
+        if worker is not None:
+            try:
+                rc, log, timed_out = worker.run(copy, args, work / "nbgrader.log", options.notebook_timeout)
+            except ChannelError as error:
+                channel, rc, timed_out = str(error), -1, False
+                log = (work / "nbgrader.log").read_text(errors="replace") if (work / "nbgrader.log").exists() else ""
+        else:
+            env = {**grading_environment(jupyter), sandbox.SLOT_VARIABLE: str(slot)}
+            rc, out, err, timed_out = _run_limited([sys.executable, "-m", "nbgrader", *args], copy, env,
+                                                   options.notebook_timeout)
+            log = out + err
+    finally:
+        leftovers = _end_sandbox(slot) if options.sandboxed else 0
+        if private is not None:
+            shutil.rmtree(private, ignore_errors=True)
     log = log[-6000:]
+    if leftovers:
+        notes.append(f"{leftovers} processes of the sandbox outlived the kernel and were killed")
+    if options.sandboxed:
+        sandboxed = "bwrap"
+    else:
+        sandboxed = "unsandboxed"
+        notes.append("unsandboxed: student code ran as the grader's user, without the bubblewrap sandbox")
+    if channel:
+        flags.add("error")
+        notes.append(f"not graded: the grading worker's reply could not be trusted ({channel}); grade this student again")
     if timed_out:
         flags.add("timed out")
         notes.append(f"the whole notebook ran longer than {options.notebook_timeout} s and was stopped (0 points)")
@@ -585,7 +623,7 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
         flags.add("error")
         lines = [line for line in log.splitlines() if "ERROR" in line or "Error" in line]
         notes.append("nbgrader failed: " + (lines[-1][:200] if lines else f"exit code {rc}"))
-    scores, timestamp = ({}, None) if timed_out else _scores(f"sqlite:///{copy / 'gradebook.db'}", course.course_id,
+    scores, timestamp = ({}, None) if timed_out or channel else _scores(f"sqlite:///{copy / 'gradebook.db'}", course.course_id,
                                                            assignment, student)
     autograded = copy / "autograded" / student / assignment
     records = {}
@@ -600,9 +638,41 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
         if record_file.exists():
             records[notebook] = str(record_file)
     return dict(student=student, assignment=assignment, flags=sorted(flags), notes=notes, work=str(work), digest=digest,
+                sandbox=sandboxed,
                 scores={f"{nb}/{gid}": s for (nb, gid), s in scores.items()}, tampered={}, records=records,
                 timestamp=timestamp.isoformat() if timestamp else None, seconds=round(time.monotonic() - start, 1),
                 returncode=rc, log=log[-1500:] if flags - {"graded"} else "")
+
+
+def _end_sandbox(slot):
+    """Kill every process of job ``slot``'s sandbox uid (run as root only: that uid is this job's alone)."""
+    if os.geteuid() != 0:
+        return 0
+    import psutil
+
+    uid, killed = sandbox.sandbox_uid(slot, privileged=True), 0
+    for process in psutil.process_iter(["uids"]):
+        try:
+            if process.info["uids"] and process.info["uids"].real == uid:
+                process.kill()
+                killed += 1
+        except psutil.Error:
+            pass
+    return killed
+
+
+def _public_files(course, assignment):
+    """``{name: file}`` the sandbox shows next to the notebook: the assignment's public files.
+
+    From ``recorder.public_files`` when the recorder has it, else the files nbgrader releases
+    with the notebooks (everything in ``source/<assignment>/`` that is not a notebook).
+    """
+    from . import recorder
+
+    if hasattr(recorder, "public_files"):
+        return {name: Path(path) for name, path in recorder.public_files(course.root, assignment).items()}
+    source = course.root / "source" / assignment
+    return {p.name: p for p in sorted(source.iterdir()) if p.is_file() and p.suffix != ".ipynb"}
 
 
 def status_of(flags):
@@ -648,31 +718,48 @@ def autograde(course, assignment, students=None, options=None):
     for student in students:
         if not (course.root / "submitted" / student / assignment).is_dir():
             (course.root / "submitted" / student / assignment).mkdir(parents=True)  # graded as "missing notebook"
+    if options.sandboxed:
+        reason = sandbox.probe()
+        if reason:
+            raise GradingError(f"no usable sandbox for student code ({reason}): install bubblewrap "
+                               "(apt-get install bubblewrap) or pass --unsandboxed to grade without one")
     if not (course.root / "gradebook.db").exists():
         release(course, [assignment])
     workdir = Path(tempfile.mkdtemp(prefix="butterfly-grade-"))
-    idle, workers = queue.SimpleQueue(), []
+    idle, workers, slots = queue.SimpleQueue(), [], queue.SimpleQueue()
+    for slot in range(max(1, options.jobs)):
+        slots.put(slot)
     try:
         template = _template(course, workdir)
         jupyter = workdir / "jupyter"
         install_grading_kernel(jupyter, memory_mb=options.memory_mb,
-                               cpu_seconds=options.cpu_seconds or options.notebook_timeout)
+                               cpu_seconds=options.cpu_seconds or options.notebook_timeout,
+                               sandbox=dict(root=workdir, public=_public_files(course, assignment))
+                               if options.sandboxed else None, processes=options.processes, file_mb=options.file_mb)
         results = []
 
         def grade(student):
-            # at most `jobs` threads run this, so at most `jobs` workers are ever started
+            # at most `jobs` threads run this, so at most `jobs` workers (one per sandbox slot) are ever started
             try:
                 worker = idle.get_nowait()
             except queue.Empty:
-                worker = Worker(grading_environment(jupyter))
+                slot = slots.get_nowait()
+                worker = Worker({**grading_environment(jupyter), sandbox.SLOT_VARIABLE: str(slot)})
+                worker.slot = slot
                 workers.append(worker)
             try:
                 return grade_student(course, assignment, student, template, jupyter, options, worker)
             finally:
                 idle.put(worker)
 
-        task = grade if options.reuse_processes else (
-            lambda student: grade_student(course, assignment, student, template, jupyter, options))
+        def grade_fresh(student):
+            slot = slots.get()
+            try:
+                return grade_student(course, assignment, student, template, jupyter, options, slot=slot)
+            finally:
+                slots.put(slot)
+
+        task = grade if options.reuse_processes else grade_fresh
         _progress(0, len(students), "", options.progress)
         with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, options.jobs)) as pool:
             futures = [pool.submit(task, s) for s in students]

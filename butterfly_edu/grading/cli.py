@@ -4,7 +4,7 @@
     butterfly-edu grade collect ASSIGNMENT [--exchange DIR | --zip FILE [--regexp RE]]
     butterfly-edu grade autograde ASSIGNMENT [--student S ...] [--jobs N] [--cell-timeout S]
                                    [--notebook-timeout S] [--memory-mb MB] [--cpu-seconds S] [--no-verify]
-                                   [--fresh-processes]
+                                   [--fresh-processes] [--unsandboxed]
     butterfly-edu grade verify ASSIGNMENT [--student S ...]
     butterfly-edu grade feedback ASSIGNMENT [--student S ...]
     butterfly-edu grade export [ASSIGNMENT ...] [--output grades.csv]
@@ -64,6 +64,8 @@ def build_parser():
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--fresh-processes", action="store_true",
                    help="one new nbgrader process per student instead of --jobs long-lived workers")
+    p.add_argument("--unsandboxed", action="store_true",
+                   help="run student code without the bubblewrap sandbox (every report row then says so)")
     for name, text in (("verify", "re-check recorded answers in a fresh interpreter"),
                        ("feedback", "HTML feedback without hidden tests")):
         p = sub.add_parser(name, help=text)
@@ -95,7 +97,8 @@ def main(argv=None) -> int:
             options = api.Options(jobs=args.jobs, cell_timeout=args.cell_timeout,
                                   notebook_timeout=args.notebook_timeout, memory_mb=args.memory_mb,
                                   cpu_seconds=args.cpu_seconds, verify=not args.no_verify,
-                                  progress=not args.no_progress, reuse_processes=not args.fresh_processes)
+                                  progress=not args.no_progress, reuse_processes=not args.fresh_processes,
+                                  sandboxed=not args.unsandboxed)
             results = api.autograde(course, args.assignment, args.student, options)
             bad = [r for r in results if api.status_of(r["flags"]) != "graded"]
             print(f"autograded {len(results)} submissions of {args.assignment}; {len(bad)} need attention")
@@ -106,8 +109,10 @@ def main(argv=None) -> int:
             findings = api.verify(course, args.assignment, args.student)
             flagged = {s: f for s, f in findings.items() if f}
             for student, items in flagged.items():
-                print(f"{student}: tampered: " + ", ".join(f"{k} ({g:g} -> {f:g})" for k, (g, f) in items.items()))
-            print(f"verified {len(findings)} submissions; {len(flagged)} flagged")
+                print(f"{student}: re-scored: " + ", ".join(f"{k} ({'none' if g is None else f'{g:g}'} -> {f:g})"
+                                                         for k, (g, f) in items.items()))
+            print(f"verified {len(findings)} submissions; {len(flagged)} had a gradebook score other than the "
+                  "trusted one (now written to the gradebook)")
             return 3 if flagged else 0
         elif args.command == "feedback":
             files = api.feedback(course, args.assignment, args.student)

@@ -4,27 +4,38 @@ Starting ``python -m nbgrader`` costs about 2 s of CPU (imports) per student, a 
 to a half of grading one notebook of this course, while nbgrader's own serial
 ``autograde`` pays it once. :func:`butterfly_edu.grading.api.autograde` therefore
 keeps at most ``jobs`` :class:`Worker` processes and hands each the next student.
-Isolation is as before: student code runs only in the kernel that nbgrader starts
-for each notebook (a separate process, under the grading kernel's limits), each
-student is graded in a private course copy with that copy's configuration, and a
-student who runs over the wall-clock limit has the worker and its kernel killed
-(the next student gets a fresh worker).
+Isolation: student code runs only in the kernel that nbgrader starts for each
+notebook, inside the bubblewrap sandbox (:mod:`.sandbox`: its own PID namespace, so
+the kernel cannot reach this process or its pipes through ``/proc``), each student
+is graded in a private course copy with that copy's configuration, and a student
+who runs over the wall-clock limit has the worker and its kernel killed (the next
+student gets a fresh worker).
 
 Protocol (one JSON object a line on the worker's stdin and stdout): the parent sends
-``{"cwd": DIR, "args": [...], "log": FILE}``; the worker changes to ``DIR``, sends its
-stdout and stderr to ``FILE``, runs ``nbgrader ARGS`` in-process and answers
-``{"returncode": N}``.
+``{"job": ID, "cwd": DIR, "args": [...], "log": FILE}``; the worker changes to ``DIR``,
+sends its stdout and stderr to ``FILE``, runs ``nbgrader ARGS`` in-process and answers
+``{"job": ID, "returncode": N}``. ``ID`` is random and new for every student. A reply
+that is not exactly that (malformed, or another job's) fails this one student by name
+(:class:`ChannelError`) and the worker is killed, so no reply can ever be taken for
+another student's.
 
 Examples
 --------
 >>> from butterfly_edu.grading.worker import exit_code
 >>> exit_code(SystemExit(None)), exit_code(SystemExit(1)), exit_code(SystemExit("failed"))
 (0, 1, 1)
+>>> parse_reply('{"job": "a1", "returncode": 0}\\n', "a1")
+0
+>>> parse_reply('{"job": "b2", "returncode": 0}\\n', "a1")
+Traceback (most recent call last):
+...
+butterfly_edu.grading.worker.ChannelError: the worker's reply is for job 'b2', not for this job
 """
 from __future__ import annotations
 
 import json
 import os
+import secrets
 import selectors
 import signal
 import subprocess
@@ -34,7 +45,7 @@ import time
 import traceback
 from pathlib import Path
 
-__all__ = ['exit_code', 'run_nbgrader', 'serve', 'Worker']
+__all__ = ['exit_code', 'run_nbgrader', 'serve', 'parse_reply', 'ChannelError', 'Worker']
 
 
 def exit_code(error):
@@ -95,8 +106,27 @@ def serve(requests=None, replies=None):
                 os.dup2(saved[1], 2)
                 os.close(saved[0])
                 os.close(saved[1])
-        replies.write(json.dumps({"returncode": returncode}) + "\n")
+        replies.write(json.dumps({"job": request["job"], "returncode": returncode}) + "\n")
         replies.flush()
+
+
+class ChannelError(RuntimeError):
+    """A worker's reply that is not the answer to the job it was sent (malformed or foreign)."""
+
+
+def parse_reply(line, job):
+    """The return code in a worker's reply ``line`` to ``job``; :class:`ChannelError` unless it is exactly that."""
+    try:
+        reply = json.loads(line)
+    except ValueError:
+        raise ChannelError(f"the worker's reply is not JSON: {line[:80]!r}") from None
+    if not isinstance(reply, dict) or set(reply) != {"job", "returncode"}:
+        raise ChannelError(f"the worker's reply has the wrong form: {line[:80]!r}")
+    if reply["job"] != job:
+        raise ChannelError(f"the worker's reply is for job {str(reply['job'])[:40]!r}, not for this job")
+    if type(reply["returncode"]) is not int:
+        raise ChannelError(f"the worker's reply has no integer return code: {line[:80]!r}")
+    return reply["returncode"]
 
 
 class Worker:
@@ -107,7 +137,9 @@ class Worker:
     """
 
     def __init__(self, env, max_runs=100):
+        # env may carry the sandbox slot (sandbox.SLOT_VARIABLE): the kernels of this worker's jobs get its uid
         self.env = env
+        self.slot = 0
         self.max_runs = max_runs
         self.process = None
         self.runs = 0
@@ -119,14 +151,18 @@ class Worker:
                                         text=True, bufsize=1, start_new_session=True, cwd=tempfile.gettempdir())
 
     def run(self, cwd, args, log, timeout):
-        """``nbgrader ARGS`` in ``cwd`` with its output in ``log``: returns (returncode, log text, timed out)."""
+        """``nbgrader ARGS`` in ``cwd`` with its output in ``log``: returns (returncode, log text, timed out).
+
+        Raises :class:`ChannelError` (after killing the worker) when the reply is not this job's.
+        """
         if self.process is not None and self.runs >= self.max_runs:
             self.close()
         if self.process is None or self.process.poll() is not None:
             self._start()
             self.runs = 0
         self.runs += 1
-        self.process.stdin.write(json.dumps({"cwd": str(cwd), "args": list(args), "log": str(log)}) + "\n")
+        job = secrets.token_hex(16)
+        self.process.stdin.write(json.dumps({"job": job, "cwd": str(cwd), "args": list(args), "log": str(log)}) + "\n")
         self.process.stdin.flush()
         reply = self._reply(timeout)
         text = Path(log).read_text(errors="replace") if Path(log).exists() else ""
@@ -136,7 +172,11 @@ class Worker:
         if reply == "":  # the worker itself died (not the kernel: nbgrader survives a dead kernel)
             self.process = None
             return -1, text + "\nthe grading worker process died", False
-        return json.loads(reply)["returncode"], text, False
+        try:
+            return parse_reply(reply, job), text, False
+        except ChannelError:
+            self.kill()  # its channel can no longer be trusted: the next student gets a new worker
+            raise
 
     def _reply(self, timeout):
         deadline = time.monotonic() + timeout
