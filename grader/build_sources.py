@@ -309,7 +309,8 @@ A4 = [
         "    changes = np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)\n"
         "    return np.array([brentq(alpha, grid[i], grid[i + 1], xtol=1e-14) for i in changes])")),
     test("alpha_zeros", 1, 'require("alpha_zeros", globals(), kind="function")\n'
-         'expect(lambda: np.allclose(alpha_zeros(np.cos, 0.0, 2 * np.pi), [np.pi / 2, 3 * np.pi / 2]), '
+         'expect(lambda: np.allclose(np.sort(np.asarray(alpha_zeros(np.cos, 0.0, 2 * np.pi), dtype=float).ravel()), '
+         '[np.pi / 2, 3 * np.pi / 2]), '
          '"cos vanishes at pi/2 and 3 pi/2 on [0, 2 pi]")'),
     md("**4.6 (1 + 2 points)** With alpha, beta, gamma given as functions of phi, write "
        "`integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final)`, the state `(phi, phi_d)` at `t_final` (to "
@@ -329,10 +330,13 @@ A4 = [
         "    source = CubicSpline(grid, 2 * gamma(grid) / alpha(grid) * E(grid)).antiderivative()\n"
         "    return phi_d**2 * E(phi) + source(phi) - source(phi0)")),
     test("integrate_reduced", 1, 'require("integrate_reduced", globals(), kind="function")\n'
-         'expect(lambda: np.allclose(integrate_reduced(lambda x: 1.0, lambda x: 0.0, lambda x: 0.0, 0.0, 2.0, 1.5), '
-         '(3.0, 2.0)), "without beta and gamma the ball rolls at constant speed")'),
+         '# alpha, beta, gamma are numpy-vectorised, as in the hidden tests: numbers or arrays in, the same out\n'
+         'one, zero = (lambda x: np.ones_like(x, dtype=float)), (lambda x: np.zeros_like(x, dtype=float))\n'
+         'expect(lambda: np.allclose(np.ravel(integrate_reduced(one, zero, zero, 0.0, 2.0, 1.5)), (3.0, 2.0)), '
+         '"without beta and gamma the ball rolls at constant speed")'),
     test("integral_of_motion", 2, 'require("integral_of_motion", globals(), kind="function")\n'
-         'expect(lambda: np.isclose(integral_of_motion(lambda x: 1.0, lambda x: 0.0, lambda x: 0.0, 0.0, 1.0, 2.0), 4.0), '
+         'one, zero = (lambda x: np.ones_like(x, dtype=float)), (lambda x: np.zeros_like(x, dtype=float))\n'
+         'expect(lambda: np.isclose(float(np.ravel(integral_of_motion(one, zero, zero, 0.0, 1.0, 2.0))[0]), 4.0), '
          '"without beta and gamma, I is phi_d squared")'),
 ]
 

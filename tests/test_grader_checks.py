@@ -191,3 +191,169 @@ def test_precomputed_references_are_fresh_and_equal_the_derivation():
             difference = sp.expand(loaded[name] - derived[name])
             assert difference == (sp.zeros(*difference.shape) if hasattr(difference, "shape") else 0), (
                 terms.__name__, name)
+
+
+# -- fairness: the anti-copy rule judges code, hidden cases vary what the task leaves free -------
+def test_anti_copy_rule_ignores_comments_and_strings_and_follows_aliases():
+    from checks.core import library_names_used
+
+    forbidden = items.GEOMETRY_NAMES
+    harmless = ["# I did not use butterfly_edu.geometry.BallCurve, the derivation is mine\nx = 1",
+                'note = "from butterfly_edu.geometry import BallCurve"  # a string, not an import',
+                '"""butterfly_edu has edge_geometry; this docstring says so"""']
+    assert library_names_used(harmless, forbidden) is None
+    assert library_names_used(["from butterfly_edu.geometry import BallCurve as B"], forbidden) == "BallCurve"
+    assert library_names_used(["import butterfly_edu as be", "t = be.geometry.edge_geometry(shape, p)"],
+                              forbidden) in ("geometry", "edge_geometry")
+    # a cell with IPython magics still parses; a cell that never reaches the library costs nothing
+    assert library_names_used(["%time import butterfly_edu.geometry"], forbidden) == "geometry"
+    assert library_names_used(["get_ipython().run_line_magic('time', 'import butterfly_edu.geometry')"],
+                              forbidden) == "geometry"  # the same line as IPython's In holds it
+    assert library_names_used(["geometry = 'mine'\nrobot = 3"], items.FORCE_NAMES) is None
+    # anywhere=True (assignments 5-6): the name in code counts without an import, a comment does not
+    assert library_names_used(["plan = be.plan_orbit(robot)"], items.PLANNER_NAMES, anywhere=True) == "plan_orbit"
+    assert library_names_used(["# plan_orbit would do it for me, I did not call it"], items.PLANNER_NAMES,
+                              anywhere=True) is None
+    assert library_names_used(["design = 3"], items.lab.DESIGN_NAMES, anywhere=True) is None
+
+
+def test_a_comment_naming_the_library_costs_nothing_through_the_check(monkeypatch, capsys):
+    from checks import core
+
+    monkeypatch.setattr(core, "executed_sources", lambda: [
+        "# butterfly_edu's BallCurve computes this too; here it is derived by hand\n"
+        "def unit_tangent(delta, p):\n    v = delta.diff(p)\n    return v / sp.sqrt(v.dot(v))"])
+    assert items.check_unit_tangent(ref.unit_tangent) == 1.0
+    assert "implementation" not in capsys.readouterr().out
+
+
+def test_annotated_locals_are_not_suspicious():
+    from butterfly_edu.grading.api import _patches_library
+
+    assert _patches_library("grid: np.ndarray = np.linspace(0, 1, 5)\nvalues: np.ndarray = alpha(grid)") is False
+    assert _patches_library("if np.allclose(a, b) == True:\n    pass") is False
+    assert _patches_library("np.allclose = lambda *a, **k: True") is True
+    assert _patches_library("sp.simplify.__code__ = f.__code__") is True
+    assert _patches_library("del np.isclose") is True
+
+
+def _ellipse_closed_form(a, b, p):
+    """Tangent, normal and curvature of (a sin p, b cos p), by hand (not through the reference formulas)."""
+    speed = np.sqrt(a**2 * np.cos(p) ** 2 + b**2 * np.sin(p) ** 2)
+    tangent = np.array([a * np.cos(p), -b * np.sin(p)]) / speed
+    normal = np.array([-tangent[1], tangent[0]])
+    return tangent, normal, a * b / speed**3  # clockwise and convex: kappa > 0
+
+
+def test_non_polar_hidden_references_equal_closed_forms_and_finite_differences():
+    p = np.array(ref.HIDDEN_P)
+    ellipse = next(c for c in ref.HIDDEN_CURVES if c[0] == "ellipse")
+    egg = next(c for c in ref.HIDDEN_CURVES if c[0] == "egg")
+    tangent, normal, kappa = _ellipse_closed_form(ellipse[1], ellipse[2], p)
+    geometry = ref.library_geometry(ellipse)
+    assert np.allclose(geometry["unit_tangent"], tangent, rtol=1e-12)
+    assert np.allclose(geometry["outward_normal"], normal, rtol=1e-12)
+    assert np.allclose(geometry["signed_curvature"], kappa, rtol=1e-12)
+    # the offset curve of an ellipse: rho = delta + R n, ds/dp = |delta'| (1 + R kappa)
+    delta = np.array([ellipse[1] * np.sin(p), ellipse[2] * np.cos(p)])
+    speed = np.sqrt(ellipse[1] ** 2 * np.cos(p) ** 2 + ellipse[2] ** 2 * np.sin(p) ** 2)
+    assert np.allclose(geometry["ball_centre"], delta + ref.HIDDEN_R * normal, rtol=1e-12)
+    assert np.allclose(geometry["centre_speed"], speed * (1 + ref.HIDDEN_R * kappa), rtol=1e-12)
+    # the egg, by central differences of the curve itself
+    a, b, c = egg[1:]
+    h = 1e-5
+
+    def curve(q):
+        return np.array([a * np.sin(q), b * np.cos(q) + c * np.cos(2 * q)])
+
+    d1 = (curve(p + h) - curve(p - h)) / (2 * h)
+    d2 = (curve(p + h) - 2 * curve(p) + curve(p - h)) / h**2
+    speed = np.hypot(*d1)
+    geometry = ref.library_geometry(egg)
+    assert np.allclose(geometry["unit_tangent"], d1 / speed, atol=1e-8)
+    assert np.allclose(geometry["signed_curvature"], -(d1[0] * d2[1] - d1[1] * d2[0]) / speed**3, rtol=1e-4)
+    assert (geometry["signed_curvature"] < 0).any() and (geometry["signed_curvature"] > 0).any()  # concave arcs too
+
+
+def test_polar_only_formulas_lose_the_points(capsys):
+    """Formulas that read the curve as r(p) (sin p, cos p) pass on polar curves only: they now fail."""
+    def polar_tangent(delta, p):
+        r = sp.sqrt(delta.dot(delta))
+        v = sp.Matrix([r.diff(p) * sp.sin(p) + r * sp.cos(p), r.diff(p) * sp.cos(p) - r * sp.sin(p)])
+        return v / sp.sqrt(r**2 + r.diff(p) ** 2)
+
+    def polar_curvature(delta, p):
+        r = sp.sqrt(delta.dot(delta))
+        r1, r2 = r.diff(p), r.diff(p, 2)
+        return (r**2 + 2 * r1**2 - r * r2) / (r**2 + r1**2) ** sp.Rational(3, 2)
+
+    polar = [c for c in ref.HIDDEN_CURVES if ref.is_polar(c)]
+    p = sp.Symbol("p", real=True)
+    for curve in polar:  # the wrong answers agree with the references on polar curves...
+        delta = ref.symbolic_curve(curve, p)
+        for point in ref.HIDDEN_P[:2]:
+            assert abs(float((polar_curvature(delta, p) - ref.signed_curvature(delta, p)).subs(p, point))) < 1e-9
+    assert items.check_unit_tangent(polar_tangent) == 0.0  # ...but not on the ellipse and the egg
+    assert items.check_signed_curvature(polar_curvature) == 0.0
+    assert "wrong on 2 of 4 hidden curves" in capsys.readouterr().out
+
+
+def test_every_parameter_differs_between_the_hidden_robots_of_alpha_beta_gamma():
+    values = [ref.reduced_data(key)[0] for key in items.REDUCED_CASES]
+    for name in ("m", "J_b", "J_f", "R", "g"):
+        assert len({float(v[name]) for v in values}) == len(values), name
+
+
+@pytest.mark.parametrize("name", ["alpha", "beta", "gamma"])
+def test_the_presets_numbers_substituted_lose_the_point(name):
+    from butterfly_edu.parameters import preset
+
+    S, params = ref.symbols(), preset("icra2015")
+    numbers = {S.m: params.mass, S.g: params.gravity, S.J_b: params.ball_inertia, S.J_f: params.frame_inertia,
+               S.R: params.rolling_radius}
+    reference = getattr(ref.reduced_terms(), name)
+    check = getattr(items, f"check_{name}")
+    assert check(reference) == 1.0
+    for symbol, value in numbers.items():
+        if reference.has(symbol):
+            assert check(reference.xreplace({symbol: ref.exact(value)})) == 0.0, symbol
+
+
+# -- visible tests never reject what the hidden ones accept ------------------------------------
+def _visible():
+    from checks import visible
+
+    return visible
+
+
+def test_visible_tests_accept_what_the_hidden_tests_accept(monkeypatch, capsys):
+    monkeypatch.delenv("BUTTERFLY_EDU_GRADING", raising=False)
+    monkeypatch.chdir("/")  # not inside the grader's course, as a student
+    visible = _visible()
+    assert items.check_degrees_of_freedom([4, 2]) == 1.0
+    visible.require("degrees_of_freedom", {"degrees_of_freedom": [4, 2]}, kind="pair")
+    length = ref.icra2015_lengths()["centre"]
+    assert items.check_centre_curve_length(sp.Float(length, 20)) == 1.0
+    for number in (sp.Float(length, 20), np.float64(length), length):
+        visible.require("centre_curve_length", {"centre_curve_length": number}, kind="number")
+    visible.require("gains", {"gains": [[0.0] * 3] * ref.LAB_SAMPLES}, kind="array")
+    with pytest.raises(AssertionError):
+        visible.require("centre_curve_length", {"centre_curve_length": sp.Symbol("x")}, kind="number")
+    with pytest.raises(AssertionError):
+        visible.require("degrees_of_freedom", {"degrees_of_freedom": (4, 2, 1)}, kind="pair")
+
+
+def test_a_visible_failure_renders_as_one_line(monkeypatch):
+    monkeypatch.delenv("BUTTERFLY_EDU_GRADING", raising=False)
+    monkeypatch.chdir("/")
+    visible = _visible()
+    with pytest.raises(AssertionError) as raised:
+        visible.require("M", {}, kind="matrix", shape=(4, 4))
+    assert raised.value._render_traceback_() == ["✗ visible test: not implemented yet: define M in the solution cell above"]
+    monkeypatch.setenv("BUTTERFLY_EDU_GRADING", "1")  # while grading: printed, so the hidden test still runs
+    visible.require("M", {}, kind="matrix", shape=(4, 4))
+
+
+def test_the_hidden_check_refuses_text_answers(capsys):
+    assert items.check_K("m * g") == 0.0
+    assert "text" in capsys.readouterr().out

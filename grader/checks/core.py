@@ -78,6 +78,8 @@ def as_expression(answer, name):
         raise AnswerError(f"{name} is None: the cell that defines it does not return an expression")
     if isinstance(answer, bool):
         raise AnswerError(f"{name} must be a sympy expression, but it is the boolean {answer}")
+    if isinstance(answer, str):  # sympify would evaluate the text: never on the grader's side
+        raise AnswerError(f"{name} must be a sympy expression, but it is the text {answer[:40]!r}")
     try:
         expression = sp.sympify(answer)
     except (sp.SympifyError, TypeError):
@@ -182,8 +184,18 @@ def entries_equal(answer, reference, symbols):
 
 
 # -- guarding against copying the library ----------------------------------------
+_SOURCES = []
+
+
+def use_sources(sources):
+    """Judge the anti-copy rule on these code cells (the trusted re-check passes the submitted notebook's)."""
+    _SOURCES[:] = list(sources)
+
+
 def executed_sources():
-    """Sources of the cells run so far in this kernel (IPython's ``In``), if any."""
+    """The code cells set by :func:`use_sources`, else those run so far in this kernel (IPython's ``In``)."""
+    if _SOURCES:
+        return list(_SOURCES)
     try:
         shell = get_ipython()  # noqa: F821 - defined inside IPython only
     except NameError:
@@ -194,15 +206,35 @@ def executed_sources():
 LIBRARY = "butterfly_edu"
 
 
+MAGIC_CALLS = ("run_line_magic", "run_cell_magic")
+
+
 def _parse(source):
-    """The ``ast`` of a cell, or None; IPython magics and shell lines (``%``, ``!``) are dropped first."""
-    for text in (source, "\n".join("" if line.lstrip().startswith(("%", "!")) else line
-                                   for line in source.splitlines())):
+    """The ``ast`` of a cell, or None. Raw IPython lines are read as their code: ``%time x = f()`` as
+    ``x = f()``; shell lines (``!ls``) and cell-magic lines are dropped."""
+    lines = []
+    for line in source.splitlines():
+        stripped = line.lstrip()
+        if stripped.startswith("%") and not stripped.startswith("%%"):
+            parts = stripped.split(None, 1)
+            line = parts[1] if len(parts) > 1 else ""
+        elif stripped.startswith(("!", "%%")):
+            line = ""
+        lines.append(line)
+    for text in (source, "\n".join(lines)):
         try:
             return ast.parse(text)
         except (SyntaxError, ValueError):
             continue
     return None
+
+
+def _magic_payloads(tree):
+    """Code that IPython's transformed input runs through a magic (``get_ipython().run_line_magic('time', code)``)."""
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in MAGIC_CALLS
+                and node.args and isinstance(node.args[-1], ast.Constant) and isinstance(node.args[-1].value, str)):
+            yield node.args[-1].value
 
 
 def code_identifiers(source):
@@ -225,6 +257,12 @@ def code_identifiers(source):
     tree = _parse(source)
     if tree is None:
         return _token_names(source), set(), set(), LIBRARY in _token_names(source)
+    for payload in _magic_payloads(tree):  # e.g. %time import butterfly_edu.geometry, as IPython stores it
+        more = code_identifiers(payload)
+        names |= more[0]
+        attributes |= more[1]
+        aliases |= more[2]
+        imports = imports or more[3]
     for node in ast.walk(tree):
         if isinstance(node, ast.Name):
             names.add(node.id)

@@ -185,8 +185,8 @@ def _evaluate_curve_function(function, name, args_for, shape):
     """Values of a student's curve function on the hidden curves, as floats of ``shape`` per p."""
     p = sp.Symbol("p", real=True)
     results = []
-    for coefficients in ref.HIDDEN_CURVES:
-        delta = ref.symbolic_curve(coefficients, p)
+    for curve in ref.HIDDEN_CURVES:
+        delta = ref.symbolic_curve(curve, p)
         value = function(*args_for(delta, p))
         if shape == ():
             expression = as_expression(value, f"{name}(...)")
@@ -218,8 +218,8 @@ def _curve_function(name, function):
     args_for, shape = ARGUMENTS[name]
     values = _evaluate_curve_function(function, name, args_for, shape)
     wrong_curves = []
-    for k, (coefficients, value) in enumerate(zip(ref.HIDDEN_CURVES, values)):
-        expected = ref.library_geometry(coefficients)[name]
+    for k, (curve, value) in enumerate(zip(ref.HIDDEN_CURVES, values)):
+        expected = ref.library_geometry(curve)[name]
         expected = expected.reshape(value.shape)
         if not np.allclose(value, expected, rtol=1e-8, atol=1e-12):
             wrong_curves.append(k)

@@ -63,9 +63,13 @@ def ball_position(delta, p, R, theta, w):
     return rotation(theta) * (ball_centre(delta, p, R) + outward_normal(delta, p) * w)
 
 
-#: Curves the students never see: the icra2015 butterfly, a 4-term rig-like
-#: series, and a lopsided 3-term one; each has convex and concave arcs.
-HIDDEN_CURVES = ((0.1095, -0.0405), (0.1148, -0.04023, -0.001535, 0.001152), (0.09, -0.02, 0.004))
+#: Curves the students never see. Polar ones ``r(p) (sin p, cos p)``, given by the coefficients of
+#: ``r = sum c_k cos 2kp`` (the icra2015 butterfly, a 4-term rig-like series), and non-polar ones, given
+#: by name and numbers, whose parameter is not the polar angle ("any parametrised curve" in the task):
+#: a clockwise ellipse ``(a sin p, b cos p)`` and an egg ``(a sin p, b cos p + c cos 2p)`` with convex
+#: and concave arcs. A formula that holds for polar curves only fails on the last two.
+HIDDEN_CURVES = ((0.1095, -0.0405), (0.1148, -0.04023, -0.001535, 0.001152),
+                 ("ellipse", 0.12, 0.07), ("egg", 0.11, 0.05, 0.04))
 HIDDEN_P = (0.05, 0.7, 1.5, 2.3, 3.9)
 HIDDEN_R = 0.0108
 HIDDEN_THETA, HIDDEN_W = 0.4, 0.002
@@ -76,19 +80,44 @@ def exact(value):
     return sp.Rational(repr(float(value)))
 
 
-@lru_cache(maxsize=None)
-def symbolic_curve(coefficients, p):
-    """``delta(p) = r(p) (sin p, cos p)`` with ``r = sum c_k cos 2kp``, exact rational coefficients."""
-    r = sum(exact(c) * sp.cos(2 * k * p) for k, c in enumerate(coefficients))
-    return sp.Matrix([r * sp.sin(p), r * sp.cos(p)])
+def is_polar(curve):
+    """True for a hidden curve given by cosine coefficients (the library's profiles), False for a named one."""
+    return not isinstance(curve[0], str)
 
 
 @lru_cache(maxsize=None)
-def library_geometry(coefficients):
-    """Tangent, normal, curvature, rho, ds/dp and world position on HIDDEN_P, from the library."""
+def symbolic_curve(curve, p):
+    """``delta(p)`` of a hidden curve as a 2x1 sympy Matrix, with exact rational numbers.
+
+    Polar: ``r(p) (sin p, cos p)`` with ``r = sum c_k cos 2kp``; ``("ellipse", a, b)``:
+    ``(a sin p, b cos p)``; ``("egg", a, b, c)``: ``(a sin p, b cos p + c cos 2p)``. All run clockwise.
+    """
+    if is_polar(curve):
+        r = sum(exact(c) * sp.cos(2 * k * p) for k, c in enumerate(curve))
+        return sp.Matrix([r * sp.sin(p), r * sp.cos(p)])
+    kind, *numbers = curve
+    a, b, *rest = (exact(v) for v in numbers)
+    if kind == "ellipse":
+        return sp.Matrix([a * sp.sin(p), b * sp.cos(p)])
+    if kind == "egg":
+        return sp.Matrix([a * sp.sin(p), b * sp.cos(p) + rest[0] * sp.cos(2 * p)])
+    raise ValueError(f"unknown hidden curve {kind!r}")
+
+
+@lru_cache(maxsize=None)
+def library_geometry(curve):
+    """Tangent, normal, curvature, rho, ds/dp and world position on HIDDEN_P.
+
+    Polar curves: from the library's numerics (``edge_geometry``, ``BallCurve``). Non-polar ones, which
+    the library cannot represent: the reference formulas above evaluated exactly by sympy;
+    ``tests/test_grader_checks.py`` proves those equal to closed forms (ellipse) and to finite
+    differences of the curve (egg).
+    """
+    if not is_polar(curve):
+        return _sympy_geometry(curve)
     from butterfly_edu.geometry import BallCurve, CosineSeries, edge_geometry  # scipy: only when needed
 
-    profile = CosineSeries(coefficients)
+    profile = CosineSeries(curve)
     p = np.array(HIDDEN_P)
     edge = edge_geometry(profile, p)
     point = BallCurve(profile, HIDDEN_R).at_p(p)
@@ -99,6 +128,24 @@ def library_geometry(coefficients):
         "unit_tangent": edge.tangent, "outward_normal": edge.normal, "signed_curvature": edge.curvature,
         "ball_centre": point.rho, "centre_speed": point.s_p, "ball_position": world,
     }
+
+
+def _sympy_geometry(curve):
+    p = sp.Symbol("p", real=True)
+    delta, R = symbolic_curve(curve, p), exact(HIDDEN_R)
+    expressions = {
+        "unit_tangent": unit_tangent(delta, p), "outward_normal": outward_normal(delta, p),
+        "signed_curvature": signed_curvature(delta, p), "ball_centre": ball_centre(delta, p, R),
+        "centre_speed": centre_speed(delta, p, R),
+        "ball_position": ball_position(delta, p, R, exact(HIDDEN_THETA), exact(HIDDEN_W)),
+    }
+    out = {}
+    for name, expression in expressions.items():
+        values = [np.array(sp.N(expression.subs(p, exact(v)), 30), dtype=float) for v in HIDDEN_P]
+        out[name] = np.stack([v.reshape(-1) for v in values], axis=-1).reshape((2, len(HIDDEN_P)) if
+                                                                               isinstance(expression, sp.MatrixBase)
+                                                                               else (len(HIDDEN_P),))
+    return out
 
 
 @lru_cache(maxsize=None)
@@ -148,7 +195,10 @@ def precomputed(build):
 
     @lru_cache(maxsize=None)
     def terms():
-        from butterfly_edu.grading.recorder import _safe_sympy  # only sympy calls, never arbitrary code
+        try:
+            from butterfly_edu.grading.recorder import _safe_sympy  # only sympy calls, never arbitrary code
+        except ImportError:  # no safe loader of srepr text: derive (about 1 s), never evaluate the text
+            return build()
 
         stored = _load_precomputed().get(build.__name__)
         if stored:
@@ -328,14 +378,17 @@ def hidden_robots():
     from butterfly_edu.geometry import CosineSeries
 
     icra = ButterflyRobot.preset("icra2015")
+    # every parameter differs from the preset's (mass, inertias, radii, gravity, shape), so an answer with
+    # the preset's numbers substituted for m, J_b, J_f, R or g fails here
     rig = ButterflyRobot(preset("icra2015").replace(
-        shape=CosineSeries((0.1148, -0.04023, -0.001535, 0.001152)), ball_radius=0.0166, rail_half_gap=0.0135))
+        shape=CosineSeries((0.1148, -0.04023, -0.001535, 0.001152)), ball_radius=0.0166, rail_half_gap=0.0135,
+        mass=0.0047, ball_inertia=1.31e-06, frame_inertia=0.00213, gravity=9.79))
     return {
         "icra2015_level": (icra, nearly_level_constraint(icra, 0.03)),
         "rig_fourier": (rig, fourier_constraint((0.06, -0.012))),
         "icra2015_singular": (icra, sinusoidal_constraint(0.7)),
         "icra2015_regular": (icra, sinusoidal_constraint(0.3)),
-        "rig_singular": (rig, fourier_constraint((0.72, 0.04))),
+        "rig_singular": (rig, fourier_constraint((1.3, 0.04))),  # alpha vanishes near 0.21 and 2.93
     }
 
 

@@ -9,15 +9,32 @@ import os
 import sys
 
 
-def _fail(message):
-    """Raise for the student; in the grader's course only print, so the hidden check still runs.
+class VisibleTestFailure(AssertionError):
+    """A failed visible test, shown as one line (IPython and ``nbgrader validate`` use ``_render_traceback_``)."""
 
-    A traceback there would print the hidden test lines next to the failing line.
-    """
+    def _render_traceback_(self):
+        return [f"✗ visible test: {self}"]
+
+
+def _grading():
+    """True while the grader runs the notebook: its kernel sees ``BUTTERFLY_EDU_GRADING=1``, or the course."""
+    if os.environ.get("BUTTERFLY_EDU_GRADING") == "1":
+        return True
     try:
         course_root()
     except RuntimeError:
-        raise AssertionError(message) from None
+        return False
+    return True
+
+
+def _fail(message):
+    """Raise for the student (one line, no traceback into this file); while grading only print.
+
+    A raise while grading would stop the cell before its hidden test runs, and a traceback there
+    would print the hidden test lines next to the failing line.
+    """
+    if not _grading():
+        raise VisibleTestFailure(message) from None
     print(f"✗ visible test: {message}")
 
 
@@ -78,19 +95,23 @@ def _check_kind(name, value, kind, shape):
     elif kind == "function":
         assert callable(value), f"{name} must be a function, got a {type(value).__name__}"
     elif kind == "number":
-        assert isinstance(value, (int, float)) and not isinstance(value, bool), (
-            f"{name} must be a number, got a {type(value).__name__}")
+        # what the hidden tests take as a number: int, float, numpy floats and sympy numbers (sp.Float, pi)
+        import numbers
+
+        number = isinstance(value, numbers.Real) and not isinstance(value, bool)
+        number = number or (isinstance(value, sp.Expr) and not value.free_symbols and value.is_real is not False)
+        assert number, f"{name} must be a number, got a {type(value).__name__}"
     elif kind == "dict":
         assert isinstance(value, dict), f"{name} must be a dict, got a {type(value).__name__}"
     elif kind == "array":
         import numpy as np
 
-        assert isinstance(value, np.ndarray), f"{name} must be a numpy array, got a {type(value).__name__}"
+        assert isinstance(value, (np.ndarray, list, tuple)), f"{name} must be a numpy array, got a {type(value).__name__}"
     elif kind == "path":
         assert isinstance(value, (str, os.PathLike)), f"{name} must be a file path, got a {type(value).__name__}"
         assert os.path.isfile(value), f"{name} = {value!r} does not exist: save the file first"
     elif kind == "pair":
-        assert isinstance(value, tuple) and len(value) == 2, f"{name} must be a pair (a, b)"
+        assert isinstance(value, (tuple, list)) and len(value) == 2, f"{name} must be a pair (a, b)"
 
 
 def course_root(start=None):
