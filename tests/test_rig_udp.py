@@ -160,7 +160,7 @@ def test_no_rig_at_the_address_is_a_clear_error():
 
 # -- CLI --------------------------------------------------------------------------------------
 def test_cli_check_accepts_a_good_solution(solution_path, capsys):
-    assert cli.main(["check", str(solution_path), "--duration", "3"]) == 0
+    assert cli.main(["check", str(solution_path), "--duration", "3", "--rig-preset", "icra2015"]) == 0
     assert "OK: ready for the rig" in capsys.readouterr().out
 
 
@@ -172,8 +172,10 @@ def test_cli_check_refuses_a_broken_file(tmp_path, capsys):
 
 
 def test_cli_check_refuses_when_saturating(solution_path, capsys):
-    assert cli.main(["check", str(solution_path), "--duration", "1", "--max-saturation", "-1"]) == 1
-    assert "REFUSED: torque saturated" in capsys.readouterr().err
+    assert cli.main(["check", str(solution_path), "--duration", "1", "--max-saturation", "-1",
+                     "--rig-preset", "icra2015"]) == 1
+    err = capsys.readouterr().err
+    assert "REFUSED" in err and "saturat" in err
 
 
 def test_cli_run_and_plot(solution_path, tmp_path, capsys):

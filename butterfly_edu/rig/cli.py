@@ -4,10 +4,16 @@
   the loop with a live status line (time, phi, transverse error, torque, overruns);
 - ``rig emulate --port N [--preset P]``: the emulator in the foreground
   (prints ``listening on HOST:PORT``; Ctrl-C or SIGTERM end it);
-- ``rig check SOLUTION``: pre-flight, validates the file and rehearses it on
-  a noisy :class:`~butterfly_edu.rig.sim.SimRig` (30 s lock-step); refuses
-  (exit code 1, with the reason) if the ball is lost, a margin is violated
-  or the torque saturates too often;
+- ``rig check SOLUTION [--rig-preset ntnu2021 | --rig-params lab.json]``:
+  pre-flight that trusts nothing in the file (:func:`check_solution`): the
+  file is read as untrusted input, its parameters must be the lab rig's (a
+  course setting, not the file's), the orbit and every margin are recomputed
+  on the rig's model from the file's constraint (the file's own ``margins``
+  are ignored), the controller's tables must be that orbit's, and the
+  rehearsal is a Monte Carlo over the rig's parameter uncertainty on the
+  rig's own twin (:func:`~butterfly_edu.rig.preflight.preflight`): success
+  rate per case with its 95 % interval, refused below ``--min-rate`` with the
+  failing case and its first failure;
 - ``rig plot run.npz --out fig.png``: phase plane with the planned orbit,
   transverse errors, torque against the limit, loop timing;
 - ``rig identify LOG... [--contour shape.json] [--out preset.json]``: frame
@@ -36,9 +42,14 @@ import sys
 
 __all__ = ["main", "check_solution"]
 
-#: Planned margins below which check refuses.
+#: Planned margins (recomputed on the rig's model) below which check refuses.
 MIN_NORMAL_FORCE_RATIO = 0.0
 MAX_FRICTION_USAGE = 1.0
+#: The lab rig when nothing else is configured; the environment variable is the course's setting.
+RIG_PRESET_VARIABLE = "BUTTERFLY_EDU_RIG_PRESET"
+DEFAULT_RIG_PRESET = "ntnu2021"
+#: Relative tolerance of "the file's parameter is the rig's" (the file stores 17 significant digits).
+PARAMETER_TOLERANCE = 1e-9
 
 
 def _parser():
@@ -52,15 +63,25 @@ def _parser():
     run.add_argument("--log", default=None)
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--deadline", type=float, default=None, help="controller deadline (s), default one period")
+    run.add_argument("--key-file", default=None, help="shared MAC key for udp:// (as for rig emulate)")
     emulate = commands.add_parser("emulate", help="serve the digital twin over UDP")
     emulate.add_argument("--port", type=int, default=0)
     emulate.add_argument("--host", default="127.0.0.1")
     emulate.add_argument("--preset", default="icra2015")
     emulate.add_argument("--seed", type=int, default=0)
     emulate.add_argument("--loss", type=float, default=0.0, help="packet loss probability (tests)")
+    emulate.add_argument("--key-file", default=None,
+                         help="shared MAC key (default $BUTTERFLY_RIG_KEY_FILE or $BUTTERFLY_RIG_KEY, else no MAC)")
     check = commands.add_parser("check", help="pre-flight check of a solution file")
     check.add_argument("solution")
-    check.add_argument("--duration", type=float, default=30.0)
+    rig_choice = check.add_mutually_exclusive_group()
+    rig_choice.add_argument("--rig-preset", default=None,
+                            help=f"the lab rig's preset (default ${RIG_PRESET_VARIABLE} or {DEFAULT_RIG_PRESET})")
+    rig_choice.add_argument("--rig-params", default=None, help="the lab rig's preset file (from 'rig identify --out')")
+    check.add_argument("--duration", type=float, default=20.0, help="seconds of each rehearsal run")
+    check.add_argument("--seeds", type=int, default=4, help="Monte Carlo seeds per uncertainty case")
+    check.add_argument("--min-rate", type=float, default=0.95, help="refuse below this success rate in any case")
+    check.add_argument("--processes", type=int, default=2)
     check.add_argument("--max-saturation", type=float, default=0.05)
     check.add_argument("--seed", type=int, default=0)
     plot = commands.add_parser("plot", help="plot a run log")
@@ -137,32 +158,186 @@ def _fidelity(args):
     return 0
 
 
-def check_solution(path, duration=30.0, max_saturation=0.05, seed=0):
-    """Pre-flight check: ``(ok, lines)``.
+def rig_parameters(rig_preset=None, rig_params=None):
+    """The lab rig's parameters: a preset file, a preset name, ``$BUTTERFLY_EDU_RIG_PRESET`` or ntnu2021."""
+    import os
 
-    Validates the file, checks the planned margins and rehearses the solution
-    on a noisy lock-step SimRig of its own parameters from its orbit.
+    from ..parameters import preset
+
+    if rig_params is not None:
+        from .identify import load_preset_file
+
+        return load_preset_file(rig_params)
+    return preset(rig_preset or os.environ.get(RIG_PRESET_VARIABLE) or DEFAULT_RIG_PRESET)
+
+
+def parameter_mismatch(file_params, rig_params, tolerance=PARAMETER_TOLERANCE):
+    """The first field where the file's parameters differ from the rig's: ``(field, theirs, ours)`` as text, or None.
+
+    Examples
+    --------
+    >>> from butterfly_edu.parameters import preset
+    >>> rig = preset("ntnu2021")
+    >>> parameter_mismatch(rig.replace(name="mine"), rig) is None
+    True
+    >>> parameter_mismatch(rig.replace(frame_inertia=9e-4), rig)
+    ('parameters.frame_inertia', '0.0009', '0.000856')
     """
+    import numpy as np
+
+    def walk(a, b, where):
+        if isinstance(b, dict):
+            if not isinstance(a, dict):
+                return where, a, b
+            for key in b:
+                if key == "name":
+                    continue
+                found = walk(a.get(key), b[key], f"{where}.{key}")
+                if found:
+                    return found
+            return None
+        if isinstance(b, list):
+            if not isinstance(a, list) or len(a) != len(b):
+                return where, f"{len(a)} values" if isinstance(a, list) else f"{a!r:.40}", f"{len(b)} values"
+            x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+            bad = np.flatnonzero(np.abs(x - y) > tolerance * np.maximum(np.abs(y), 1e-300))
+            return (f"{where}[{bad[0]}]", f"{x[bad[0]]!r}", f"{y[bad[0]]!r}") if bad.size else None
+        if isinstance(b, str):
+            return None if a == b else (where, f"{a!r:.40}", f"{b!r:.40}")
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or abs(a - b) > tolerance * abs(b):
+            return where, f"{a!r:.40}", f"{b!r}"
+        return None
+
+    return walk(file_params.to_dict(), rig_params.to_dict(), "parameters")
+
+
+def recompute_plan(solution, robot):
+    """The orbit of the file's constraint on ``robot``, and where the controller's tables disagree with it.
+
+    Returns
+    -------
+    (orbit, problem) : PeriodicOrbit, str or None
+        ``problem`` names the table and the phi of the largest disagreement.
+    """
+    import numpy as np
+
+    from ..planning import FAMILIES, periodic_orbit
+
+    vhc = FAMILIES[solution.family](robot, solution.constraint_parameters)
+    try:
+        orbit = periodic_orbit(robot, vhc, mean_speed=solution.mean_speed, phi_period=solution.phi_period)
+    except ValueError as error:
+        if "unique periodic orbit" not in str(error):
+            raise
+        orbit = periodic_orbit(robot, vhc, phi_period=solution.phi_period)
+    if abs(orbit.mean_speed - solution.mean_speed) > 1e-6 * solution.mean_speed:
+        return orbit, (f"orbit.mean_speed {solution.mean_speed:.6g} rad/s is not the constraint's orbit on the rig "
+                       f"({orbit.mean_speed:.6g} rad/s)")
+    c = solution.controller
+    Theta = orbit.vhc.derivatives(c.phi)[0]
+    Y = orbit.Y_spline()(np.mod(c.phi, orbit.phi_period))
+    for name, table, reference, tolerance in (("Theta", c.Theta, Theta, 1e-6 + 0 * Theta),
+                                              ("Y", c.Y, Y, 1e-6 + 1e-4 * np.abs(Y))):
+        error = np.abs(table - reference)
+        if np.any(error > tolerance):
+            i = int(np.argmax(error - tolerance))
+            return orbit, (f"controller.{name} is not the plan's: {table[i]:.6g} against {reference[i]:.6g} at "
+                           f"phi = {c.phi[i]:.4f} rad")
+    return orbit, None
+
+
+def check_solution(path, duration=20.0, max_saturation=0.05, seed=0, rig_preset=None, rig_params=None, seeds=4,
+                   min_rate=0.95, processes=2):
+    """Pre-flight check that trusts nothing in the file: ``(ok, lines)``.
+
+    1. The file is loaded as untrusted input
+       (:func:`~butterfly_edu.solution.load_solution`); a bad file is one line.
+    2. Its parameters must equal the lab rig's (:func:`rig_parameters`: a
+       course setting the file cannot change); the first differing field is named.
+    3. The orbit is recomputed on the rig's model from the file's constraint
+       and speed; the controller's tables must be that orbit's, and the
+       margins (normal force, friction usage, torque) are the recomputed
+       ones. The file's ``margins`` are never read.
+    4. The rehearsal runs on the rig's own twin: the Monte Carlo of
+       :func:`~butterfly_edu.rig.preflight.preflight` over the rig's
+       parameter uncertainty (success rate and 95 % interval per case; refused
+       below ``min_rate`` with the failing case and its first failure).
+    """
+    from ..robot import ButterflyRobot
     from ..solution import SolutionFileError, load_solution
-    from .loop import orbit_start_state, run_loop
-    from .sim import SimRig
 
     try:
         solution = load_solution(path)
-    except (OSError, SolutionFileError) as error:
-        return False, [f"cannot use {path}: {error}"]
-    lines, ok = [f"{path}: {solution.family} orbit, mean speed {solution.mean_speed:.3f} rad/s"], True
-    margins = solution.margins
-    if margins.get("min_normal_force_ratio", 1.0) <= MIN_NORMAL_FORCE_RATIO:
+    except SolutionFileError as error:
+        return False, [f"REFUSED: {error}"]
+    rig = rig_parameters(rig_preset, rig_params)
+    mismatch = parameter_mismatch(solution.robot.params, rig)
+    if mismatch:
+        where, theirs, ours = mismatch
+        return False, [f"REFUSED: {path}: field '{where}' is {theirs}, but the lab rig ({rig.name}) has {ours}: "
+                       "plan and design for the rig's parameters"]
+    robot = ButterflyRobot(rig)
+    lines, ok = [f"{path}: {solution.family} orbit, mean speed {solution.mean_speed:.3f} rad/s, "
+                 f"lab rig {rig.name}"], True
+    try:
+        orbit, problem = recompute_plan(solution, robot)
+    except ValueError as error:  # NoPeriodicOrbitError, a constraint the family refuses
+        return False, [f"REFUSED: {path}: the file's constraint has no usable orbit on the rig: "
+                       f"{' '.join(str(error).split())[:200]}"]
+    if problem:
+        return False, [f"REFUSED: {path}: {problem}"]
+    m = orbit.margins
+    lines.append(f"margins recomputed on {rig.name} (the file's own are ignored): min F_n/(m g) "
+                 f"{m['min_normal_force_ratio']:.3f}, max friction usage {m['max_friction_usage']:.3f}, "
+                 f"max |u| {m['max_torque']:.4f} of {m['torque_limit']:.3g} N m")
+    if m["min_normal_force_ratio"] <= MIN_NORMAL_FORCE_RATIO:
         ok = False
-        lines.append(f"REFUSED: planned normal force ratio {margins['min_normal_force_ratio']:.3g} <= 0 (contact lost)")
-    if margins.get("max_friction_usage", 0.0) >= MAX_FRICTION_USAGE:
+        lines.append(f"REFUSED: the plan's normal force ratio {m['min_normal_force_ratio']:.3g} <= 0 at phi = "
+                     f"{m['min_normal_force_at']:.3f} rad (contact lost)")
+    if m["max_friction_usage"] >= MAX_FRICTION_USAGE:
         ok = False
-        lines.append(f"REFUSED: planned friction usage {margins['max_friction_usage']:.3g} >= 1 (the ball slips)")
-    rig = SimRig(solution.robot, orbit_start_state(solution), seed=seed, noise=True)
+        lines.append(f"REFUSED: the plan's friction usage {m['max_friction_usage']:.3g} >= 1 at phi = "
+                     f"{m['max_friction_usage_at']:.3f} rad (the ball slips)")
+    if m["max_torque"] > m["torque_limit"]:
+        ok = False
+        lines.append(f"REFUSED: the plan needs {m['max_torque']:.4g} N m at phi = {m['max_torque_at']:.3f} rad, "
+                     f"above the rig's limit {m['torque_limit']:.3g} N m")
+    if not ok:
+        lines.append("not ready for the rig")
+        return False, lines
+    try:
+        from .preflight import preflight
+    except ImportError:
+        preflight = None
+    if preflight is not None:
+        result = preflight(solution, rig_preset=rig, seeds=seeds, duration=duration, processes=processes,
+                           base_seed=seed, max_saturation=max_saturation)
+        lines.append(f"rehearsal: Monte Carlo on the {rig.name} twin, {seeds} seeds x {duration:g} s per case "
+                     f"({result.wall_time:.0f} s):")
+        lines += [f"  {line}" for line in result.lines()]
+        for case in result.cases:
+            if case.rate < min_rate:
+                ok = False
+                lines.append(f"REFUSED: case {case.name}: success rate {case.rate * 100:.0f} % "
+                             f"(95 %: {case.low * 100:.0f}-{case.high * 100:.0f} %) below {min_rate * 100:.0f} %; "
+                             f"first failure: {case.first_failure}")
+    else:
+        ok = _single_rehearsal(solution, robot, duration, max_saturation, seed, lines) and ok
+    lines.append("OK: ready for the rig" if ok else "not ready for the rig")
+    return ok, lines
+
+
+def _single_rehearsal(solution, robot, duration, max_saturation, seed, lines):
+    """One noisy lock-step run on the rig's twin (when the Monte Carlo engine is not installed)."""
+    from .loop import orbit_start_state, run_loop
+    from .sim import SimRig
+
+    rig = SimRig(robot, orbit_start_state(solution), seed=seed, noise=True)
     # A lock-step rehearsal measures behaviour, not this machine's scheduling: a generous deadline.
     report = run_loop(rig, solution, duration, deadline=0.05)
-    lines.append(f"rehearsal on SimRig ({duration:g} s, noisy sensors): {report.status}, {report.reason}")
+    lines.append(f"rehearsal on the {robot.params.name} twin ({duration:g} s, noisy sensors): {report.status}, "
+                 f"{report.reason}")
+    ok = True
     if not report.ok:
         ok = False
         lines.append(f"REFUSED: the rehearsal did not complete: {report.reason}"
@@ -171,13 +346,31 @@ def check_solution(path, duration=30.0, max_saturation=0.05, seed=0):
         ok = False
         lines.append(f"REFUSED: torque saturated {report.saturation_share * 100:.1f} % of the time "
                      f"(allowed {max_saturation * 100:.1f} %)")
-    lines.append("OK: ready for the rig" if ok else "not ready for the rig")
-    return ok, lines
+    return ok
+
+
+def _check(args):
+    for name in ("duration", "seeds", "processes"):
+        if not getattr(args, name) > 0:
+            raise ValueError(f"--{name} must be > 0, got {getattr(args, name)}")
+    if not 0 <= args.min_rate <= 1:
+        raise ValueError(f"--min-rate must be between 0 and 1, got {args.min_rate}")
+    try:
+        ok, lines = check_solution(args.solution, args.duration, args.max_saturation, args.seed, args.rig_preset,
+                                   args.rig_params, args.seeds, args.min_rate, args.processes)
+    except (OSError, ValueError, RuntimeError, ArithmeticError, IndexError, TypeError) as error:
+        # whatever a hostile file still provokes: one line naming it, never a traceback
+        print(f"butterfly-edu rig check: {args.solution}: error: {type(error).__name__}: "
+              f"{' '.join(str(error).split())[:200]}", file=sys.stderr)
+        return 1
+    print("\n".join(lines), file=sys.stdout if ok else sys.stderr)
+    return 0 if ok else 1
 
 
 def _run(args):
     from .loop import orbit_start_state, run_loop
     from .sim import SimRig
+    from .protocol import load_key
     from .udp import UdpRig, parse_rig_url
     from ..solution import load_solution
 
@@ -188,7 +381,7 @@ def _run(args):
     else:
         host, port = parse_rig_url(args.rig)
         rig = UdpRig(host, port, preset=solution.robot.params.name if solution.robot.params.name in ("icra2015", "ntnu2021") else "icra2015",
-                     initial_state=start)
+                     initial_state=start, key=load_key(args.key_file) or b"")
 
     def status(info):
         xi = info["transverse"][0] if info["transverse"] else math.nan
@@ -205,10 +398,15 @@ def _run(args):
 
 def _emulate(args):
     from .emulator import Emulator, Impairment
+    from .protocol import load_key
 
+    key = load_key(args.key_file)
     emulator = Emulator(args.preset, port=args.port, host=args.host, seed=args.seed,
-                        impairment=Impairment(loss=args.loss))
+                        impairment=Impairment(loss=args.loss), key=key,
+                        log=lambda line: print(f"rig emulate: {line}", file=sys.stderr, flush=True))
     print(f"listening on {emulator.address[0]}:{emulator.address[1]}", flush=True)
+    if key:
+        print("rig emulate: every packet must carry a MAC of the shared key", file=sys.stderr, flush=True)
     signal.signal(signal.SIGTERM, lambda *a: emulator._stop.set())
     try:
         emulator.serve()
@@ -276,9 +474,7 @@ def main(argv=None):
         if args.command == "emulate":
             return _emulate(args)
         if args.command == "check":
-            ok, lines = check_solution(args.solution, args.duration, args.max_saturation, args.seed)
-            print("\n".join(lines), file=sys.stdout if ok else sys.stderr)
-            return 0 if ok else 1
+            return _check(args)
         if args.command == "identify":
             return _identify(args)
         if args.command == "fidelity":
