@@ -13,9 +13,10 @@ The course folder (``grader/``) is always passed as a path; nothing here imports
 
 Examples
 --------
+>>> import os
 >>> from butterfly_edu.grading import api
->>> api.Options().jobs
-2
+>>> api.Options().jobs == (os.cpu_count() or 1)  # one job per core by default
+True
 """
 
 __all__ = ['api', 'cli']
