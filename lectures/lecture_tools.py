@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import html
 import io
+import os
 import textwrap
 from functools import lru_cache
 
@@ -28,6 +29,7 @@ import butterfly_edu as be
 from butterfly_edu.geometry import BallCurve, Butterfly, GeometryError, edge_geometry
 
 __all__ = [
+    "start_lecture",
     "OKABE_ITO",
     "tex",
     "tex_entries",
@@ -68,6 +70,37 @@ def use_style():
         "figure.dpi": 100,
         "image.cmap": "cividis",
     })
+
+
+def start_lecture(preset="icra2015"):
+    """The shared start of every lecture: figure style, the robot and the fast-mode flag.
+
+    Each lecture imports what it uses itself; this function only does what all of them need,
+    so that no lecture carries imports it does not use.
+
+    Parameters
+    ----------
+    preset : str
+        The parameter preset of the robot (``butterfly_edu.preset`` names).
+
+    Returns
+    -------
+    robot : butterfly_edu.ButterflyRobot
+    fast : bool
+        True when ``BUTTERFLY_EDU_FAST=1`` (the tests set it): smaller grids, fewer frames.
+
+    Examples
+    --------
+    >>> robot, FAST = start_lecture()            # doctest: +ELLIPSIS
+    butterfly_edu ..., preset 'icra2015', fast mode: ...
+    >>> robot.params.name
+    'icra2015'
+    """
+    use_style()
+    robot = be.ButterflyRobot(be.preset(preset))
+    fast = os.environ.get("BUTTERFLY_EDU_FAST", "0") == "1"
+    print(f"butterfly_edu {be.__version__}, preset {robot.params.name!r}, fast mode: {fast}")
+    return robot, fast
 
 
 # -- LaTeX in the lecture's notation ---------------------------------------------------------------

@@ -1,15 +1,20 @@
-"""The lecture notebooks: they run, they are clean, they are what ``lectures/_build.py`` makes.
+"""The lectures: jupytext MyST sources that are consistent, clean, linted, and that run.
 
-- every notebook executes top to bottom with nbclient (kernel ``python3``, ``BUTTERFLY_EDU_FAST=1``)
-  in under 30 s, with no error and no traceback or warning on stderr, and every interactive
-  figure produces a widget;
-- the committed notebooks have no outputs and equal what ``_build.py`` generates (no drift);
-- each converts with ``jupyter nbconvert --to slides`` and every cell carries slide metadata;
+The sources are ``lectures/NN_name.md`` (jupytext MyST Markdown); no ``.ipynb`` is committed.
+
+- each source is in jupytext's canonical form: reading it as a notebook and writing it back gives
+  the same bytes (so a save in JupyterLab changes only what the user changed), and the notebook
+  survives the trip through ``.ipynb`` cell by cell, metadata included (``jupytext --test-strict``);
+- every cell carries slide metadata, the kernel is the course's ``butterfly-edu``;
+- the code passes ruff with ``lectures/ruff.toml`` (checked on the notebooks, as ruff reads them);
+- every notebook executes top to bottom with nbclient (``BUTTERFLY_EDU_FAST=1``) with no error and
+  no traceback or warning on stderr, every interactive figure produces a widget, and alone each
+  runs in under 30 s;
+- each converts with ``jupyter nbconvert --to slides``;
 - markdown writes its equations in LaTeX (``$...$``), not in plain-text notation.
 """
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import subprocess
@@ -20,65 +25,62 @@ from pathlib import Path
 import pytest
 
 nbformat = pytest.importorskip("nbformat")
+jupytext = pytest.importorskip("jupytext")
 
 pytestmark = pytest.mark.notebook
 
 ROOT = Path(__file__).resolve().parent.parent
 LECTURES = ROOT / "lectures"
+BIN = Path(sys.executable).parent
 EXPECTED = [
-    "01_overview.ipynb",
-    "02_kinematics.ipynb",
-    "03_energy_and_lagrange.ipynb",
-    "04_constraints_and_forces.ipynb",
-    "05_motion_planning.ipynb",
-    "06_orbital_stabilization.ipynb",
+    "01_overview.md",
+    "02_kinematics.md",
+    "03_energy_and_lagrange.md",
+    "04_constraints_and_forces.md",
+    "05_motion_planning.md",
+    "06_orbital_stabilization.md",
 ]
-#: Interactive figures (ipywidgets) per notebook, and the sliders in them.
-WIDGETS = {"02_kinematics.ipynb": 3, "05_motion_planning.ipynb": 2}
+#: Interactive figures (ipywidgets) per notebook.
+WIDGETS = {"02_kinematics.md": 1, "05_motion_planning.md": 1}
 TIME_LIMIT = 30.0  # s, per notebook, in fast mode
 SLIDE_TYPES = {"slide", "subslide", "fragment", "skip", "notes", "-"}
-
-
-def _build_module():
-    spec = importlib.util.spec_from_file_location("lectures_build", LECTURES / "_build.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+KERNEL = "butterfly-edu"
 
 
 def _read(name):
-    return nbformat.read(LECTURES / name, as_version=4)
+    return jupytext.read(LECTURES / name, fmt="md:myst")
 
 
-def test_the_lecture_notebooks_are_there():
-    assert sorted(p.name for p in LECTURES.glob("*.ipynb")) == EXPECTED
-    assert sorted(_build_module().NOTEBOOKS) == EXPECTED
-
-
-def test_build_script_reproduces_the_committed_notebooks():
-    build = _build_module()
-    stale = [name for name in EXPECTED if (LECTURES / name).read_text(encoding="utf-8") != build.text(name)]
-    assert not stale, f"out of date, run `python lectures/_build.py`: {stale}"
-    result = subprocess.run([sys.executable, str(LECTURES / "_build.py"), "--check"], capture_output=True, text=True,
-                            cwd=ROOT, timeout=120)
-    assert result.returncode == 0, result.stderr
+def test_the_lecture_sources_are_there():
+    assert sorted(p.name for p in LECTURES.glob("[0-9][0-9]_*.md")) == EXPECTED
+    tracked = subprocess.run(["git", "ls-files", "lectures"], cwd=ROOT, capture_output=True, text=True).stdout.split()
+    if tracked:  # a source checkout: nothing generated is committed
+        assert not [t for t in tracked if t.endswith(".ipynb")], "notebooks are generated from the .md sources"
 
 
 @pytest.mark.parametrize("name", EXPECTED)
-def test_committed_notebook_is_clean(name):
+def test_source_is_in_jupytext_canonical_form(name):
+    """A JupyterLab save of an unchanged notebook writes back the same bytes."""
+    text = (LECTURES / name).read_text(encoding="utf-8")
+    notebook = jupytext.reads(text, fmt="md:myst")
+    assert jupytext.writes(notebook, fmt="md:myst") == text, f"{name}: run `jupytext --to myst {name}`"
+    again = jupytext.reads(jupytext.writes(notebook, fmt="ipynb"), fmt="ipynb")
+    assert [(c.cell_type, c.source, dict(c.metadata)) for c in again.cells] == \
+           [(c.cell_type, c.source, dict(c.metadata)) for c in notebook.cells]
+
+
+def test_jupytext_round_trip_command():
+    """The command an instructor runs: ``jupytext --test-strict`` on every source."""
+    result = subprocess.run([str(BIN / "jupytext"), "--to", "ipynb", "--test-strict", *EXPECTED],
+                            cwd=LECTURES, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+
+
+@pytest.mark.parametrize("name", EXPECTED)
+def test_notebook_metadata_and_slides(name):
     notebook = _read(name)
     nbformat.validate(notebook)
-    assert notebook.metadata.kernelspec.name == "python3"
-    assert "widgets" not in notebook.metadata, "saved widget state: clear it"
-    for index, cell in enumerate(notebook.cells):
-        if cell.cell_type == "code":
-            assert cell.outputs == [], f"{name}, cell {index} has outputs"
-            assert cell.execution_count is None, f"{name}, cell {index} has an execution count"
-
-
-@pytest.mark.parametrize("name", EXPECTED)
-def test_every_cell_has_slide_metadata(name):
-    notebook = _read(name)
+    assert notebook.metadata.kernelspec.name == KERNEL
     for index, cell in enumerate(notebook.cells):
         slide_type = cell.metadata.get("slideshow", {}).get("slide_type")
         assert slide_type in SLIDE_TYPES, f"{name}, cell {index}: slide_type {slide_type!r}"
@@ -86,8 +88,18 @@ def test_every_cell_has_slide_metadata(name):
     assert sum(c.metadata.slideshow.slide_type == "slide" for c in notebook.cells) >= 3
 
 
+def test_lecture_code_passes_ruff(tmp_path):
+    for name in EXPECTED:
+        jupytext.write(_read(name), tmp_path / name.replace(".md", ".ipynb"), fmt="ipynb")
+    result = subprocess.run([str(BIN / "ruff"), "check", "--no-cache", "--config", str(LECTURES / "ruff.toml"),
+                             str(tmp_path), str(LECTURES / "lecture_tools.py")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout[-4000:]
+
+
 _MATH = re.compile(r"\$\$.*?\$\$|\$[^$]+?\$", re.DOTALL)
 _CODE = re.compile(r"```.*?```|`[^`\n]*`", re.DOTALL)
+_ROLE = re.compile(r"\{[a-z-]+\}`[^`]*`|^:[a-z-]+:.*$|^```\{[^}]+\}.*$|^:::.*$", re.MULTILINE)
 #: Plain-text notation that belongs in LaTeX: x_d, q^T, theta_dd, sqrt(...), greek names, ...
 _PLAIN_MATH = re.compile(
     r"[A-Za-z0-9)\]]_[A-Za-z0-9{]|\^|\\[A-Za-z]+|\b(?:theta|phi|psi|kappa|alpha|beta|gamma|rho|tau|zeta|mu)\b"
@@ -102,32 +114,39 @@ def test_markdown_equations_use_latex(name):
     for index, cell in enumerate(notebook.cells):
         if cell.cell_type != "markdown":
             continue
-        source = _CODE.sub("", cell.source)
+        source = _CODE.sub("", _ROLE.sub("", cell.source))
         dollars = source.replace("$$", "").count("$")
         assert dollars % 2 == 0, f"{name}, cell {index}: unbalanced $"
         with_math += bool(_MATH.search(source))
-        prose = _MATH.sub("", source)
+        prose = re.sub(r"<[^>]+>", "", _MATH.sub("", source))   # HTML tags (<details>) are not math
         found = _PLAIN_MATH.findall(prose)
         assert not found, f"{name}, cell {index}: math outside $...$: {found[:5]}"
     assert with_math >= 3, f"{name}: only {with_math} markdown cells with LaTeX"
 
 
-def _execute(name, tmp_path):
+def _execute(name):
     from nbclient import NotebookClient
 
     notebook = _read(name)
-    client = NotebookClient(notebook, timeout=300, kernel_name="python3", allow_errors=False,
+    client = NotebookClient(notebook, timeout=300, kernel_name=KERNEL, allow_errors=False,
                             resources={"metadata": {"path": str(LECTURES)}})
     start = time.perf_counter()
     client.execute(cwd=str(LECTURES))
     return notebook, time.perf_counter() - start
 
 
+def _untracked_changes():
+    result = subprocess.run(["git", "status", "--porcelain", "--", "lectures"], cwd=ROOT, capture_output=True,
+                            text=True)
+    return set(result.stdout.splitlines()) if result.returncode == 0 else set()
+
+
 @pytest.mark.parametrize("name", EXPECTED)
-def test_notebook_executes_quickly_without_errors(name, tmp_path, monkeypatch):
+def test_notebook_executes_without_errors(name, monkeypatch):
     monkeypatch.setenv("BUTTERFLY_EDU_FAST", "1")
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
-    notebook, elapsed = _execute(name, tmp_path)
+    before = _untracked_changes()
+    notebook, _ = _execute(name)
     problems, images, widgets = [], 0, 0
     for index, cell in enumerate(notebook.cells):
         for output in cell.get("outputs", []):
@@ -143,31 +162,35 @@ def test_notebook_executes_quickly_without_errors(name, tmp_path, monkeypatch):
                 problems.append(f"cell {index}: traceback in HTML output")
     assert not problems, "\n".join(problems)
     assert images >= 1, f"{name} shows no figure"
-    assert widgets == (1 if name in WIDGETS else 0), f"{name}: {widgets} widget outputs"
+    assert widgets == WIDGETS.get(name, 0), f"{name}: {widgets} widget outputs"
+    assert _untracked_changes() <= before, f"{name} left files in lectures/"
     # Beside the other workers the wall time says little: the 30 s limit is checked alone below.
 
 
 @pytest.mark.realtime
 @pytest.mark.parametrize("name", EXPECTED)
-def test_notebook_runs_within_the_time_limit_alone(name, tmp_path, monkeypatch):
+def test_notebook_runs_within_the_time_limit_alone(name, monkeypatch):
     """Each lecture runs top to bottom in under 30 s in fast mode (run alone, after the parallel part)."""
     monkeypatch.setenv("BUTTERFLY_EDU_FAST", "1")
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
-    _, elapsed = _execute(name, tmp_path)
+    _, elapsed = _execute(name)
     assert elapsed < TIME_LIMIT, f"{name} took {elapsed:.1f} s in fast mode (limit {TIME_LIMIT:g} s)"
 
 
-@pytest.mark.parametrize("name", EXPECTED)
-def test_notebook_converts_to_slides(name, tmp_path):
+def test_notebooks_convert_to_slides(tmp_path):
+    for name in EXPECTED:
+        jupytext.write(_read(name), tmp_path / name.replace(".md", ".ipynb"), fmt="ipynb")
     result = subprocess.run(
-        [sys.executable, "-m", "nbconvert", "--to", "slides", "--output-dir", str(tmp_path), str(LECTURES / name)],
-        capture_output=True, text=True, timeout=180, cwd=tmp_path,
+        [sys.executable, "-m", "nbconvert", "--to", "slides", "--output-dir", str(tmp_path / "out"),
+         *sorted(str(p) for p in tmp_path.glob("*.ipynb"))],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
         env={**os.environ, "JUPYTER_PLATFORM_DIRS": "1"},
     )
     assert result.returncode == 0, result.stderr[-2000:]
-    html = (tmp_path / name.replace(".ipynb", ".slides.html")).read_text(encoding="utf-8")
-    assert "reveal" in html.lower()
-    assert html.count('<section') >= 3, "no slides in the output"
+    for name in EXPECTED:
+        html = (tmp_path / "out" / name.replace(".md", ".slides.html")).read_text(encoding="utf-8")
+        assert "reveal" in html.lower()
+        assert html.count("<section") >= 3, f"{name}: no slides in the output"
 
 
 # -- the interactive figures' helpers (no kernel needed) ------------------------------------------
