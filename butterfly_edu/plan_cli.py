@@ -33,36 +33,138 @@ def margins_table(margins, requirements=None):
     return "\n".join(lines)
 
 
+class _ArgumentError(Exception):
+    """A bad argument or path: one line on stderr, exit code 2."""
+
+
+def _parser(prog, description):
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.error = lambda message: (_ for _ in ()).throw(_ArgumentError(message))
+    return parser
+
+
+def _parse(parser, argv):
+    """Parsed arguments, or the exit code (0 after --help; 2 after a usage error, printed in one line)."""
+    try:
+        return parser.parse_args(argv)
+    except SystemExit as stop:  # --help
+        return int(stop.code or 0)
+    except _ArgumentError as error:
+        print(f"{parser.prog}: {error}", file=sys.stderr)
+        return 2
+
+
+def check_output_path(path, option="--out"):
+    """Refuse, before any long work, an output path that cannot be written.
+
+    Raises
+    ------
+    _ArgumentError
+        Naming the option and the path: a missing or read-only folder, or a folder in the way.
+    """
+    import os
+
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise _ArgumentError(f"{option} {path}: is a folder, not a file")
+    if not os.path.isdir(folder):
+        raise _ArgumentError(f"{option} {path}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise _ArgumentError(f"{option} {path}: the folder {folder} is not writable")
+
+
+def _positive(option, value):
+    if not (value > 0 and np.isfinite(value)):
+        raise _ArgumentError(f"{option} must be a positive number, got {value:g}")
+
+
+def _fraction(option, value, low_open=False):
+    if not (np.isfinite(value) and (0 < value if low_open else 0 <= value) and value <= 1):
+        raise _ArgumentError(f"{option} must be in {'(0' if low_open else '[0'}, 1], got {value:g}")
+
+
+class _Progress:
+    """One line on stderr, rewritten in place, for steps that take more than a second."""
+
+    def __init__(self, what, enabled=True):
+        import time
+
+        self.what, self.enabled, self.shown = what, enabled, False
+        self.terminal = sys.stderr.isatty()
+        self._clock = time.monotonic
+        self._start = self._last = self._clock()
+
+    def __call__(self, done, total):
+        now = self._clock()
+        if not self.enabled or now - self._start < 1.0:
+            return
+        if self.terminal:
+            print(f"\r{self.what}: {done}/{total}", end="", file=sys.stderr, flush=True)
+            self.shown = True
+        elif now - self._last >= 2.0 or done == total:  # a log file gets a line every 2 s
+            print(f"{self.what}: {done}/{total}", file=sys.stderr, flush=True)
+            self._last = now
+
+    def close(self):
+        if self.shown:
+            print(file=sys.stderr, flush=True)
+
+
+def _speed_ranges(speeds):
+    """``0.25-2.52 rad/s`` (or several ranges, when the feasible speeds are not contiguous)."""
+    return ", ".join(f"{low:.3g}-{high:.3g} rad/s" if high > low else f"{low:.3g} rad/s" for low, high in speeds)
+
+
 def plan_main(argv=None):
     """``butterfly-edu plan --preset icra2015 --speed 2.0 --out plan.json``."""
-    from .planning import PlanningError, PlanRequirements, plan_orbit
+    parser = _parser("butterfly-edu plan", "Plan a feasible one-directional rolling, design its orbital "
+                                           "stabilizer and write the solution file.")
+    # The names of the presets and families are plain data: no physics is imported for --help.
+    parser.add_argument("--preset", default="icra2015", choices=["icra2015", "ntnu2021"])
+    parser.add_argument("--family", default="nearly_level", choices=["nearly_level", "sinusoidal", "fourier"],
+                        help="servo-constraint family (butterfly_edu.planning.FAMILIES)")
+    speed = parser.add_mutually_exclusive_group()
+    speed.add_argument("--speed", type=float, default=2.0, help="target mean phi_d (rad/s), > 0")
+    speed.add_argument("--period", type=float, help="target time per half turn (s), > 0")
+    parser.add_argument("--min-normal-force", type=float, default=0.2, help="F_n >= this * m g, in [0, 1]")
+    parser.add_argument("--max-friction", type=float, default=0.7, help="|F_t| <= this * mu_eff F_n, in (0, 1]")
+    parser.add_argument("--out", default="plan.json", help="the solution file to write (default plan.json)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    args = _parse(parser, argv)
+    if isinstance(args, int):
+        return args
+    try:
+        if args.period is not None:
+            _positive("--period", args.period)
+        else:
+            _positive("--speed", args.speed)
+        _fraction("--min-normal-force", args.min_normal_force)
+        _fraction("--max-friction", args.max_friction, low_open=True)
+        check_output_path(args.out)
+    except _ArgumentError as error:
+        print(f"butterfly-edu plan: {error}", file=sys.stderr)
+        return 2
+
+    from .planning import FAMILIES, PlanningError, PlanRequirements, feasible_speeds, plan_orbit
     from .robot import ButterflyRobot
     from .solution import Solution
 
-    parser = argparse.ArgumentParser(prog="butterfly-edu plan",
-                                     description="Plan a feasible one-directional rolling, design its "
-                                                 "orbital stabilizer and write the solution file.")
-    parser.add_argument("--preset", default="icra2015", choices=["icra2015", "ntnu2021"])
-    parser.add_argument("--family", default="nearly_level", choices=["nearly_level", "sinusoidal", "fourier"])
-    speed = parser.add_mutually_exclusive_group()
-    speed.add_argument("--speed", type=float, default=2.0, help="target mean phi_d (rad/s)")
-    speed.add_argument("--period", type=float, help="target time per half turn (s)")
-    parser.add_argument("--min-normal-force", type=float, default=0.2, help="F_n >= this * m g")
-    parser.add_argument("--max-friction", type=float, default=0.7, help="|F_t| <= this * mu_eff F_n")
-    parser.add_argument("--out", required=False, default="plan.json")
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as stop:
-        return int(stop.code or 0)
     robot = ButterflyRobot.preset(args.preset)
     requirements = PlanRequirements(mean_speed=None if args.period else args.speed, period=args.period,
                                     min_normal_force_ratio=args.min_normal_force,
                                     max_friction_usage=args.max_friction)
+    progress = _Progress(f"planning: {FAMILIES[args.family].display_name} constraints tried", not args.quiet)
     try:
-        plan = plan_orbit(robot, args.family, requirements)
+        plan = plan_orbit(robot, args.family, requirements, progress=progress)
     except PlanningError as error:
+        progress.close()
         print(f"butterfly-edu plan: {error}", file=sys.stderr)
+        search = _Progress("looking for speeds that work: speeds tried", not args.quiet)
+        speeds = feasible_speeds(robot, args.family, requirements, progress=search)
+        search.close()
+        print(f"butterfly-edu plan: {_advice(speeds, args.family, args.preset)}", file=sys.stderr)
         return 1
+    progress.close()
     solution = Solution.from_plan(robot, plan)
     solution.save(args.out)
     orbit = plan.orbit
@@ -71,6 +173,21 @@ def plan_main(argv=None):
     print(margins_table(orbit.margins))
     print(f"\nwrote {args.out}")
     return 0
+
+
+def _advice(speeds, family, preset):
+    """Which ``--speed`` values would work, from a coarse scan of the family."""
+    if not speeds:
+        return (f"no mean speed between 0.25 and 8 rad/s works with the {family} family on {preset} "
+                "(try another --family, or looser --min-normal-force / --max-friction)")
+    grid = np.geomspace(0.25, 8.0, 16)
+    index = [int(np.argmin(np.abs(grid - v))) for v in speeds]
+    ranges, low = [], index[0]
+    for previous, current in zip(index, index[1:] + [None]):
+        if current != previous + 1:
+            ranges.append((grid[low], grid[previous]))
+            low = current
+    return f"feasible mean speeds found for {family} on {preset}: {_speed_ranges(ranges)} (try --speed in that range)"
 
 
 def _quantized(controller, resolution):
@@ -85,32 +202,40 @@ def _quantized(controller, resolution):
 
 def simulate_main(argv=None):
     """``butterfly-edu simulate plan.json --duration 30 --noise --out run.png``."""
+    parser = _parser("butterfly-edu simulate", "Run a solution file's closed loop in simulation and plot it.")
+    parser.add_argument("solution", help="a solution file written by 'butterfly-edu plan' (JSON)")
+    parser.add_argument("--duration", type=float, default=30.0, help="simulated time (s), > 0")
+    parser.add_argument("--noise", action="store_true",
+                        help="start off the orbit (0.05 rad, +20 %% speed) and quantize theta like the encoder "
+                             "(for the full sensor models use 'butterfly-edu rig run --rig sim')")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="run.png", help="the figure to write (PNG)")
+    args = _parse(parser, argv)
+    if isinstance(args, int):
+        return args
+    try:
+        _positive("--duration", args.duration)
+        if args.duration > 3600:
+            raise _ArgumentError(f"--duration must be at most 3600 s, got {args.duration:g}")
+        check_output_path(args.out)
+    except _ArgumentError as error:
+        print(f"butterfly-edu simulate: {error}", file=sys.stderr)
+        return 2
+
+    from .solution import SolutionFileError, load_solution
+
+    try:
+        solution = load_solution(args.solution)
+    except SolutionFileError as error:
+        print(f"butterfly-edu simulate: {error}", file=sys.stderr)
+        return 1
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from .simulation import simulate_sampled
-    from .solution import SolutionFileError, load_solution
 
-    parser = argparse.ArgumentParser(prog="butterfly-edu simulate",
-                                     description="Run a solution file's closed loop in simulation and plot it.")
-    parser.add_argument("solution")
-    parser.add_argument("--duration", type=float, default=30.0)
-    parser.add_argument("--noise", action="store_true",
-                        help="start off the orbit (0.05 rad, +20 %% speed) and quantize theta like the encoder "
-                             "(for the full sensor models use 'butterfly-edu rig run --rig sim')")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="run.png")
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as stop:
-        return int(stop.code or 0)
-    try:
-        solution = load_solution(args.solution)
-    except SolutionFileError as error:
-        print(f"butterfly-edu simulate: {error}", file=sys.stderr)
-        return 1
     robot, controller = solution.robot, solution.controller
     phi0 = 0.0
     Theta, Theta_1 = float(controller.Theta[0]), float(controller.Theta_1[0])

@@ -47,6 +47,9 @@ __all__ = [
     "Plan",
     "plan_orbit",
     "FAMILIES",
+    "ConstraintFamily",
+    "family_named",
+    "feasible_speeds",
 ]
 
 
@@ -449,11 +452,85 @@ class PlanRequirements:
         }
 
 
+@dataclass(frozen=True)
+class ConstraintFamily:
+    """One servo-constraint family: how to build it, where to search it, how to show it.
+
+    The planner, the ``butterfly-edu plan`` command, the solution file and the lectures'
+    explorers all read :data:`FAMILIES`, so a new family is one entry there.
+
+    Attributes
+    ----------
+    name : str
+        The key in :data:`FAMILIES` and in solution files (``"nearly_level"``).
+    display_name : str
+        How people read it (``"nearly level"``).
+    build : callable
+        ``build(robot, parameters) -> ServoConstraint``; ``parameters`` is a tuple.
+    bounds : (float, float)
+        The planner's search range of the first parameter.
+    slider : (float, float, float, float)
+        ``(min, max, step, default)`` of the first parameter in the lectures' explorers.
+    formula : str
+        ``Theta(phi)`` in words, for help texts.
+    harmonics : bool
+        True when the family takes any number of parameters (the planner starts from the
+        sinusoidal family's best first parameter and adds the others by Nelder-Mead).
+
+    Examples
+    --------
+    >>> family = FAMILIES["sinusoidal"]
+    >>> family.display_name, family.bounds
+    ('sinusoidal', (-0.7, 0.7))
+    >>> import butterfly_edu as be
+    >>> vhc = family(be.ButterflyRobot(), (0.1,))
+    >>> round(float(vhc(0.5)), 6)
+    0.584147
+    """
+
+    name: str
+    display_name: str
+    build: object = field(repr=False)
+    bounds: tuple
+    slider: tuple
+    formula: str
+    harmonics: bool = False
+
+    def __call__(self, robot, parameters):
+        return self.build(robot, tuple(parameters))
+
+
 FAMILIES = {
-    "nearly_level": lambda robot, p: nearly_level_constraint(robot, p[0]),
-    "sinusoidal": lambda robot, p: sinusoidal_constraint(p[0]),
-    "fourier": lambda robot, p: fourier_constraint(p),
+    family.name: family
+    for family in (
+        ConstraintFamily(
+            "nearly_level", "nearly level", lambda robot, p: nearly_level_constraint(robot, p[0]),
+            bounds=(-0.15, 0.15), slider=(-0.12, 0.12, 0.005, 0.03),
+            formula="Theta = atan(c sin 2phi) - zeta(phi): the contact tangent tilted by atan(c sin 2phi) "
+                    "(Surov et al. 2015)"),
+        ConstraintFamily(
+            "sinusoidal", "sinusoidal", lambda robot, p: sinusoidal_constraint(p[0]),
+            bounds=(-0.7, 0.7), slider=(-0.4, 0.4, 0.01, -0.2), formula="Theta = phi + c sin 2phi"),
+        ConstraintFamily(
+            "fourier", "odd Fourier", lambda robot, p: fourier_constraint(p),
+            bounds=(-0.7, 0.7), slider=(-0.4, 0.4, 0.01, -0.2),
+            formula="Theta = phi + sum_k c_k sin 2k phi", harmonics=True),
+    )
 }
+
+
+def family_named(name):
+    """The :class:`ConstraintFamily` called ``name`` (its key or its display name).
+
+    Raises
+    ------
+    PlanningError
+        For an unknown name; the message lists the known ones.
+    """
+    for family in FAMILIES.values():
+        if name in (family.name, family.display_name):
+            return family
+    raise PlanningError(f"unknown family {name!r}; choose one of {sorted(FAMILIES)}")
 
 
 @dataclass
@@ -476,11 +553,68 @@ def _evaluate(robot, family, parameters, speed, requirements):
     return orbit, slacks, None
 
 
-#: Default search range of each family's first parameter.
-DEFAULT_BOUNDS = {"nearly_level": (-0.15, 0.15), "sinusoidal": (-0.7, 0.7), "fourier": (-0.7, 0.7)}
+def _violation(name, margins, requirements, robot):
+    """The violated requirement in plain words, with the number that breaks it."""
+    if name == "normal force":
+        value = margins["min_normal_force_ratio"]
+        lost = "the ball loses contact: " if value <= 0 else ""
+        return (f"{lost}the frame presses the ball with only {value:.3g} m g somewhere "
+                f"(at least {requirements.min_normal_force_ratio:g} m g needed)")
+    if name == "friction":
+        return (f"the ball would need {margins['max_friction_usage']:.3g} of the available friction "
+                f"(at most {requirements.max_friction_usage:g} allowed)")
+    if name == "torque":
+        limit = requirements.torque_limit if requirements.torque_limit is not None else robot.params.actuator.torque_limit
+        return f"the motor would need {margins['max_torque']:.3g} N m (its limit is {limit:g} N m)"
+    return (f"the reduced dynamics come close to singular: min |alpha| / max |alpha| = "
+            f"{margins['min_abs_alpha_ratio']:.3g} (at least {requirements.min_alpha_ratio:g} needed)")
 
 
-def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, terms=2, scan=61):
+def feasible_speeds(robot, family="nearly_level", requirements=None, speeds=None, scan=13, progress=None):
+    """The mean speeds at which some parameter of the family meets every requirement.
+
+    A coarse search, for advice when a plan is refused: at each speed the family's first
+    parameter is scanned on ``scan`` points of its bounds (no refinement, so a speed near the
+    edge of the feasible range may be missed).
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    family : str
+    requirements : PlanRequirements, optional
+        Everything but the speed is used.
+    speeds : array_like, optional
+        Mean speeds to try (rad/s); 16 values from 0.25 to 8 rad/s, geometrically spaced, by default.
+    scan : int
+    progress : callable, optional
+        ``progress(done, total)`` after each speed.
+
+    Returns
+    -------
+    list of float
+        The feasible speeds among ``speeds``, ascending.
+    """
+    from dataclasses import replace
+
+    requirements = requirements or PlanRequirements()
+    family = family_named(family)
+    first = "sinusoidal" if family.harmonics else family.name
+    speeds = np.geomspace(0.25, 8.0, 16) if speeds is None else np.sort(np.asarray(speeds, dtype=float))
+    grid = np.linspace(family.bounds[0], family.bounds[1], scan)
+    found = []
+    for done, speed in enumerate(speeds, 1):
+        wanted = replace(requirements, mean_speed=float(speed), period=None)
+        for c in grid:
+            orbit, slacks, _ = _evaluate(robot, first, (c,), float(speed), wanted)
+            if orbit is not None and min(v[0] for v in slacks.values()) >= 0:
+                found.append(float(speed))
+                break
+        if progress is not None:
+            progress(done, len(speeds))
+    return found
+
+
+def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, terms=2, scan=61, progress=None):
     """Search a constraint family for a feasible one-directional orbit.
 
     The orbit's speed is set to the target (these families are conservative:
@@ -493,10 +627,17 @@ def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, ter
     Parameters
     ----------
     robot : ButterflyRobot
-    family : {"nearly_level", "sinusoidal", "fourier"}
+    family : str
+        A key of :data:`FAMILIES` (``"nearly_level"``, ``"sinusoidal"``, ``"fourier"``).
     requirements : PlanRequirements, optional
     bounds : (float, float), optional
-        Range of the first parameter (:data:`DEFAULT_BOUNDS` by family).
+        Range of the first parameter (the family's ``bounds`` by default).
+    terms : int
+        Number of parameters of a family with ``harmonics``.
+    scan : int
+        Grid points of the first parameter's scan.
+    progress : callable, optional
+        ``progress(done, total)`` after each scanned candidate (the command line shows it).
 
     Returns
     -------
@@ -511,27 +652,30 @@ def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, ter
     from scipy.optimize import minimize, minimize_scalar
 
     requirements = requirements or PlanRequirements()
-    if family not in FAMILIES:
-        raise PlanningError(f"unknown family {family!r}; choose one of {sorted(FAMILIES)}")
+    family = family_named(family).name
     speed = requirements.target_speed()
-    bounds = bounds or DEFAULT_BOUNDS[family]
+    bounds = bounds or FAMILIES[family].bounds
+    # A family with harmonics starts from the sinusoidal family's best first parameter.
+    first = "sinusoidal" if FAMILIES[family].harmonics else family
 
-    def worst(parameters):
-        _, slacks, _ = _evaluate(robot, family if family != "fourier" else "fourier", parameters, speed, requirements)
-        return min(v[0] for v in slacks.values())
+    def worst(parameters, family=family):
+        return min(v[0] for v in _evaluate(robot, family, parameters, speed, requirements)[1].values())
 
-    first = "sinusoidal" if family == "fourier" else family
     grid = np.linspace(bounds[0], bounds[1], scan)
-    scores = [min(v[0] for v in _evaluate(robot, first, (c,), speed, requirements)[1].values()) for c in grid]
+    scores = []
+    for c in grid:
+        scores.append(worst((c,), first))
+        if progress is not None:
+            progress(len(scores), scan)
     best = int(np.argmax(scores))
     low, high = grid[max(best - 1, 0)], grid[min(best + 1, scan - 1)]
-    refined = minimize_scalar(lambda c: -min(v[0] for v in _evaluate(robot, first, (c,), speed, requirements)[1].values()),
-                              bounds=(low, high), method="bounded", options={"xatol": 1e-5})
+    refined = minimize_scalar(lambda c: -worst((c,), first), bounds=(low, high), method="bounded",
+                              options={"xatol": 1e-5})
     parameters = (float(refined.x),) if -refined.fun >= scores[best] else (float(grid[best]),)
-    if family == "fourier" and terms > 1:
+    if FAMILIES[family].harmonics and terms > 1:
         start = np.concatenate([parameters, np.zeros(terms - 1)])
         result = minimize(lambda p: -worst(tuple(p)), start, method="Nelder-Mead",
-                          options={"xatol": 1e-5, "fatol": 1e-6, "maxiter": 400, "initial_simplex": None})
+                          options={"xatol": 1e-5, "fatol": 1e-6, "maxiter": 400})
         if -result.fun > worst(tuple(start)):
             parameters = tuple(float(v) for v in result.x)
         else:
@@ -546,9 +690,8 @@ def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, ter
         else:
             name, (slack, where) = min(slacks.items(), key=lambda item: item[1][0])
         raise PlanningError(
-            f"no feasible {family} orbit at mean speed {speed:g} rad/s: the best parameters "
-            f"{np.round(parameters, 5).tolist()} still violate the {name} requirement "
-            f"(normalised slack {slack:.3g}) at phi = {where:.3f} rad; margins: "
-            + ", ".join(f"{k} = {v:.3g}" for k, v in orbit.margins.items() if not k.endswith("_at"))
+            f"no feasible {family} orbit at mean speed {speed:g} rad/s: at the best parameters "
+            f"{np.round(parameters, 5).tolist()} {_violation(name, orbit.margins, requirements, robot)}, "
+            f"so they violate the {name} requirement at phi = {where:.3f} rad"
         )
     return Plan(family, tuple(parameters), orbit, requirements, slacks)

@@ -125,7 +125,7 @@ def test_reference_plan_is_feasible_with_margins(robot):
 
 def test_infeasible_request_names_the_binding_constraint():
     """A 5 rad/s rolling needs more friction than mu = 0.4 gives: the error says so and where."""
-    with pytest.raises(PlanningError, match=r"violate the (friction|normal force|torque) requirement .* at phi = "):
+    with pytest.raises(PlanningError, match=r"violate the (friction|normal force|torque) requirement at phi = "):
         plan_orbit(ROBOT, "nearly_level", PlanRequirements(mean_speed=5.0), scan=15)
     with pytest.raises(PlanningError, match="unknown family"):
         plan_orbit(ROBOT, "spline")
