@@ -121,8 +121,9 @@ def plan_main(argv=None):
                                            "stabilizer and write the solution file.")
     # The names of the presets and families are plain data: no physics is imported for --help.
     parser.add_argument("--preset", default="icra2015", choices=["icra2015", "ntnu2021"])
-    parser.add_argument("--family", default="nearly_level", choices=["nearly_level", "sinusoidal", "fourier"],
-                        help="servo-constraint family (butterfly_edu.planning.FAMILIES)")
+    parser.add_argument("--family", default="nearly_level",
+                        help="servo-constraint family, a key of butterfly_edu.planning.FAMILIES "
+                             "(nearly_level, sinusoidal, fourier, ...); checked once the physics is loaded")
     speed = parser.add_mutually_exclusive_group()
     speed.add_argument("--speed", type=float, default=2.0, help="target mean phi_d (rad/s), > 0")
     speed.add_argument("--period", type=float, help="target time per half turn (s), > 0")
@@ -148,6 +149,11 @@ def plan_main(argv=None):
     from .planning import FAMILIES, PlanningError, PlanRequirements, feasible_speeds, plan_orbit
     from .robot import ButterflyRobot
     from .solution import Solution
+
+    if args.family not in FAMILIES:
+        print(f"butterfly-edu plan: --family {args.family!r} is not a family; choose one of "
+              f"{', '.join(sorted(FAMILIES))}", file=sys.stderr)
+        return 2
 
     robot = ButterflyRobot.preset(args.preset)
     requirements = PlanRequirements(mean_speed=None if args.period else args.speed, period=args.period,

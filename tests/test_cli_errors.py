@@ -48,6 +48,7 @@ CASES = [
     (["plan", "--max-friction", "0"], 2, "--max-friction"),
     (["plan", "--min-normal-force", "1.5"], 2, "--min-normal-force"),
     (["plan", "--preset", "nosuch"], 2, "--preset"),
+    (["plan", "--family", "spline"], 2, "--family"),
     (["plan", "--out", "/nonexistent/p.json"], 2, "/nonexistent"),
     (["plan", "--out", "{d}"], 2, "is a folder"),
     (["simulate", "{d}/plan.json", "--duration", "-1"], 2, "--duration"),
