@@ -58,7 +58,7 @@ def _public_api():
     for module_name in MODULES:
         try:
             module = _import(module_name)
-        except Exception:  # reported by test_public_name_has_docstring (and the other tests)
+        except Exception:  # noqa: BLE001 - reported by test_public_name_has_docstring (and the other tests)
             yield module_name, None
             continue
         for name in getattr(module, "__all__", ()):
