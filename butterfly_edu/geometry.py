@@ -1,6 +1,6 @@
 """Plane-curve geometry of the butterfly frame and of the ball-centre curve.
 
-Conventions (``shared/design/conventions.md``):
+Conventions (``docs/conventions.md``):
 
 * the frame edge is the polar profile ``delta(p) = r(p) (sin p, cos p)``; p is
   measured from the frame's +y axis towards +x, so it runs clockwise;

@@ -4,7 +4,7 @@ Reference values never come from ``butterfly_edu.geometry`` itself: they come fr
 closed forms (the circle, the butterfly's waist), from sympy differentiation of the
 explicit edge ``delta(p) = r(p) (sin p, cos p)``, from ``scipy.integrate.quad``, from
 finite differences of positions, and from the conventions in
-``shared/design/conventions.md``.
+``docs/conventions.md``.
 """
 import json
 import math

@@ -1,6 +1,6 @@
 """Rig parameters and presets, against the conventions table and the rig's digitised contour.
 
-Reference numbers are typed in from ``shared/design/conventions.md``; the data tests read
+Reference numbers are typed in from ``docs/conventions.md``; the data tests read
 ``../shared/data/rig-logs/shape.json`` (never copied into the project) and skip when it
 is absent.
 """
