@@ -1,6 +1,6 @@
 """Physical, sensor and actuator parameters of the butterfly rig, with presets.
 
-The presets follow ``shared/design/conventions.md``:
+The presets follow ``docs/conventions.md``:
 
 * ``icra2015`` (default): Surov, Shiriaev, Freidovich, Gusev, Paramonov,
   "Case study in non-prehensile manipulation: planning and orbital
