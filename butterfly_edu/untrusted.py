@@ -38,13 +38,12 @@ solution file of 8 bytes is larger than the limit of 4 bytes
 """
 from __future__ import annotations
 
-import io
 import math
 import os
 import stat
 import zipfile
 
-__all__ = ["UntrustedFileError", "read_bounded", "load_npz_bounded", "find_non_finite", "MiB"]
+__all__ = ["UntrustedFileError", "open_bounded", "read_bounded", "load_npz_bounded", "find_non_finite", "MiB"]
 
 MiB = 1 << 20
 
@@ -61,8 +60,43 @@ def _kind(mode):
     return "not a plain file"
 
 
+def open_bounded(path, max_bytes, what="file"):
+    """A regular file of at most ``max_bytes`` bytes, opened for binary reading (checked before any byte is read).
+
+    Opening never blocks (``O_NONBLOCK``: a FIFO is refused, not waited on);
+    ``fstat`` on the open descriptor decides, so a symlink swapped after a
+    check cannot smuggle in a device.
+
+    Returns
+    -------
+    file object
+        Binary, positioned at the start; the caller closes it.
+
+    Raises
+    ------
+    UntrustedFileError
+        Missing or unreadable, not a regular file, or larger than the limit.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOCTTY", 0)
+    try:
+        descriptor = os.open(path, flags)
+    except OSError as error:
+        raise UntrustedFileError(f"{path}: cannot read the {what} ({error.strerror})") from None
+    try:
+        info = os.fstat(descriptor)
+        if not stat.S_ISREG(info.st_mode):
+            raise UntrustedFileError(f"{path}: not a regular file ({_kind(info.st_mode)}); give the path of a file")
+        if info.st_size > max_bytes:
+            raise UntrustedFileError(f"{path}: {what} of {info.st_size} bytes is larger than the limit of "
+                                     f"{max_bytes} bytes")
+        return os.fdopen(descriptor, "rb")
+    except BaseException:
+        os.close(descriptor)
+        raise
+
+
 def read_bounded(path, max_bytes, what="file"):
-    """The bytes of a regular file of at most ``max_bytes`` bytes.
+    """The bytes of a regular file of at most ``max_bytes`` bytes (see :func:`open_bounded`).
 
     Parameters
     ----------
@@ -79,34 +113,16 @@ def read_bounded(path, max_bytes, what="file"):
     Raises
     ------
     UntrustedFileError
-        Missing or unreadable, not a regular file, or too large.
+        Missing or unreadable, not a regular file, or too large (also when it grows while being read).
     """
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOCTTY", 0)
-    try:
-        descriptor = os.open(path, flags)
-    except OSError as error:
-        raise UntrustedFileError(f"{path}: cannot read the {what} ({error.strerror})") from None
-    try:
-        info = os.fstat(descriptor)
-        if not stat.S_ISREG(info.st_mode):
-            raise UntrustedFileError(f"{path}: not a regular file ({_kind(info.st_mode)}); give the path of a file")
-        if info.st_size > max_bytes:
-            raise UntrustedFileError(f"{path}: {what} of {info.st_size} bytes is larger than the limit of "
-                                     f"{max_bytes} bytes")
-        chunks, total = [], 0
-        while total <= max_bytes:
-            chunk = os.read(descriptor, min(1 * MiB, max_bytes + 1 - total))
-            if not chunk:
-                break
-            chunks.append(chunk)
-            total += len(chunk)
-        if total > max_bytes:
-            raise UntrustedFileError(f"{path}: {what} grew beyond the limit of {max_bytes} bytes while being read")
-        return b"".join(chunks)
-    except OSError as error:
-        raise UntrustedFileError(f"{path}: cannot read the {what} ({error.strerror})") from None
-    finally:
-        os.close(descriptor)
+    with open_bounded(path, max_bytes, what) as handle:
+        try:
+            data = handle.read(max_bytes + 1)
+        except OSError as error:
+            raise UntrustedFileError(f"{path}: cannot read the {what} ({error.strerror})") from None
+    if len(data) > max_bytes:
+        raise UntrustedFileError(f"{path}: {what} grew beyond the limit of {max_bytes} bytes while being read")
+    return data
 
 
 def load_npz_bounded(path, max_bytes, max_unpacked_bytes, what="run log"):
@@ -126,9 +142,9 @@ def load_npz_bounded(path, max_bytes, max_unpacked_bytes, what="run log"):
     """
     import numpy as np
 
-    data = read_bounded(path, max_bytes, what)
+    handle = open_bounded(path, max_bytes, what)
     try:
-        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+        with zipfile.ZipFile(handle) as archive:
             members = archive.infolist()
             unpacked = sum(member.file_size for member in members)
             if unpacked > max_unpacked_bytes:
@@ -137,7 +153,8 @@ def load_npz_bounded(path, max_bytes, max_unpacked_bytes, what="run log"):
             bad = [m.filename for m in members if not m.filename.endswith(".npy") or "/" in m.filename]
             if bad:
                 raise UntrustedFileError(f"{path}: {what} holds {bad[0]!r}, which is not an array (.npy)")
-        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+        handle.seek(0)
+        with np.load(handle, allow_pickle=False) as archive:
             return {name: archive[name] for name in archive.files}
     except UntrustedFileError:
         raise
@@ -148,6 +165,8 @@ def load_npz_bounded(path, max_bytes, max_unpacked_bytes, what="run log"):
         raise UntrustedFileError(f"{path}: a member of the {what} cannot be read ({_one_line(error)})") from None
     except Exception as error:  # zlib.error and other decoder failures: still one line, naming the file
         raise UntrustedFileError(f"{path}: the {what} cannot be read ({type(error).__name__}: {_one_line(error)})") from None
+    finally:
+        handle.close()
 
 
 def _one_line(error):

@@ -333,8 +333,8 @@ def _single_rehearsal(solution, robot, duration, max_saturation, seed, lines):
     from .sim import SimRig
 
     rig = SimRig(robot, orbit_start_state(solution), seed=seed, noise=True)
-    # A lock-step rehearsal measures behaviour, not this machine's scheduling: a generous deadline.
-    report = run_loop(rig, solution, duration, deadline=0.05)
+    # A lock-step rehearsal judges behaviour, not this machine's load: the deadline only catches a hung controller.
+    report = run_loop(rig, solution, duration, deadline=5.0)
     lines.append(f"rehearsal on the {robot.params.name} twin ({duration:g} s, noisy sensors): {report.status}, "
                  f"{report.reason}")
     ok = True

@@ -392,8 +392,11 @@ def _write_log(path, arrays, report, spec):
 
 
 def load_log(path):
-    """A run log as ``(arrays, meta)``: a dict of arrays and the metadata dict."""
-    with np.load(path, allow_pickle=False) as data:
-        arrays = {name: data[name] for name in data.files if name != "meta"}
-        meta = json.loads(str(data["meta"]))
-    return arrays, meta
+    """A run log as ``(arrays, meta)``: a dict of arrays and the metadata dict.
+
+    Logs are untrusted input: read and checked by :func:`~butterfly_edu.rig.replay.read_run_log`
+    (RigError with the file and the column for a bad one).
+    """
+    from .replay import read_run_log
+
+    return read_run_log(path)

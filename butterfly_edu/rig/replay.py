@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..untrusted import MiB, UntrustedFileError, read_bounded
+from ..untrusted import MiB, UntrustedFileError, load_npz_bounded, read_bounded
 from .base import Measurement, Rig, RigError, RigSpec
 
-__all__ = ["ReplayRig", "parse_text_log", "TEXT_LOG_FIELDS"]
+__all__ = ["ReplayRig", "parse_text_log", "read_run_log", "TEXT_LOG_FIELDS", "RUN_LOG_COLUMNS"]
 
 TEXT_LOG_FIELDS = ("t", "torque", "theta", "phi", "dtheta", "dphi", "x", "y")
 _LINE = re.compile(r"\[inf\]\s*(t=[^\s\x1b]*)")
@@ -120,6 +120,80 @@ def parse_text_log(path, discard_before=5.0, allow_restarts=False):
     return {name: table[:, i] for i, name in enumerate(TEXT_LOG_FIELDS)}
 
 
+#: Largest run log accepted, on disk and unpacked (a 60 s run at 1 kHz is 0.5 MB on disk and 15 MB of
+#: arrays; 192 MiB holds over 10 minutes). Reading a log never needs much more memory than this.
+MAX_RUN_LOG_BYTES = 192 * MiB
+MAX_RUN_LOG_UNPACKED_BYTES = 192 * MiB
+#: Columns a run log must have; the first three must be finite everywhere (camera columns may be NaN
+#: before the first frame, estimates before the ball is seen).
+RUN_LOG_COLUMNS = ("t", "encoder", "command", "demand", "camera_seq", "camera_valid", "camera_x", "camera_y",
+                   "camera_time", "phi_hat", "phi_d_hat", "transverse", "lateness", "compute_time")
+_FINITE_COLUMNS = ("t", "encoder", "command")
+#: Metadata fields of a run log and their types.
+RUN_LOG_META = {"status": str, "reason": str, "rig": str, "rate": (int, float), "torque_limit": (int, float),
+                "encoder_counts": int, "camera_latency": (int, float), "overruns": int}
+
+
+def read_run_log(path):
+    """A run log (``.npz`` of :func:`~butterfly_edu.rig.loop.run_loop`) as ``(arrays, meta)``, strictly checked.
+
+    The log is untrusted: the archive is read with
+    :func:`~butterfly_edu.untrusted.load_npz_bounded` (never unpickled, sizes
+    bounded before inflating), every column must have one row per sample,
+    ``t``, ``encoder`` and ``command`` must be finite, ``t`` strictly
+    increasing, and the metadata a JSON object with the expected fields.
+
+    Raises
+    ------
+    RigError
+        One line naming the file (and the column or the sample).
+    """
+    import json
+
+    try:
+        arrays = load_npz_bounded(path, MAX_RUN_LOG_BYTES, MAX_RUN_LOG_UNPACKED_BYTES, "run log")
+    except UntrustedFileError as error:
+        raise RigError(str(error)) from None
+    if "meta" not in arrays or arrays["meta"].shape != () or arrays["meta"].dtype.kind != "U":
+        raise RigError(f"{path}: not a butterfly-edu run log (no 'meta' text)")
+    text = str(arrays.pop("meta"))
+    try:
+        meta = json.loads(text) if len(text) <= 1 * MiB else None
+    except (ValueError, RecursionError):
+        meta = None
+    if not isinstance(meta, dict):
+        raise RigError(f"{path}: the run log's 'meta' is not a JSON object")
+    for key, kind in RUN_LOG_META.items():
+        value = meta.get(key)
+        if not isinstance(value, kind) or isinstance(value, bool) or (
+                isinstance(value, float) and not math.isfinite(value)):
+            raise RigError(f"{path}: the run log's meta field '{key}' is missing or not {getattr(kind, '__name__', 'a number')}")
+    if not (meta["rate"] > 0 and meta["torque_limit"] > 0 and meta["encoder_counts"] > 0):
+        raise RigError(f"{path}: the run log's meta has a rate, torque limit or encoder count <= 0")
+    missing = [name for name in RUN_LOG_COLUMNS if name not in arrays]
+    if missing:
+        raise RigError(f"{path}: the run log has no column '{missing[0]}'")
+    samples = arrays["t"].shape[0] if arrays["t"].ndim == 1 else -1
+    for name, column in arrays.items():
+        if column.ndim == 0 or column.shape[0] != samples or column.dtype.kind not in "biuf":
+            raise RigError(f"{path}: column '{name}' has shape {column.shape} and type {column.dtype}; "
+                           f"expected {samples} numeric rows like 't'")
+    if samples < 1:
+        raise RigError(f"{path}: the run log has no samples")
+    for name in _FINITE_COLUMNS:
+        bad = np.flatnonzero(~np.isfinite(arrays[name]))
+        if bad.size:
+            raise RigError(f"{path}: column '{name}' is not finite at sample {bad[0]}")
+    # Equal times are fine: a real-time loop over UDP reads the same measurement twice when the
+    # rig's next one is late (helper D, issue 14).
+    back = np.flatnonzero(np.diff(arrays["t"]) < 0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise RigError(f"{path}: sample {i}: time t = {arrays['t'][i]:g} s does not follow {arrays['t'][i - 1]:g} s "
+                       "(out of order)")
+    return arrays, meta
+
+
 class ReplayRig(Rig):
     """A recording played back sample by sample (lock-step).
 
@@ -159,9 +233,7 @@ class ReplayRig(Rig):
     @classmethod
     def from_run_log(cls, path):
         """From a log of :func:`~butterfly_edu.rig.loop.run_loop`."""
-        from .loop import load_log
-
-        a, meta = load_log(path)
+        a, meta = read_run_log(path)
         spec = RigSpec(f"replay:{Path(path).name}", 1.0 / meta["rate"], meta["torque_limit"], meta["encoder_counts"],
                        200.0, meta["camera_latency"], False)
         return cls(a["t"], a["encoder"], a["camera_seq"], a["camera_valid"], a["camera_x"], a["camera_y"],
