@@ -3,8 +3,10 @@
 Subcommands:
 
 - ``butterfly-edu info``: the version and the parameter presets;
-- ``butterfly-edu lab [--port N] [--no-browser]``: JupyterLab in the repository's
-  ``lectures/`` folder (needs a source checkout, e.g. after ``./course lab``).
+- ``butterfly-edu lab [--port N] [--no-browser] [--workspace DIR] [--sync-only]``: sync the
+  student workspace with the course's ``lectures/`` and ``exercises/`` (see
+  :mod:`butterfly_edu.workspace`), then JupyterLab on it with the ``butterfly-edu`` kernel
+  (needs a source checkout, e.g. after ``./course lab``).
 
 Groups of subcommands that live in other modules (``grade ...``, ``rig ...``)
 are registered in :data:`COMMAND_MODULES` (name to module path), or with
@@ -38,7 +40,8 @@ import shutil
 import sys
 from pathlib import Path
 
-__all__ = ["main", "CLIError", "COMMAND_MODULES", "register_command", "find_repo_root", "lab_command"]
+__all__ = ["main", "CLIError", "COMMAND_MODULES", "register_command", "find_repo_root", "lab_command",
+           "default_workspace", "KERNEL_NAME"]
 
 PROG = "butterfly-edu"
 
@@ -124,9 +127,14 @@ def _build_parser():
     info = commands.add_parser("info", help="print the version and the parameter presets")
     info.set_defaults(handler=_info)
 
-    lab = commands.add_parser("lab", help="open JupyterLab in the repository's lectures/ folder")
+    lab = commands.add_parser("lab", help="sync the student workspace (lectures and exercises), open JupyterLab on it")
     lab.add_argument("--port", type=int, metavar="N", help="port for the Jupyter server")
     lab.add_argument("--no-browser", action="store_true", help="do not open a web browser")
+    lab.add_argument("--workspace", metavar="DIR",
+                     help="the student workspace (default $BUTTERFLY_EDU_WORKSPACE, else workspace/ in the checkout)")
+    lab.add_argument("--course", metavar="DIR",
+                     help="the course checkout whose lectures/ and exercises/ are synced (default: this one)")
+    lab.add_argument("--sync-only", action="store_true", help="sync the workspace with the course, do not start JupyterLab")
     lab.add_argument("--dry-run", action="store_true", help="print the command instead of running it")
     lab.set_defaults(handler=_lab)
 
@@ -175,13 +183,39 @@ def _info(args):
 
 
 # -- lab ---------------------------------------------------------------------
-def lab_command(port=None, no_browser=False):
-    """The command line and working directory of ``butterfly-edu lab``.
+#: The course's Jupyter kernel (``./course`` registers it in ``.venv``).
+KERNEL_NAME = "butterfly-edu"
+
+
+def default_workspace(root=None):
+    """The student workspace: ``$BUTTERFLY_EDU_WORKSPACE``, else ``workspace/`` in the checkout.
+
+    Parameters
+    ----------
+    root : pathlib.Path, optional
+        The repository root (default :func:`find_repo_root`).
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    chosen = os.environ.get("BUTTERFLY_EDU_WORKSPACE")
+    return Path(chosen).expanduser() if chosen else (root or find_repo_root()) / "workspace"
+
+
+def lab_command(port=None, no_browser=False, workspace=None):
+    """The command line, working directory and environment of ``butterfly-edu lab``.
+
+    JupyterLab serves the student workspace (see :mod:`butterfly_edu.workspace`), where the
+    lectures and the exercises open together, on the course kernel ``butterfly-edu``, without
+    the instructor tools. Nothing is synced here: :func:`main` syncs before it starts the lab.
 
     Parameters
     ----------
     port : int, optional
     no_browser : bool
+    workspace : path-like, optional
+        Default :func:`default_workspace`.
 
     Returns
     -------
@@ -189,13 +223,23 @@ def lab_command(port=None, no_browser=False):
         ``jupyter lab ...``, with the ``jupyter`` of this Python environment
         (and ``--allow-root`` when run as root).
     cwd : pathlib.Path
-        The repository's ``lectures/`` folder.
+        The workspace.
+    env : dict
+        The environment: ``JUPYTER_CONFIG_PATH`` starts with the workspace's ``.jupyter``.
 
     Raises
     ------
     CLIError
         If there is no ``lectures/`` folder next to the package (an install
         without a source checkout) or no ``jupyter`` executable.
+
+    Examples
+    --------
+    >>> argv, cwd, env = lab_command(no_browser=True)
+    >>> cwd.name, "--no-browser" in argv
+    ('workspace', True)
+    >>> f"--MappingKernelManager.default_kernel_name={KERNEL_NAME}" in argv
+    True
     """
     root = find_repo_root()
     lectures = root / "lectures"
@@ -210,29 +254,48 @@ def lab_command(port=None, no_browser=False):
     jupyter = str(here) if here.exists() else shutil.which("jupyter")
     if jupyter is None:
         raise CLIError("jupyter is not installed in this environment (pip install jupyterlab, or run ./course lab)")
-    argv = [jupyter, "lab", f"--ServerApp.root_dir={lectures}"]
+    work = Path(workspace).expanduser().resolve() if workspace else default_workspace(root).resolve()
+    config = work / ".jupyter"
+    argv = [jupyter, "lab", f"--ServerApp.root_dir={work}",
+            f"--MappingKernelManager.default_kernel_name={KERNEL_NAME}",
+            f"--LabApp.user_settings_dir={config / 'lab' / 'user-settings'}",
+            f"--LabApp.workspaces_dir={config / 'lab' / 'workspaces'}"]
     if port is not None:
         argv.append(f"--port={port}")
     if no_browser:
         argv.append("--no-browser")
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         argv.append("--allow-root")  # Jupyter refuses root otherwise (containers, CI, the rig PC)
-    return argv, lectures
+    paths = [str(config), *filter(None, os.environ.get("JUPYTER_CONFIG_PATH", "").split(os.pathsep))]
+    env = {**os.environ, "JUPYTER_CONFIG_PATH": os.pathsep.join(paths)}
+    return argv, work, env
 
 
 def _lab(args):
-    argv, cwd = lab_command(port=args.port, no_browser=args.no_browser)
+    from . import workspace
+
+    argv, cwd, env = lab_command(port=args.port, no_browser=args.no_browser, workspace=args.workspace)
     if args.dry_run:
-        print(f"cd {cwd} && " + " ".join(argv))
+        print(f"cd {cwd} && JUPYTER_CONFIG_PATH={env['JUPYTER_CONFIG_PATH']} " + " ".join(argv))
+        return 0
+    if args.course and not (Path(args.course) / "lectures").is_dir():
+        raise CLIError(f"--course {args.course}: no lectures/ folder there")
+    try:
+        report = workspace.sync(Path(args.course) if args.course else find_repo_root(), cwd)
+    except (workspace.WorkspaceError, OSError) as exc:
+        raise CLIError(f"cannot sync the workspace {cwd}: {exc}") from None
+    workspace.lab_config(cwd)
+    print(report.summary(), file=sys.stderr)
+    if args.sync_only:
         return 0
     os.chdir(cwd)
     sys.stdout.flush()
     sys.stderr.flush()
     try:
-        os.execv(argv[0], argv)
+        os.execve(argv[0], argv, env)
     except OSError as exc:
         raise CLIError(f"cannot run {argv[0]}: {exc.strerror}") from None
-    return 0  # pragma: no cover (execv does not return)
+    return 0  # pragma: no cover (execve does not return)
 
 
 # -- dispatch ----------------------------------------------------------------

@@ -62,19 +62,25 @@ def test_lab_without_lectures_is_a_clear_error(tmp_path, monkeypatch, capsys):
     assert "Traceback" not in err
 
 
-def test_lab_runs_jupyter_lab_in_lectures(tmp_path, monkeypatch):
+def test_lab_runs_jupyter_lab_in_the_workspace(tmp_path, monkeypatch):
     (tmp_path / "lectures").mkdir()
+    (tmp_path / "lectures" / "01_a.md").write_text("# a\n")
+    monkeypatch.delenv("BUTTERFLY_EDU_WORKSPACE", raising=False)
     monkeypatch.setattr(cli, "find_repo_root", lambda: tmp_path)
     monkeypatch.setattr(cli.shutil, "which", lambda name: "/usr/bin/jupyter")
     calls = []
     monkeypatch.setattr(cli.os, "chdir", lambda path: calls.append(("chdir", Path(path))))
-    monkeypatch.setattr(cli.os, "execv", lambda exe, argv: calls.append(("execv", exe, argv)))
+    monkeypatch.setattr(cli.os, "execve", lambda exe, argv, env: calls.append(("execve", exe, argv, env)))
     assert cli.main(["lab", "--port", "8899", "--no-browser"]) == 0
-    assert calls[0] == ("chdir", tmp_path / "lectures")
-    _, exe, argv = calls[1]
+    workspace = (tmp_path / "workspace").resolve()
+    assert calls[0] == ("chdir", workspace)
+    assert (workspace / "lectures" / "01_a.md").read_text() == "# a\n"     # synced before the lab starts
+    _, exe, argv, env = calls[1]
     assert Path(exe).name == "jupyter" and argv[0] == exe and argv[1] == "lab"
     assert "--port=8899" in argv and "--no-browser" in argv
-    assert f"--ServerApp.root_dir={tmp_path / 'lectures'}" in argv
+    assert f"--ServerApp.root_dir={workspace}" in argv
+    assert "--MappingKernelManager.default_kernel_name=butterfly-edu" in argv
+    assert env["JUPYTER_CONFIG_PATH"].split(":")[0] == str(workspace / ".jupyter")
 
 
 def test_lab_dry_run(tmp_path, monkeypatch, capsys):
