@@ -30,7 +30,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
-from .robot import contact_force_terms
+from .terms import contact_force_terms
 from .servo import ServoConstraint, ServoConstraintError
 
 __all__ = ["alpha_beta_gamma", "ReducedDynamics", "SingularServoConstraintError"]

@@ -35,80 +35,10 @@ import numpy as np
 
 from .geometry import BallCurve
 from .parameters import RobotParameters, preset
+from .terms import contact_force_terms, rolling_terms
+from .terms import solve_2x2 as _solve_2x2
 
-__all__ = ["ButterflyRobot", "rolling_terms"]
-
-
-def rolling_terms(theta, theta_d, x_d, rho_x, rho_y, tau_x, tau_y, kappa, s_x, s_xx, params, sin=np.sin, cos=np.cos):
-    """Entries of M, C q_d and G of the rolling model in ``(theta, x)``.
-
-    Plain arithmetic, so floats (with ``math.sin``/``math.cos``) and arrays
-    both work. x is any coordinate of the ball-centre curve: phi
-    (``s_x = s_phi``), the edge angle p, or s itself (``s_x = 1, s_xx = 0``).
-
-    Returns
-    -------
-    tuple
-        ``(M11, M12, M22, c1, c2, G1, G2)`` where ``(c1, c2) = C(q, q_d) q_d``.
-    """
-    m = params.mass
-    J_b = params.ball_inertia
-    R = params.rolling_radius
-    g = params.gravity
-    rho_dot_tau = rho_x * tau_x + rho_y * tau_y
-    rho_cross_tau = rho_x * tau_y - rho_y * tau_x
-    h = m * rho_cross_tau - J_b / R
-    m_e = m + J_b / (R * R)
-    M11 = m * (rho_x * rho_x + rho_y * rho_y) + J_b + params.frame_inertia
-    M12 = h * s_x
-    M22 = m_e * s_x * s_x
-    # Christoffel symbols; M depends on x only (dM11/dx = 2 m rho.tau s_x,
-    # dh/dx = -m kappa rho.tau s_x).
-    a = m * s_x * rho_dot_tau
-    C12_x = -m * kappa * rho_dot_tau * s_x * s_x + h * s_xx
-    c1 = a * theta_d * x_d + (a * theta_d + C12_x * x_d) * x_d
-    c2 = -a * theta_d * theta_d + m_e * s_x * s_xx * x_d * x_d
-    sin_t, cos_t = sin(theta), cos(theta)
-    G1 = m * g * (cos_t * rho_x - sin_t * rho_y)
-    G2 = m * g * s_x * (sin_t * tau_x + cos_t * tau_y)
-    return M11, M12, M22, c1, c2, G1, G2
-
-
-def _solve_2x2(M11, M12, M22, b1, b2):
-    det = M11 * M22 - M12 * M12
-    return (M22 * b1 - M12 * b2) / det, (M11 * b2 - M12 * b1) / det
-
-
-def contact_force_terms(theta, theta_d, theta_dd, s_d, rho_x, rho_y, tau_x, tau_y, kappa, params, sin=np.sin, cos=np.cos):
-    """Exact ``(F_n, F_t)`` from the frame's acceleration and the state.
-
-    ``F_n = m (rho.tau theta_dd - rho.n theta_d^2 + 2 theta_d s_d - kappa s_d^2 + g y^T T n)``
-    is the normal part of ``m r_dd - m g_vec``; ``F_t`` follows from the same
-    balance along tau together with the ball's spin balance
-    ``J_b (theta_dd + psi_dd) = R F_t`` and ``psi = -s/R``.
-    """
-    m = params.mass
-    J_b = params.ball_inertia
-    R = params.rolling_radius
-    g = params.gravity
-    sin_t, cos_t = sin(theta), cos(theta)
-    rho_dot_tau = rho_x * tau_x + rho_y * tau_y
-    rho_cross_tau = rho_x * tau_y - rho_y * tau_x
-    # n = J tau = (-tau_y, tau_x), so rho.n = -rho x tau.
-    gravity_n = sin_t * (-tau_y) + cos_t * tau_x
-    gravity_t = sin_t * tau_x + cos_t * tau_y
-    F_n = m * (
-        rho_dot_tau * theta_dd
-        + rho_cross_tau * theta_d * theta_d
-        + 2 * theta_d * s_d
-        - kappa * s_d * s_d
-        + g * gravity_n
-    )
-    F_t = (
-        J_b * m * ((rho_cross_tau + R) * theta_dd - rho_dot_tau * theta_d * theta_d + g * gravity_t)
-        / (J_b + m * R * R)
-    )
-    return F_n, F_t
+__all__ = ["ButterflyRobot", "rolling_terms", "contact_force_terms"]  # the terms live in butterfly_edu.terms
 
 
 def _pair(value, name, what):

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .robot import contact_force_terms
+from .terms import contact_force_terms
 
 __all__ = ["simulate", "simulate_sampled", "SimulationResult", "SimulationError"]
 
