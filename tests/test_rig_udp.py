@@ -1,43 +1,71 @@
-"""Rig adapter over UDP: protocol fields, the emulator, bad networks, a dead rig, and the CLI."""
+"""Rig adapter over UDP: protocol fields, the emulator, bad and hostile networks, a dead rig, and the CLI.
+
+The network fault-injection catalogue (bad reset, flood, foreign source,
+sequence lock-out, reconnect, wrong key, old protocol version) is
+:data:`NETWORK_FAULTS`: each case attacks a live emulator over real UDP
+sockets on 127.0.0.1 and returns a one-line report; the test checks that the
+emulator still serves, that the case ended in its safe state, and that a
+normal session works right after it. The 20-session soak runs ``rig
+emulate`` as users do.
+"""
 from __future__ import annotations
 
 import math
+import os
+import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from butterfly_edu.rig import Emulator, Fault, Impairment, SimRig, UdpRig, load_log, orbit_start_state, run_loop
+from butterfly_edu.rig import Emulator, Fault, Impairment, RigError, SimRig, UdpRig, load_log, orbit_start_state, run_loop
 from butterfly_edu.rig import cli
 from butterfly_edu.rig.protocol import (
-    HEADER, MAGIC, PAYLOADS, VERSION, Command, MeasurementPacket, ProtocolError, Reset, pack, unpack,
+    END_FLAG, HEADER, MAC_FLAG, MAGIC, MAX_SEQ_JUMP, PAYLOADS, STOP_FLAG, TAG_BYTES, VERSION, Command,
+    MeasurementPacket, ProtocolError, Refusal, Reset, is_newer, load_key, pack, seq_add, unpack,
 )
 from test_rig_core import RELAXED
 
 # Real time on loopback: run alone (./course test runs these after the parallel part).
 pytestmark = pytest.mark.realtime
 
+KEY = b"course lab key, 32 bytes long..."
+# The command users run (the venv's console script), or the same entry point through python -m.
+_SCRIPT = Path(sys.executable).with_name("butterfly-edu")
+BUTTERFLY_EDU = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "butterfly_edu.cli"]
 
-def test_every_field_round_trips():
+
+# -- packets ----------------------------------------------------------------------------------
+def test_every_field_round_trips_with_and_without_a_mac():
     packets = [
-        MeasurementPacket(seq=2**32 - 1, timestamp=12.25, encoder=-(2**40), camera_seq=77, camera_valid=True,
-                          camera_x=-0.0123, camera_y=0.0851, camera_time=12.24, torque=-0.05, faults=0b1010_0101,
-                          last_command=99),
-        Command(seq=5, timestamp=1.0, torque=0.0999, answers=4, flags=1),
-        Reset(seq=1, timestamp=0.0, theta=0.1, phi=-0.2, theta_d=0.3, phi_d=1.5),
+        MeasurementPacket(session=0xDEADBEEF, seq=2**32 - 1, timestamp=12.25, encoder=-(2**40), camera_seq=77,
+                          camera_valid=True, camera_x=-0.0123, camera_y=0.0851, camera_time=12.24, torque=-0.05,
+                          faults=0b1010_0101, last_command=99),
+        Command(session=1, seq=5, timestamp=1.0, torque=0.0999, answers=4, flags=STOP_FLAG | END_FLAG),
+        Reset(session=7, seq=1, timestamp=0.0, theta=0.1, phi=-0.2, theta_d=0.3, phi_d=1.5),
+        Refusal(session=7, seq=3, timestamp=2.0, refused=1, code=1, text="state (nan, 0, 0, 0) is not finite"),
     ]
     for packet in packets:
-        data = pack(packet)
-        assert unpack(data) == packet
-        magic, version, kind, flags, seq, timestamp = HEADER.unpack_from(data)
-        assert (magic, version, flags, seq, timestamp) == (MAGIC, VERSION, 0, packet.seq, packet.timestamp)
-        assert len(data) == HEADER.size + PAYLOADS[kind].size + 4
-        assert struct.unpack_from("<I", data, len(data) - 4)[0] == zlib.crc32(data[:-4])
-    nan = unpack(pack(MeasurementPacket(1, 0.0, 0, 0, False, math.nan, math.nan, math.nan, math.nan, 0, 0)))
+        for key in (None, KEY):
+            data = pack(packet, key)
+            got = unpack(data, key)
+            if isinstance(packet, Refusal):  # the text field is 32 bytes
+                assert got.text == packet.text.encode()[:32].decode()
+                got = packet
+            assert got == packet
+            magic, version, kind, flags, session, seq, timestamp = HEADER.unpack_from(data)
+            assert (magic, version, session, seq, timestamp) == (MAGIC, VERSION, packet.session, packet.seq,
+                                                                 packet.timestamp)
+            assert flags == (MAC_FLAG if key else 0)
+            assert len(data) == HEADER.size + PAYLOADS[kind].size + (TAG_BYTES if key else 0) + 4
+            assert struct.unpack_from("<I", data, len(data) - 4)[0] == zlib.crc32(data[:-4])
+    nan = unpack(pack(MeasurementPacket(1, 1, 0.0, 0, 0, False, math.nan, math.nan, math.nan, math.nan, 0, 0)))
     assert math.isnan(nan.camera_x) and not nan.camera_valid
 
 
@@ -45,24 +73,69 @@ def _with_crc(body):
     return body + struct.pack("<I", zlib.crc32(body))
 
 
-def test_corrupt_wrong_version_and_malformed_packets_are_rejected():
-    data = pack(Command(1, 0.0, 0.01, 0, 0))
-    for index in (0, 5, 20, len(data) - 1):
+def _version_1_command(seq=1, torque=0.05):
+    """A command as a version-1 client (butterfly-edu before this protocol) sends it."""
+    return _with_crc(struct.pack("<4sBBHId", MAGIC, 1, 2, 0, seq, 0.0) + struct.pack("<dII", torque, 0, 0))
+
+
+def test_corrupt_wrong_version_wrong_key_and_malformed_packets_are_rejected():
+    data = pack(Command(3, 1, 0.0, 0.01, 0, 0))
+    for index in (0, 5, 8, 24, len(data) - 1):
         bad = data[:index] + bytes([data[index] ^ 0xFF]) + data[index + 1:]
         with pytest.raises(ProtocolError, match="checksum"):
             unpack(bad)
-    with pytest.raises(ProtocolError, match="version 2"):
-        unpack(_with_crc(data[:4] + bytes([2]) + data[5:-4]))
+    with pytest.raises(ProtocolError, match="protocol version 1, this side speaks version 2"):
+        unpack(_version_1_command())
     with pytest.raises(ProtocolError, match="magic"):
         unpack(_with_crc(b"XXXX" + data[4:-4]))
     with pytest.raises(ProtocolError, match="unknown packet type 9"):
         unpack(_with_crc(data[:5] + bytes([9]) + data[6:-4]))
-    with pytest.raises(ProtocolError, match="must be 40 bytes"):
+    with pytest.raises(ProtocolError, match="must be 44 bytes"):
         unpack(_with_crc(data[:-4] + b"\0"))
     with pytest.raises(ProtocolError, match="too short"):
         unpack(b"BFLY")
+    tagged = pack(Command(3, 1, 0.0, 0.01, 0, 0), KEY)
+    with pytest.raises(ProtocolError, match="MAC missing"):
+        unpack(data, KEY)
+    with pytest.raises(ProtocolError, match="MAC mismatch"):
+        unpack(tagged, b"x" * 32)
+    with pytest.raises(ProtocolError, match="no shared key"):
+        unpack(tagged)
+    # A forged tag with a correct CRC is still caught by the MAC.
+    forged = bytearray(tagged[:-4])
+    forged[24] ^= 1
+    with pytest.raises(ProtocolError, match="MAC mismatch"):
+        unpack(_with_crc(bytes(forged)), KEY)
 
 
+def test_sequence_numbers_compare_modulo_2_32_within_a_window():
+    assert is_newer(0, 2**32 - 1) and is_newer(5, 2**32 - 3) and not is_newer(2**32 - 3, 5)
+    assert not is_newer(7, 7) and not is_newer(6, 7)
+    assert is_newer(7 + MAX_SEQ_JUMP, 7) and not is_newer(7 + MAX_SEQ_JUMP + 1, 7)
+    assert not is_newer(2**32 - 1, 100)  # the lock-out packet of issue 14 is simply old
+    assert seq_add(2**32 - 1) == 0 and seq_add(5, 2**32) == 5
+
+
+def test_shared_key_from_a_file_or_the_environment(tmp_path):
+    path = tmp_path / "rig.key"
+    path.write_bytes(KEY + b"\n")
+    assert load_key(path, environ={}) == KEY
+    assert load_key(environ={"BUTTERFLY_RIG_KEY_FILE": str(path)}) == KEY
+    assert load_key(environ={"BUTTERFLY_RIG_KEY": KEY.decode()}) == KEY
+    assert load_key(environ={}) is None
+    with pytest.raises(ValueError, match="at least 16"):
+        load_key(environ={"BUTTERFLY_RIG_KEY": "short"})
+    with pytest.raises(ValueError, match="not a regular file"):
+        load_key(tmp_path, environ={})
+    with pytest.raises(ValueError, match="No such file"):
+        load_key(tmp_path / "missing", environ={})
+    big = tmp_path / "big.key"
+    big.write_bytes(b"k" * 5000)
+    with pytest.raises(ValueError, match="at most 4096"):
+        load_key(big, environ={})
+
+
+# -- the emulator and the client ------------------------------------------------------------
 @pytest.fixture
 def emulator_factory(solution):
     made = []
@@ -78,7 +151,7 @@ def emulator_factory(solution):
         emulator.stop()
 
 
-def _xi_rms(solution, log):
+def _xi_rms(log):
     xi = log["transverse"][:, 0]
     return float(np.sqrt(np.nanmean(xi[500:] ** 2)))
 
@@ -97,8 +170,9 @@ def test_same_result_on_simrig_lockstep_and_through_the_emulator(solution, emula
     # the lock-step twin does not have: its xi RMS was 0.5-0.85 in clean runs (lock-step 0.14),
     # against an orbit whose phi_d^2 itself swings by ~3 rad^2/s^2.
     assert abs(a["phi_hat"][-1] - b["phi_hat"][-1]) < 0.3
-    assert _xi_rms(solution, a) < 0.4 and _xi_rms(solution, b) < 1.0
+    assert _xi_rms(a) < 0.4 and _xi_rms(b) < 1.0
     assert emulator.stats["commands"] > 2500 and not emulator.invalid
+    assert emulator.sessions[0]["end"] == "ended by the client" and emulator.session is None
 
 
 def test_bad_network_is_survived(solution, emulator_factory):
@@ -106,13 +180,15 @@ def test_bad_network_is_survived(solution, emulator_factory):
     rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution))
     report = run_loop(rig, solution, 2.0, deadline=RELAXED)
     assert report.ok, report.summary()
-    assert emulator.invalid["checksum mismatch"] > 0 and emulator.stats["stale commands"] > 0
+    assert emulator.invalid["checksum mismatch"] > 0 and emulator.stats["stale packets"] > 0
     assert rig.invalid["checksum mismatch"] > 0 and rig.stats["stale measurements"] > 0
 
 
-def test_watchdog_zeroes_torque_when_commands_stop(solution, emulator_factory):
+def test_first_read_is_clean_and_the_watchdog_zeroes_torque_when_commands_stop(solution, emulator_factory):
     emulator = emulator_factory()
     with UdpRig(*emulator.address, initial_state=orbit_start_state(solution)) as rig:
+        time.sleep(0.1)  # a slow start: a reset leaves zero torque, so the watchdog is not armed yet
+        assert rig.read().faults == 0
         rig.write(0.05)
         time.sleep(0.1)  # no commands: the watchdog trips
         m = rig.read()
@@ -121,15 +197,33 @@ def test_watchdog_zeroes_torque_when_commands_stop(solution, emulator_factory):
         rig.write(0.02)
         time.sleep(0.01)
         assert not rig.read().faults & Fault.WATCHDOG
+    assert emulator.watchdog_delays and max(emulator.watchdog_delays) < 0.1
+
+
+def _emulate(*args, env=None):
+    """``butterfly-edu rig emulate`` as a subprocess: ``(process, port)``."""
+    process = subprocess.Popen([*BUTTERFLY_EDU, "rig", "emulate", "--port", "0", *args],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    line = process.stdout.readline()
+    assert line.startswith("listening on"), line + process.stderr.read()
+    return process, int(line.strip().rsplit(":", 1)[1])
+
+
+def _end(process):
+    """Stop an emulator subprocess the way a user does (SIGTERM): ``(returncode, stderr)``."""
+    if process.poll() is None:
+        process.terminate()
+    try:
+        _, err = process.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        _, err = process.communicate()
+    return process.returncode, err
 
 
 def test_killed_emulator_is_detected_and_the_loop_stops(solution, tmp_path):
-    process = subprocess.Popen([sys.executable, "-m", "butterfly_edu.rig.cli", "emulate", "--port", "0"],
-                               stdout=subprocess.PIPE, text=True)
+    process, port = _emulate()
     try:
-        line = process.stdout.readline()
-        assert line.startswith("listening on"), line
-        port = int(line.strip().rsplit(":", 1)[1])
         def kill_mid_run(info):  # once the run is under way (robust against a slow start on a busy machine)
             if info["t"] > 0.5 and process.poll() is None:
                 process.kill()
@@ -147,15 +241,284 @@ def test_killed_emulator_is_detected_and_the_loop_stops(solution, tmp_path):
 
 
 def test_no_rig_at_the_address_is_a_clear_error():
-    from butterfly_edu.rig import RigError
-
-    import socket
-
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     with pytest.raises(RigError, match="no answer from the rig"):
         UdpRig("127.0.0.1", port, connect_timeout=0.2).open()
+
+
+# -- the network fault-injection catalogue --------------------------------------------------
+def _still_serves(emulator, solution):
+    """A normal 0.3 s session right after an attack: the emulator is healthy."""
+    rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution), key=emulator.key or b"",
+                 connect_timeout=5.0)
+    report = run_loop(rig, solution, 0.3, deadline=RELAXED)
+    return report.ok and rig.stats["measurements"] > 0, report.reason
+
+
+def _wait_for(condition, timeout=5.0):
+    """Poll ``condition`` until it holds (the emulator thread handles packets within a cycle or so)."""
+    end = time.perf_counter() + timeout
+    while not condition() and time.perf_counter() < end:
+        time.sleep(0.005)
+    return condition()
+
+
+def _raw_socket():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.5)
+    return s
+
+
+def fault_bad_reset(emulator, solution):
+    """Resets with NaN, inf, a huge speed or a far angle: refused with a reason, nothing restarts."""
+    lines = []
+    for state in [(math.nan, 0, 0, 0), (0, math.inf, 0, 0), (0, 0, 0, 1e6), (0, 0, -1e9, 0), (1e300, 0, 0, 0)]:
+        with pytest.raises(RigError, match="refused: invalid reset") as error:
+            UdpRig(*emulator.address, initial_state=state, connect_timeout=2.0).open()
+        lines.append(str(error.value))
+    assert emulator.stats["resets refused"] == 5 and emulator.stats["resets"] == 0 and emulator.rig is None
+    assert emulator.session is None  # a refused reset binds nothing
+    return lines[2]
+
+
+def fault_flood(emulator, solution):
+    """600k packets/s of garbage from another host: the 20 ms watchdog still acts on time."""
+    rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution))
+    rig.open()
+    host, port = emulator.address
+    flooder = subprocess.Popen([sys.executable, "-c", (
+        "import os, socket, struct, sys, time, zlib\n"
+        "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
+        f"a = ({host!r}, {port})\n"
+        "body = struct.pack('<4sBBHIId', b'BFLY', 2, 2, 0, 99, 1, 0.0) + struct.pack('<dII', 0.1, 0, 0)\n"
+        "junk = [os.urandom(n) for n in (20, 44, 80, 600)] + [body + struct.pack('<I', zlib.crc32(body))]\n"
+        "print('go', flush=True)\n"
+        "end = time.perf_counter() + 1.5\n"
+        "while time.perf_counter() < end:\n"
+        "    for j in junk: s.sendto(j, a)\n")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert flooder.stdout.readline().strip() == "go"
+        time.sleep(0.2)  # the flood is on
+        before = emulator.stats["foreign packets"]
+        for _ in range(300):  # hold the torque limit for 0.3 s, as a controller might
+            rig.write(0.1)
+            rig.read()
+            time.sleep(0.001)
+        rig._socket.close()  # the client dies in the middle of the flood
+        rig._socket = None
+        time.sleep(0.3)
+        flooded = emulator.stats["foreign packets"] - before
+    finally:
+        flooder.kill()
+        flooder.wait(timeout=5)
+    delays = emulator.watchdog_delays
+    assert flooded > 20_000, f"the flood was too weak to test anything ({flooded} packets)"
+    assert delays, "the watchdog never tripped"
+    # Before the fix the held torque lasted 0.1-0.5 s under a flood. On time means the 20 ms plus
+    # one cycle; the rest is margin for a stalled emulator thread, 5x below the old failure.
+    assert max(delays) < emulator.watchdog + 0.02, delays
+    assert emulator.rig._command == 0.0 and emulator.watchdog_active and emulator.stats["sessions"] == 1
+    assert emulator.stats["receive budget used up"] + emulator.stats["packet limit per cycle reached"] > 0
+    return (f"flood of {flooded} packets in 0.5 s: watchdog tripped {delays[-1] * 1e3:.1f} ms after the last "
+            f"command ({len(delays)} trips, worst {max(delays) * 1e3:.1f} ms), torque zero")
+
+
+def fault_foreign_source(emulator, solution):
+    """Another host's valid commands and resets mid-run: no redirect, no restart, 'busy' refusals."""
+    stranger = _raw_socket()
+    rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution))
+    sent = [0]
+
+    def attack(info):
+        # valid packets of its own session, and of the client's session id (a spoofed session)
+        for session in (0x5EC0_0001, rig.session):
+            for packet in (Command(session, sent[0] + 1, 0.0, 0.1, 0, 0),
+                           Reset(session, sent[0] + 2, 0.0, 0.0, 0.0, 5.0, 0.0)):
+                stranger.sendto(pack(packet), emulator.address)
+                sent[0] += 1
+
+    report = run_loop(rig, solution, 1.5, deadline=RELAXED, status_callback=attack)
+    refusals, measurements = 0, 0
+    stranger.setblocking(False)
+    while True:
+        try:
+            packet = unpack(stranger.recv(2048))
+        except BlockingIOError:
+            break
+        refusals += isinstance(packet, Refusal) and packet.code == 2
+        measurements += isinstance(packet, MeasurementPacket)
+    stranger.close()
+    assert report.ok, report.summary()
+    assert emulator.stats["resets"] == 1 and emulator.stats["sessions"] == 1  # only the client's own reset
+    assert measurements == 0 and 1 <= refusals <= 1.5 / 0.05 + 2  # rate-limited, no amplification
+    assert emulator.stats["foreign packets"] == sent[0]
+    return f"{sent[0]} foreign packets: {refusals} 'busy' refusals, 0 measurements redirected, run {report.status}"
+
+
+def fault_sequence_lock_out(emulator, solution):
+    """The client's counter wraps through 2^32 - 1 -> 0, and a forged 2^32 - 1 from its address is old."""
+    rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution), initial_seq=2**32 - 200)
+    forged = [0]
+
+    def forge(info):  # from the client's own socket, with its session: only the sequence number is hostile
+        if forged[0] == 0 and info["t"] > 0.4:
+            rig._socket.send(pack(Command(rig.session, 2**32 - 1, 0.0, 0.1, 0, 0)))
+            forged[0] = 1
+
+    report = run_loop(rig, solution, 1.0, deadline=RELAXED, status_callback=forge)
+    assert forged[0] and report.ok, report.summary()
+    assert rig._seq < 2**31 and emulator.stats["commands"] >= 900  # wrapped, and every command kept working
+    assert emulator.stats["stale packets"] == 1
+    assert emulator.stats["watchdog trips"] == 0
+    return f"sequence wrapped to {rig._seq}, forged seq 2^32-1 ignored, run {report.status} ({report.cycles} cycles)"
+
+
+def fault_reconnect(emulator, solution):
+    """A client that dies without ending its session: the next one gets 'busy', then the rig, clean."""
+    crashed = UdpRig(*emulator.address, initial_state=orbit_start_state(solution))
+    crashed.open()
+    for _ in range(50):
+        crashed.write(0.05)
+        time.sleep(0.001)
+    crashed._socket.close()  # killed: no STOP, no END
+    crashed._socket = None
+    start = time.perf_counter()
+    rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution), connect_timeout=5.0)
+    rig.open()
+    waited = time.perf_counter() - start
+    first = rig.read()
+    rig.stop()
+    rig.close()
+    _wait_for(lambda: emulator.session is None)
+    assert first.faults == 0, Fault(first.faults).describe()
+    assert rig.stats["refusals"] >= 1 and waited < emulator.session_timeout + 1.0
+    assert emulator.sessions[0]["end"].startswith("timed out") and emulator.sessions[1]["end"] == "ended by the client"
+    assert emulator.stats["watchdog trips"] == 1  # the crashed client's torque was zeroed
+    return f"reconnected after {waited:.2f} s (old session {emulator.sessions[0]['end']}), first read clean"
+
+
+def fault_wrong_key(emulator, solution):
+    """A lab rig with a shared key: no key and a wrong key are both clear errors; the right key works."""
+    with pytest.raises(RigError, match="requires a shared key"):
+        UdpRig(*emulator.address, initial_state=orbit_start_state(solution), key=b"", connect_timeout=2.0).open()
+    with pytest.raises(RigError, match="no answer.*rejected.*MAC") as error:
+        UdpRig(*emulator.address, initial_state=orbit_start_state(solution), key=b"w" * 32,
+               connect_timeout=0.5).open()
+    assert emulator.invalid["MAC mismatch"] > 0 and emulator.stats["sessions"] == 0
+    return str(error.value)
+
+
+def fault_old_protocol_version(emulator, solution):
+    """A version-1 client: its packets are refused by version, and the emulator says so once."""
+    old = _raw_socket()
+    for seq in range(1, 21):
+        old.sendto(_version_1_command(seq), emulator.address)
+    time.sleep(0.1)
+    old.close()
+    assert emulator.invalid["protocol version 1, this side speaks version 2"] == 20
+    assert emulator.session is None and emulator.rig is None
+    lines = [line for line in emulator.log_lines if "protocol version 1" in line]
+    assert len(lines) == 1, emulator.log_lines
+    return lines[0]
+
+
+NETWORK_FAULTS = {
+    "bad_reset": (fault_bad_reset, {}),
+    "flood": (fault_flood, {}),
+    "foreign_source": (fault_foreign_source, {}),
+    "sequence_lock_out": (fault_sequence_lock_out, {}),
+    "reconnect": (fault_reconnect, {}),
+    "wrong_key": (fault_wrong_key, {"key": KEY}),
+    "old_protocol_version": (fault_old_protocol_version, {}),
+}
+
+
+@pytest.mark.parametrize("name", list(NETWORK_FAULTS))
+def test_network_fault_catalogue(name, solution, emulator_factory):
+    attack, options = NETWORK_FAULTS[name]
+    log_lines = []
+    emulator = emulator_factory(log=log_lines.append, **options)
+    emulator.log_lines = log_lines
+    report = attack(emulator, solution)
+    assert isinstance(report, str) and report and "\n" not in report and "Traceback" not in report, report
+    assert emulator._thread.is_alive(), "the emulator died"
+    ok, reason = _still_serves(emulator, solution)
+    assert ok, f"{name}: the emulator does not serve a normal session afterwards: {reason}"
+    assert all("\n" not in line for line in log_lines)
+    print(f"{name}: {report}")
+
+
+# -- sessions, back to back, as users run them -----------------------------------------------
+def test_rig_emulate_and_rig_run_as_commands_run_stop_run_again(solution_path, tmp_path):
+    process, port = _emulate("--seed", "3")
+    try:
+        for i in range(2):  # the second run on one emulator was the one that failed at cycle 1
+            log = tmp_path / f"run{i}.npz"
+            done = subprocess.run([*BUTTERFLY_EDU, "rig", "run", str(solution_path),
+                                   "--rig", f"udp://127.0.0.1:{port}", "--duration", "2", "--deadline", "0.05",
+                                   "--log", str(log)], capture_output=True, text=True, timeout=120)
+            assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+            assert "run completed" in done.stdout and "Traceback" not in done.stderr
+            arrays, meta = load_log(log)
+            assert meta["status"] == "completed" and not arrays["rig_faults"].any()
+        # A bad reset from a raw socket does not kill the command-line emulator either.
+        with _raw_socket() as s:
+            s.sendto(pack(Reset(77, 1, 0.0, math.nan, 0.0, 0.0, 0.0)), ("127.0.0.1", port))
+            refusal = unpack(s.recv(2048))
+        assert isinstance(refusal, Refusal) and "not finite" in refusal.text
+        assert process.poll() is None
+    finally:
+        code, err = _end(process)
+    assert code == 0 and "Traceback" not in err, err
+    assert err.count("ended by the client") == 2 and "refused a reset" in err
+
+
+def test_rig_run_against_a_keyed_emulator(solution_path, tmp_path):
+    key_file = tmp_path / "rig.key"
+    key_file.write_bytes(KEY)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("BUTTERFLY_RIG_KEY")}
+    process, port = _emulate("--key-file", str(key_file), env=env)
+    try:
+        command = [*BUTTERFLY_EDU, "rig", "run", str(solution_path),
+                   "--rig", f"udp://127.0.0.1:{port}", "--duration", "0.5", "--deadline", "0.05"]
+        refused = subprocess.run(command, capture_output=True, text=True, timeout=120, env=env)
+        assert refused.returncode == 1 and "requires a shared key" in refused.stdout + refused.stderr
+        assert "Traceback" not in refused.stderr
+        done = subprocess.run(command + ["--key-file", str(key_file)], capture_output=True, text=True, timeout=120,
+                              env=env)
+        assert done.returncode == 0 and "run completed" in done.stdout, done.stdout[-2000:] + done.stderr[-2000:]
+    finally:
+        code, err = _end(process)
+    assert code == 0 and "MAC" in err and "Traceback" not in err, err
+
+
+SOAK_SESSIONS, SOAK_SECONDS = 20, 5.0
+
+
+def test_twenty_back_to_back_sessions_on_one_emulator(solution):
+    """Run, stop and run again for minutes: every session on one ``rig emulate`` completes."""
+    process, port = _emulate()
+    reports, rigs = [], []
+    try:
+        start = orbit_start_state(solution)
+        for _ in range(SOAK_SESSIONS):
+            rig = UdpRig("127.0.0.1", port, initial_state=start, connect_timeout=10.0)
+            # The controller deadline is not what this test is about (see benchmarks/bench_udp_soak.py).
+            reports.append(run_loop(rig, solution, SOAK_SECONDS, deadline=RELAXED))
+            rigs.append(rig)
+    finally:
+        code, err = _end(process)
+    failed = [f"session {i}: {r.reason}" for i, r in enumerate(reports) if not r.ok]
+    assert not failed, failed
+    assert all(r.cycles == SOAK_SECONDS * 1000 for r in reports)
+    assert code == 0 and err.count("ended by the client") == SOAK_SESSIONS, err
+    assert "timed out" not in err and "refused" not in err
+    print(f"{SOAK_SESSIONS} sessions of {SOAK_SECONDS:g} s completed; scheduling {rigs[0].scheduling}; "
+          f"worst jitter p99 {max(r.lateness_p99 for r in reports) * 1e3:.2f} ms, "
+          f"overruns {sum(r.overruns for r in reports)}")
 
 
 # -- CLI --------------------------------------------------------------------------------------
