@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import butterfly_edu as be
-from butterfly_edu.rig import SimRig
+from butterfly_edu.rig import RigError, SimRig
 from butterfly_edu.rig.cli import main
 from butterfly_edu.rig.fidelity import (RollingModel, load_recording, replay_fidelity, split_runs,
                                         unactuated_residual)
@@ -69,6 +69,22 @@ def step_log(tmp_path_factory):
     path = tmp_path_factory.mktemp("logs") / "step.txt"
     path.write_text("\n".join(lines))
     return path
+
+
+@pytest.fixture(scope="module")
+def two_level_logs(tmp_path_factory):
+    """Torque steps of 0.01 and 0.05 N m without the ball, three runs each, one log per level."""
+    folder = tmp_path_factory.mktemp("levels")
+    paths = []
+    for level in (0.01, 0.05):
+        lines = []
+        for run in range(3):
+            rig = SimRig(NTNU, initial_state=(0.3 * run, 0.0, 0.0, 0.0), seed=10 + run, noise=False)
+            rig.ball_on = False
+            lines += _record(rig, 0.6, lambda t, *_, u=level: u, ball=False)
+        paths.append(folder / f"step_{level:g}.txt")
+        paths[-1].write_text("\n".join(lines))
+    return paths
 
 
 @pytest.fixture(scope="module")
@@ -160,6 +176,48 @@ def test_frame_identification_recovers_the_twin(step_log):
     assert low < result.frame_inertia < high
 
 
+def test_two_torque_levels_separate_inertia_and_coulomb_friction(two_level_logs):
+    """A_k = (u_k - c)/J_f at 0.01 and 0.05 N m: the twin's J_f, c and b come back within their standard errors."""
+    runs = [run for path in two_level_logs for run in split_runs(path)]
+    result = identify_frame(runs)
+    assert result.coulomb_identified and result.levels == (0.01, 0.05) and result.runs == 6
+    truth = {"J_f": (NTNU.frame_inertia, result.frame_inertia, max(result.frame_inertia_se, result.spread_se)),
+             "c": (NTNU.actuator.coulomb_friction, result.coulomb, max(result.coulomb_se, result.coulomb_spread_se)),
+             "b": (NTNU.actuator.viscous_friction, result.viscous, result.viscous_se)}
+    for name, (true, found, se) in truth.items():
+        assert abs(found - true) <= 3 * se, (name, found, true, se)
+    # and the errors are informative, not absurdly large: J_f to 0.1 %, c to 5 %, b to 10 %
+    assert truth["J_f"][2] < 1e-3 * NTNU.frame_inertia
+    assert truth["c"][2] < 0.05 * NTNU.actuator.coulomb_friction
+    assert truth["b"][2] < 0.1 * NTNU.actuator.viscous_friction
+    low, high = result.coulomb_interval()
+    assert low < NTNU.actuator.coulomb_friction < high
+    # an independent route: the per-run accelerations lie on the line A = (u - c)/J_f
+    for (A, _), run in zip(result.per_run, runs):
+        assert A == pytest.approx((run.torque[0] - result.coulomb) / result.frame_inertia, rel=2e-3)
+
+
+def test_one_torque_level_keeps_the_coulomb_assumption(step_log):
+    result = identify_frame(split_runs(step_log))
+    assert not result.coulomb_identified and result.levels == (0.05,)
+    assert result.coulomb == NTNU.actuator.coulomb_friction and math.isnan(result.coulomb_se)
+    with pytest.raises(RigError, match="positive torque"):
+        identify_frame([run for run in split_runs(step_log)][:1] + [_negated(split_runs(step_log)[0])])
+
+
+def _negated(run):
+    import dataclasses
+
+    return dataclasses.replace(run, torque=-run.torque)
+
+
+def test_identify_cli_with_two_levels_says_so(two_level_logs, capsys):
+    assert main(["identify", *map(str, two_level_logs), "--quick"]) == 0
+    text = capsys.readouterr().out
+    assert "Coulomb c (identified)" in text and "torque levels 0.01, 0.05 N m" in text
+    assert "one torque level only" not in text
+
+
 def test_ball_inertia_and_rolling_radius_recovered_from_a_free_oscillation(oscillation_log):
     path, params = oscillation_log
     recording = load_recording(path)
@@ -178,6 +236,7 @@ def test_identify_cli_writes_a_preset_the_twin_accepts(step_log, oscillation_log
     assert main(["identify", str(step_log), str(oscillation_log[0]), "--out", str(out), "--quick"]) == 0
     text = capsys.readouterr().out
     assert "J_f" in text and "waist fit (preset)" in text
+    assert "one torque level only (0.05 N m): J_f assumes Coulomb friction 0.0021 N m" in text
     params = load_preset_file(out)
     robot = be.ButterflyRobot(params)
     assert params.frame_inertia == pytest.approx(NTNU.frame_inertia, rel=3e-3)
