@@ -39,3 +39,19 @@ def test_bench_grading_grades_two_submissions_both_ways():
     assert "| 2 | " in out and "speed-up" in out, out
     assert "graded by it: 2/2; same score in both gradebooks: 2/2" in out, out
     assert "PASS: every score equal to serial nbgrader's" in out, out
+
+
+def run_benchmark(script, *args, timeout=600):
+    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.slow
+def test_physics_benchmarks_run_in_quick_mode_and_print_both_tables():
+    """benchmarks/run.py once crashed in its control table for months: nothing ran it. No number
+    is asserted (shared machines); the script must run and print every row."""
+    done = run_benchmark("run.py", "--quick")
+    assert done.returncode == 0, done.stderr[-3000:]
+    for row in ("alpha_beta_gamma, 1e5 phi", "contact_forces, 500x500 grid", "contact_forces, 500x500 arbitrary states",
+                "rolling right-hand side", "10 s of rolling", "periodic Riccati", "controller step p99"):
+        assert row in done.stdout, (row, done.stdout)
