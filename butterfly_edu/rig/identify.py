@@ -10,6 +10,10 @@
   alone give their spread. A single torque level identifies only A and B:
   J_f and b follow for a Coulomb friction c that must come from elsewhere
   (default: the preset's 0.0021 N m), and ``dJ_f/dc = -1/A`` is reported.
+  Two or more levels u_k (e.g. 0.01 and 0.05 N m) separate them:
+  ``A_k = (u_k - c)/J_f``, and the joint fit is made directly in
+  ``(J_f, c, b)``, so all three come with standard errors; a straight line
+  through the runs' own A against u gives a second, independent standard error.
 * :func:`fit_rolling_radius`: the rolling radius R for which the camera's
   ball centres (in frame coordinates) lie best on the offset curve
   ``delta + R n`` of a shape (radial residuals).
