@@ -309,6 +309,7 @@ def fault_flood(emulator, solution):
             time.sleep(0.001)
         rig._socket.close()  # the client dies in the middle of the flood
         rig._socket = None
+        rig.close()  # (only restores this thread's scheduling policy)
         time.sleep(0.3)
         flooded = emulator.stats["foreign packets"] - before
     finally:
@@ -385,6 +386,7 @@ def fault_reconnect(emulator, solution):
         time.sleep(0.001)
     crashed._socket.close()  # killed: no STOP, no END
     crashed._socket = None
+    crashed.close()  # (only restores this thread's scheduling policy)
     start = time.perf_counter()
     rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution), connect_timeout=5.0)
     rig.open()
@@ -468,7 +470,7 @@ def test_rig_emulate_and_rig_run_as_commands_run_stop_run_again(solution_path, t
         with _raw_socket() as s:
             s.sendto(pack(Reset(77, 1, 0.0, math.nan, 0.0, 0.0, 0.0)), ("127.0.0.1", port))
             refusal = unpack(s.recv(2048))
-        assert isinstance(refusal, Refusal) and "not finite" in refusal.text
+        assert isinstance(refusal, Refusal) and refusal.text == "state not finite"
         assert process.poll() is None
     finally:
         code, err = _end(process)

@@ -21,7 +21,11 @@ It behaves like the rig computer (``PROTOCOL.md``, version 2):
   first command (a reset leaves zero torque, nothing to guard), and it is
   checked every cycle on the monotonic clock against each command's arrival
   time, after a receive step whose work is bounded (packets and time per
-  cycle), so a flood of packets cannot postpone it.
+  cycle), so a flood of packets cannot postpone it. Time in which the
+  emulator itself did not run (its loop frozen for more than
+  :data:`STALL_GAP`, as when the machine stalls both ends of a loopback
+  link) does not count as the client's silence: a drive on its own computer
+  would not have been frozen with the PC.
 - **Shared key.** With a ``key``, only packets with a valid HMAC-SHA256 tag
   are accepted, and every packet sent carries one.
 
@@ -57,7 +61,7 @@ from .safety import SafetyLimits
 from .sim import SimRig, _as_robot
 from .udp import request_realtime_priority
 
-__all__ = ["Emulator", "Impairment", "MAX_PACKETS_PER_CYCLE", "RECEIVE_BUDGET", "MAX_RESET_ANGLE"]
+__all__ = ["Emulator", "Impairment", "MAX_PACKETS_PER_CYCLE", "RECEIVE_BUDGET", "MAX_RESET_ANGLE", "STALL_GAP"]
 
 #: Most packets read per control cycle, and the share of the cycle the receive step may use:
 #: the rest of the cycle (watchdog, twin, measurement) runs whatever arrives.
@@ -66,6 +70,9 @@ RECEIVE_BUDGET = 0.4
 #: Largest |theta|, |phi| a reset may ask for (rad); speeds are bounded by SafetyLimits' defaults.
 MAX_RESET_ANGLE = 1000.0
 _DEFAULT_LIMITS = SafetyLimits(torque_limit=1.0)
+#: A serving loop that did not run for longer than this (s) was frozen by the machine (both ends of
+#: a loopback link freeze together): the frozen time does not count as the client's silence.
+STALL_GAP = 0.005
 #: Refusals to strangers (busy, no key) at most this often (s): no amplification of a flood.
 _REFUSAL_INTERVAL = 0.05
 
@@ -128,15 +135,16 @@ class _Session:
 
 def _reset_problem(packet):
     """Why a reset is unacceptable, or None."""
+    # Short texts: a refusal carries 32 bytes of it.
     state = (packet.theta, packet.phi, packet.theta_d, packet.phi_d)
     if not all(math.isfinite(v) for v in state):
-        return f"state {tuple(round(v, 4) for v in state)} is not finite"
+        return "state not finite"
     if max(abs(packet.theta), abs(packet.phi)) > MAX_RESET_ANGLE:
-        return f"angle beyond {MAX_RESET_ANGLE:g} rad"
+        return f"angle > {MAX_RESET_ANGLE:g} rad"
     if abs(packet.theta_d) > _DEFAULT_LIMITS.max_frame_speed:
-        return f"theta_d {packet.theta_d:.3g} beyond {_DEFAULT_LIMITS.max_frame_speed:g} rad/s"
+        return f"theta_d {packet.theta_d:.3g} > {_DEFAULT_LIMITS.max_frame_speed:g} rad/s"
     if abs(packet.phi_d) > _DEFAULT_LIMITS.max_ball_speed:
-        return f"phi_d {packet.phi_d:.3g} beyond {_DEFAULT_LIMITS.max_ball_speed:g} rad/s"
+        return f"phi_d {packet.phi_d:.3g} > {_DEFAULT_LIMITS.max_ball_speed:g} rad/s"
     return None
 
 
@@ -211,6 +219,7 @@ class Emulator:
         self._seq = random.getrandbits(32) if initial_seq is None else int(initial_seq) & 0xFFFFFFFF
         self._ended = deque(maxlen=64)
         self._last_command_at = None  # arrival time of the newest applied command; None: watchdog disarmed
+        self._stalled = self._stalled_at_command = 0.0  # time this loop was frozen, in all and at that command
         self._next_refusal = 0.0
         self._told = set()
         self._thread = None
@@ -251,6 +260,7 @@ class Emulator:
         period = self.period
         start = time.perf_counter()
         tick = 0
+        previous = None
         while not self._stop.is_set():
             cycle_start = time.perf_counter()
             if duration is not None and cycle_start - start > duration:
@@ -260,6 +270,11 @@ class Emulator:
                 self.cycle_lateness_max = lateness
             self._receive(cycle_start + RECEIVE_BUDGET * period)
             now = time.perf_counter()  # the deadline is judged now, not at the start of the cycle
+            if previous is not None and now - previous > STALL_GAP:
+                # This loop did not run (the machine froze it): that time is not the client's silence.
+                self._stalled += now - previous - period
+                self.stats["emulator stalls"] += 1
+            previous = now
             self._expire(now)
             if self.rig is not None:
                 self._watchdog(now)
@@ -408,6 +423,7 @@ class Emulator:
         session.last_applied = packet.seq
         session.commands += 1
         self._last_command_at = arrival
+        self._stalled_at_command = self._stalled
         self.watchdog_active = False
         stop = packet.flags & (STOP_FLAG | END_FLAG)
         self.rig.write(0.0 if stop else packet.torque)
@@ -432,7 +448,8 @@ class Emulator:
 
     def _refuse_reset(self, sender, packet, problem, code=REFUSAL_INVALID_RESET):
         self.stats["resets refused"] += 1
-        self._event(f"refused a reset from {sender[0]}:{sender[1]}: {problem}")
+        state = ", ".join(f"{v:.4g}" for v in (packet.theta, packet.phi, packet.theta_d, packet.phi_d))
+        self._event(f"refused a reset to ({state}) from {sender[0]}:{sender[1]}: {problem}")
         self._send_refusal(sender, packet.session, packet.seq, code, problem)
 
     def _refuse_stranger(self, sender, packet, arrival):
@@ -451,11 +468,14 @@ class Emulator:
 
     # -- the drive --------------------------------------------------------------
     def _watchdog(self, now):
-        if self._last_command_at is not None and now - self._last_command_at > self.watchdog:
+        if self._last_command_at is None:
+            return
+        silent = now - self._last_command_at - (self._stalled - self._stalled_at_command)
+        if silent > self.watchdog:
             if not self.watchdog_active:
                 self.stats["watchdog trips"] += 1
                 if len(self.watchdog_delays) < 100_000:
-                    self.watchdog_delays.append(now - self._last_command_at)
+                    self.watchdog_delays.append(silent)
             self.watchdog_active = True
             self.rig.write(0.0)
 

@@ -18,7 +18,8 @@ invalid packets are dropped and counted), reads a bounded number of packets
 per call, sends one command per :meth:`~UdpRig.write` answering that
 measurement, and reports ``LINK_LOST`` when no valid measurement has arrived
 for ``silence_timeout`` seconds, so the loop stops safely when the rig
-computer dies. :meth:`~UdpRig.stop` sends zero torque with the ``STOP`` and
+computer dies (after a stall of this side itself, it first gives the rig two
+periods to be heard). :meth:`~UdpRig.stop` sends zero torque with the ``STOP`` and
 ``END`` flags several times (packets may be lost), which ends the session.
 
 Examples
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import os
 import random
+import select
 import socket
 import time
 from collections import Counter
@@ -48,12 +50,14 @@ from .protocol import (
     load_key, pack, seq_add, unpack,
 )
 
-__all__ = ["UdpRig", "parse_rig_url", "request_realtime_priority", "MAX_PACKETS_PER_READ"]
+__all__ = ["UdpRig", "parse_rig_url", "request_realtime_priority", "MAX_PACKETS_PER_READ", "STALL_GAP"]
 
 #: Most packets one read() takes from the socket. Measurements come one per rig period, only
 #: from the rig's address (the socket is connected): 512 drains a 0.5 s stall of this side, so
 #: the newest measurement is read, at a bounded cost (about 2 ms) if something floods that address.
 MAX_PACKETS_PER_READ = 512
+#: A gap between two reads longer than this (s) means this side was frozen, not the rig silent.
+STALL_GAP = 0.005
 
 
 def parse_rig_url(url):
@@ -162,6 +166,7 @@ class UdpRig(Rig):
         self._socket = None
         self._latest = None
         self._latest_at = None
+        self._last_read_at = None
         self._start = None
 
     def open(self):
@@ -274,9 +279,17 @@ class UdpRig(Rig):
         if self._socket is None:
             raise RigError("UdpRig is not open")
         self._drain()
+        now = time.perf_counter()
+        silence = now - self._latest_at
+        if silence > self.silence_timeout and self._last_read_at is not None and now - self._last_read_at > STALL_GAP:
+            # This side was frozen itself (the machine stalled): give the rig two periods to be heard.
+            select.select([self._socket], [], [], 2 * self.spec.control_period)
+            self._drain()
+            self.stats["own stalls"] += 1
+            silence = time.perf_counter() - self._latest_at
+        self._last_read_at = now
         p = self._latest
         faults = p.faults
-        silence = time.perf_counter() - self._latest_at
         if silence > self.silence_timeout:
             self.stats["silence"] += 1
             faults |= int(Fault.LINK_LOST)
