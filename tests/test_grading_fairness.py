@@ -1,0 +1,417 @@
+"""Fair scores: differently written correct answers and subtle mistakes, graded as users grade them.
+
+For each of assignments 1-4, one batch of students goes through ``butterfly-edu grade autograde``
+(a subprocess, the re-check included): the master, four students who write correct answers in
+other ways (other formulas, other types, annotated locals, comments that name the library), and
+four students with subtle mistakes that are not in the mistake catalogue (formulas that hold for
+polar curves only, a preset's numbers substituted, a coarse root grid, loose integrator
+tolerances, a sign in one entry...). The expected points of every item are written here by hand
+from the rubric in the notebooks (points per item; matrices 0.5 / 0.25 / 1 per distinct entry as
+the task says), never computed with the checks. Each submission is the master notebook with code
+appended to the solution cells it changes, so every other item keeps the master's answer.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+
+pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook]
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = {"a1_curve_geometry": "curve_geometry", "a2_energies": "energies",
+             "a3_lagrange_constraints": "lagrange_constraints", "a4_reduced_dynamics": "reduced_dynamics"}
+
+# -- assignment 1 (10 points): dof 1, tangent 1, normal 1, curvature 2, centre 1, speed 2, position 1, length 1
+A1_POLAR_ONLY = '''
+def unit_tangent(delta, p):
+    # the tangent of r(p) (sin p, cos p), with r = |delta|: right for polar curves only
+    r = sp.sqrt(delta.dot(delta))
+    v = sp.Matrix([r.diff(p) * sp.sin(p) + r * sp.cos(p), r.diff(p) * sp.cos(p) - r * sp.sin(p)])
+    return v / sp.sqrt(r**2 + r.diff(p) ** 2)
+
+
+def signed_curvature(delta, p):
+    r = sp.sqrt(delta.dot(delta))
+    r1, r2 = r.diff(p), r.diff(p, 2)
+    return (r**2 + 2 * r1**2 - r * r2) / (r**2 + r1**2) ** sp.Rational(3, 2)
+'''
+A1 = {
+    "correct_list_and_norm": ({
+        "degrees_of_freedom": "degrees_of_freedom = [4, 2]",
+        "curve_frame": '''
+# not `from butterfly_edu.geometry import BallCurve, edge_geometry`: everything here is derived by hand
+def unit_tangent(delta, p):
+    return delta.diff(p) / delta.diff(p).norm()
+
+
+def signed_curvature(delta, p):
+    d1, d2 = delta.diff(p), delta.diff(p, 2)
+    return -sp.Matrix.hstack(d1, d2).det() / d1.norm() ** 3
+''',
+        "offset_curve": '''
+def centre_speed(delta, p, R):
+    # the offset curve's speed: |delta'| (1 + R kappa), since dn/ds = kappa t
+    velocity = delta.diff(p)
+    return (1 + R * signed_curvature(delta, p)) * sp.sqrt(velocity.dot(velocity))
+'''}, {}),
+    "correct_rotated_tangent_and_sympy_float": ({
+        "curve_frame": '''
+def outward_normal(delta, p):
+    t = unit_tangent(delta, p)
+    return sp.Matrix([-t[1], t[0]])
+
+
+def signed_curvature(delta, p):
+    # dt/ds = -kappa n
+    t, speed = unit_tangent(delta, p), sp.sqrt(delta.diff(p).dot(delta.diff(p)))
+    return -(t.diff(p).dot(outward_normal(delta, p))) / speed
+''',
+        "centre_curve_length": '''
+# the integrand is smooth and periodic: the trapezoid rule converges fast; the answer as a sympy Float
+grid = np.linspace(0.0, 2 * math.pi, 4001)
+centre_curve_length = sp.Float(np.trapezoid(speed(grid), grid), 15)
+'''}, {}),
+    "correct_axis_rotation": ({
+        "ball_position": '''
+def ball_position(delta, p, R, theta, w):
+    # sympy's rotation about z, of the axes (so by -theta for the vector), cut to the plane
+    rotation = sp.rot_axis3(-theta)[:2, :2]
+    return rotation * _offset(delta, p, R + w)
+''',
+        "offset_curve": '''
+def ball_centre(delta, p, R):
+    velocity = delta.diff(p)
+    normal = sp.Matrix([-velocity[1], velocity[0]]) / sp.sqrt(velocity[0] ** 2 + velocity[1] ** 2)
+    return delta + R * normal
+'''}, {}),
+    "correct_annotated_locals": ({
+        "curve_frame": '''
+def unit_tangent(delta: sp.Matrix, p: sp.Symbol) -> sp.Matrix:
+    velocity: sp.Matrix = delta.diff(p)
+    length: sp.Expr = sp.sqrt(velocity[0] ** 2 + velocity[1] ** 2)
+    return velocity / length
+''',
+        "centre_curve_length": '''
+from scipy.integrate import quad as _quad
+half: float = _quad(speed, 0, math.pi, limit=200, epsabs=1e-13, epsrel=1e-13)[0]
+centre_curve_length: float = 2 * half  # the butterfly is symmetric: two equal halves
+'''}, {}),
+    "mistake_polar_only_formulas": ({"curve_frame": A1_POLAR_ONLY}, {"test_unit_tangent": 0, "test_signed_curvature": 0}),
+    "mistake_offset_along_the_tangent": ({"ball_position": '''
+def ball_position(delta, p, R, theta, w):
+    T = sp.Matrix([[sp.cos(theta), -sp.sin(theta)], [sp.sin(theta), sp.cos(theta)]])
+    velocity = delta.diff(p)
+    return T * (_offset(delta, p, R) + w * velocity / sp.sqrt(velocity.dot(velocity)))
+'''}, {"test_ball_position": 0}),
+    "mistake_speed_sign": ({"offset_curve": '''
+def centre_speed(delta, p, R):
+    velocity = delta.diff(p)
+    return (1 - R * signed_curvature(delta, p)) * sp.sqrt(velocity.dot(velocity))
+'''}, {"test_centre_speed": 0}),
+    "mistake_rolling_radius_and_dof": ({
+        "degrees_of_freedom": "degrees_of_freedom = (4, 3)",
+        "centre_curve_length": '''
+rolling_radius = math.sqrt(16.55e-3**2 + 12.5e-3**2)  # + instead of -
+rho_p = _offset(polar_curve(0.1095 - 0.0405 * sp.cos(2 * p)), p, rolling_radius).diff(p)
+speed = sp.lambdify(p, sp.sqrt(rho_p.dot(rho_p)))
+centre_curve_length = quad(speed, 0, 2 * math.pi, limit=200, epsabs=1e-13, epsrel=1e-13)[0]
+'''}, {"test_centre_curve_length": 0, "test_degrees_of_freedom": 0.5}),
+}
+
+# -- assignment 2 (10 points): K 2, M 5 (0.5 per distinct entry), U 1, G 2 (0.5 per entry)
+A2 = {
+    "correct_jacobian": ({"K": '''
+# velocity = Jacobian (d/dtheta, d/ds along the curve, d/dw, d/dpsi) of the position times q_dot
+q, q_d = (theta, s, w, psi), (theta_d, s_d, w_d, psi_d)
+position = T * (rho + n * w)
+jacobian = sp.Matrix.hstack(position.diff(theta), position.applyfunc(d_ds), position.diff(w), position.diff(psi))
+spin = sp.Matrix([[1, 0, 0, 1]])
+frame = sp.Matrix([[1, 0, 0, 0]])
+_mass_matrix = m * jacobian.T * jacobian + J_b * spin.T * spin + J_f * frame.T * frame
+_q_d = sp.Matrix(q_d)
+_kinetic = sp.expand((_q_d.T * _mass_matrix * _q_d)[0] / 2)
+K = _kinetic
+''', "M": "M = _mass_matrix.applyfunc(sp.expand)"}, {}),
+    "correct_hessian_and_closed_form_U": ({
+        "M": "M = sp.hessian(_kinetic, q_d)",
+        "U": "_potential = m * g * (rho_t * sp.sin(theta + zeta) + (rho_n + w) * sp.cos(theta + zeta))\nU = _potential",
+    }, {}),
+    "correct_factored_immutable": ({
+        "K": "_kinetic = sp.factor_terms(_kinetic)\nK = _kinetic",
+        "M": "M = sp.ImmutableMatrix(4, 4, lambda i, j: sp.diff(_kinetic, q_d[i], q_d[j]))",
+        "G": "G = sp.Matrix([[_potential.diff(theta), d_ds(_potential), _potential.diff(w), _potential.diff(psi)]]).T",
+    }, {}),
+    "correct_annotated_with_library_comment": ({"K": '''
+# checked offline against butterfly_edu.symbolic.lecture_model(); nothing here imports it
+kinetic: sp.Expr = sp.expand(m / 2 * velocity.dot(velocity)) + J_b / 2 * (theta_d + psi_d) ** 2 + J_f / 2 * theta_d**2
+K: sp.Expr = kinetic
+'''}, {}),
+    "mistake_one_inertia_entry_sign": ({"M": "M = M.copy()\nM[0, 2] = -M[0, 2]\nM[2, 0] = -M[2, 0]"}, {"test_M": 4.5}),
+    "mistake_normal_not_rotated_in_U": ({"U": "U = m * g * ((T * rho)[1] + w * n[1])"}, {"test_U": 0}),
+    "mistake_velocity_without_w_d": ({"K": '''
+def _without_w_d(expr):
+    return expr.diff(theta) * theta_d + d_ds(expr) * s_d + expr.diff(psi) * psi_d
+_v = position.applyfunc(_without_w_d)
+K = sp.expand(m / 2 * _v.dot(_v) + J_b / 2 * (theta_d + psi_d) ** 2 + J_f / 2 * theta_d**2)
+'''}, {"test_K": 0}),
+    "mistake_plain_s_derivative_in_G": ({
+        "G": "G = sp.Matrix([_potential.diff(theta), _potential.diff(s), _potential.diff(w), _potential.diff(psi)])",
+    }, {"test_G": 1.5}),
+}
+
+# -- assignment 3 (15 points): C 4 (0.25 per entry), F_n 2, F_t 2, M_rolling 3 (1 per distinct entry),
+#    G_rolling 2 (1 per entry), mu_eff 1, rolling_is_feasible 1
+A3 = {
+    "correct_christoffel_loops_and_numpy_bool": ({
+        "C": '''
+dM = [M.applyfunc(lambda e, x=x: d_dq(e, x)) for x in q]
+christoffel = [[[sp.Rational(1, 2) * (dM[j][k, i] + dM[i][k, j] - dM[k][i, j]) for j in range(4)] for i in range(4)]
+               for k in range(4)]
+C = sp.zeros(4, 4)
+for k in range(4):
+    for j in range(4):
+        C[k, j] = sum(christoffel[k][i][j] * q_d[i] for i in range(4))
+''',
+        "feasibility": '''
+import numpy as np
+
+mu_eff = mu / sp.sqrt(1 - (r_f / R_b) ** 2)
+
+
+def rolling_is_feasible(F_n, F_t, mu_eff):
+    return np.logical_and(F_n > 0, np.abs(F_t) < mu_eff * F_n)
+'''}, {}),
+    "correct_kinetic_substitution_and_closed_form_G": ({"rolling_model": '''
+_q_d = sp.Matrix(q_d)
+_rolling_kinetic = ((_q_d.T * M * _q_d)[0] / 2).subs({w_d: 0, psi_d: -s_d / R}).subs(w, 0)
+M_rolling = sp.hessian(sp.expand(_rolling_kinetic), (theta_d, s_d))
+# by hand: U = m g (rho_t sin(theta + zeta) + rho_n cos(theta + zeta)), and d/ds of it is m g sin(theta + zeta)
+G_rolling = sp.Matrix([m * g * (rho_t * sp.cos(theta + zeta) - rho_n * sp.sin(theta + zeta)), m * g * sp.sin(theta + zeta)])
+'''}, {}),
+    "correct_expanded_forces_and_chained_comparison": ({
+        "F_n": "F_n = sp.expand(sp.expand_trig(F_n))",
+        "F_t": "F_t = sp.expand(J_b * m / (J_b + m * R**2) * ((R - rho_n) * theta_dd - rho_t * theta_d**2 + g * sp.sin(theta + zeta)))",
+        "feasibility": '''
+mu_eff = mu * R_b * sp.sqrt(R_b**2 - r_f**2) / (R_b**2 - r_f**2)
+
+
+def rolling_is_feasible(F_n, F_t, mu_eff):
+    return F_n > 0 and -mu_eff * F_n < F_t < mu_eff * F_n
+'''}, {}),
+    "correct_annotated_with_library_comment": ({"F_n": '''
+# the same as butterfly_edu.robot.contact_force_terms, derived here by hand
+coriolis: sp.Expr = 2 * theta_d * s_d
+F_n: sp.Expr = m * (rho_t * theta_dd - rho_n * theta_d**2 + coriolis - kappa * s_d**2 + g * sp.cos(theta + zeta))
+'''}, {}),
+    "mistake_feasibility_without_F_n": ({"feasibility": '''
+def rolling_is_feasible(F_n, F_t, mu_eff):
+    return bool(F_n > 0 and abs(F_t) < mu_eff)
+'''}, {"test_rolling_is_feasible": 0}),
+    "mistake_coriolis_sign": ({
+        "F_n": "F_n = m * (rho_t * theta_dd - rho_n * theta_d**2 - 2 * theta_d * s_d - kappa * s_d**2 + g * sp.cos(theta + zeta))",
+    }, {"test_F_n": 0}),
+    "mistake_spin_constraint_sign": ({"rolling_model": '''
+Q = sp.Matrix([[1, 0], [0, 1], [0, 0], [0, 1 / R]])
+M_rolling = (Q.T * M * Q).subs(w, 0)
+'''}, {"test_M_rolling": 2}),
+    "mistake_friction_and_cosine": ({
+        "feasibility": "mu_eff = mu * R_b / sp.sqrt(R_b**2 + r_f**2)",
+        "rolling_model": "G_rolling = sp.Matrix([G_rolling[0], m * g * sp.cos(theta + zeta)])",
+    }, {"test_mu_eff": 0, "test_G_rolling": 1}),
+}
+
+# -- assignment 4 (16 points): M_phi 3 (1 per distinct entry), C_phi 4 (1 per entry), G_phi 2 (1 per entry),
+#    alpha 1, beta 1, gamma 1, alpha_zeros 1, integrate_reduced 1, integral_of_motion 2
+A4 = {
+    "correct_explicit_and_annotated": ({
+        "M_phi": '''
+_inertia = sp.Matrix([[J_b + J_f + m * (rho_t**2 + rho_n**2), -(m * rho_n + J_b / R) * s_phi],
+                      [-(m * rho_n + J_b / R) * s_phi, (m + J_b / R**2) * s_phi**2]])
+M_phi = _inertia
+''',
+        "alpha_zeros": '''
+def alpha_zeros(alpha, phi_min, phi_max):
+    grid: np.ndarray = np.linspace(phi_min, phi_max, 3001)
+    values: np.ndarray = alpha(grid)
+    found: list = []
+    for a, b, va, vb in zip(grid[:-1], grid[1:], values[:-1], values[1:]):
+        if va * vb < 0:
+            found.append(brentq(alpha, a, b, xtol=1e-13))
+    return found
+''',
+        "integrals": '''
+def integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final):
+    def rhs(t, x):
+        return [x[1], -(beta(x[0]) * x[1] ** 2 + gamma(x[0])) / alpha(x[0])]
+    run = solve_ivp(rhs, (0.0, t_final), [phi0, phi_d0], method="RK45", rtol=1e-12, atol=1e-12)
+    return np.array([run.y[0, -1], run.y[1, -1]])
+'''}, {}),
+    "correct_ode_integral_and_collected_alpha": ({
+        "reduced": "alpha = sp.collect(sp.expand(alpha), Theta_1)\ngamma = m * g * s_phi * sp.sin(Theta + zeta)",
+        "integrals": '''
+def integral_of_motion(alpha, beta, gamma, phi0, phi, phi_d):
+    # I = phi_d^2 E(phi) + S(phi): integrate e = log E and S from phi0 as one ODE in phi
+    def rates(x, state):
+        return [2 * beta(x) / alpha(x), 2 * gamma(x) / alpha(x) * np.exp(state[0])]
+    if phi == phi0:
+        return phi_d**2
+    run = solve_ivp(rates, (phi0, phi), [0.0, 0.0], method="DOP853", rtol=1e-12, atol=1e-13)
+    exponent, source = run.y[:, -1]
+    return phi_d**2 * np.exp(exponent) + source
+'''}, {}),
+    "correct_rk4_and_library_comment": ({
+        "integrals": '''
+# a fixed-step RK4 instead of butterfly_edu.reduced.ReducedDynamics.integrate (not imported)
+def integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final, steps=600):
+    def f(x):
+        return np.array([x[1], -(beta(x[0]) * x[1] ** 2 + gamma(x[0])) / alpha(x[0])])
+    x, h = np.array([phi0, phi_d0], dtype=float), t_final / steps
+    for _ in range(steps):
+        k1 = f(x)
+        k2 = f(x + h / 2 * k1)
+        k3 = f(x + h / 2 * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return tuple(x)
+''',
+        "G_phi": "G_phi = _gravity.applyfunc(sp.expand_trig)",
+    }, {}),
+    "correct_christoffel_loops": ({"C_phi": '''
+_gamma = [[[sp.Rational(1, 2) * (_dM[i][k, j] + _dM[j][k, i] - _dM[k][i, j]) for j in range(2)] for i in range(2)]
+          for k in range(2)]
+C_phi = sp.Matrix(2, 2, lambda k, j: _gamma[k][0][j] * theta_d + _gamma[k][1][j] * phi_d)
+'''}, {}),
+    "mistake_coarse_root_grid": ({"alpha_zeros": '''
+def alpha_zeros(alpha, phi_min, phi_max, samples=20):
+    grid = np.linspace(phi_min, phi_max, samples)
+    values = alpha(grid)
+    changes = np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)
+    return np.array([brentq(alpha, grid[i], grid[i + 1], xtol=1e-14) for i in changes])
+'''}, {"test_alpha_zeros": 0}),
+    "mistake_default_tolerances": ({"integrals": '''
+def integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final):
+    rhs = lambda t, x: [x[1], -(beta(x[0]) * x[1] ** 2 + gamma(x[0])) / alpha(x[0])]
+    solution = solve_ivp(rhs, (0.0, t_final), [phi0, phi_d0])
+    return solution.y[0, -1], solution.y[1, -1]
+'''}, {"test_integrate_reduced": 0}),
+    "mistake_off_diagonal_and_preset_numbers": ({
+        "M_phi": "M_phi = sp.Matrix([[_inertia[0, 0], _inertia[0, 1] / s_phi], [_inertia[1, 0] / s_phi, _inertia[1, 1]]])",
+        "reduced": "alpha = alpha.xreplace({m: sp.Rational(3, 1000), J_b: sp.Rational(548, 10**9)})  # the preset's",
+    }, {"test_M_phi": 2, "test_alpha": 0}),
+    "mistake_beta_without_Theta_2_and_gamma_off_constraint": ({
+        "reduced": "beta = beta.subs(Theta_2, 0)\ngamma = _gravity[1]",
+    }, {"test_beta": 0, "test_gamma": 0}),
+}
+
+#: Points of every graded item, from the notebooks' task texts.
+RUBRIC = {
+    "a1_curve_geometry": {"test_degrees_of_freedom": 1, "test_unit_tangent": 1, "test_outward_normal": 1,
+                          "test_signed_curvature": 2, "test_ball_centre": 1, "test_centre_speed": 2,
+                          "test_ball_position": 1, "test_centre_curve_length": 1},
+    "a2_energies": {"test_K": 2, "test_M": 5, "test_U": 1, "test_G": 2},
+    "a3_lagrange_constraints": {"test_C": 4, "test_F_n": 2, "test_F_t": 2, "test_M_rolling": 3, "test_G_rolling": 2,
+                                "test_mu_eff": 1, "test_rolling_is_feasible": 1},
+    "a4_reduced_dynamics": {"test_M_phi": 3, "test_C_phi": 4, "test_G_phi": 2, "test_alpha": 1, "test_beta": 1,
+                            "test_gamma": 1, "test_alpha_zeros": 1, "test_integrate_reduced": 1,
+                            "test_integral_of_motion": 2},
+}
+STUDENTS = {"a1_curve_geometry": A1, "a2_energies": A2, "a3_lagrange_constraints": A3, "a4_reduced_dynamics": A4}
+
+
+def expected_points(assignment, student):
+    """The rubric's points, less what the student's (hand-judged) mistakes cost."""
+    if student == "master":
+        return dict(RUBRIC[assignment])
+    return {**RUBRIC[assignment], **STUDENTS[assignment][student][1]}
+
+
+def submission(master, changes):
+    """The master with ``changes`` ({solution grade_id: code}) appended to those solution cells."""
+    notebook = nbformat.from_dict(json.loads(json.dumps(master)))
+    cells = {cell.metadata.get("nbgrader", {}).get("grade_id"): cell for cell in notebook.cells}
+    for grade_id, code in changes.items():
+        cell = cells[grade_id]
+        assert cell.metadata["nbgrader"]["solution"], grade_id
+        cell.source += "\n" + code.strip("\n")
+    return notebook
+
+
+def command(*args):
+    """``butterfly-edu`` from this environment, as the instructor runs it."""
+    executable = Path(sys.executable).with_name("butterfly-edu")
+    return [str(executable)] if executable.exists() else [sys.executable, "-m", "butterfly_edu.cli"]
+
+
+def run(course, *args, timeout=900):
+    env = dict(os.environ, PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]))
+    env.pop("BUTTERFLY_EDU_GRADING", None)
+    return subprocess.run([*command(), "grade", "--course", str(course), *args], capture_output=True, text=True,
+                          env=env, timeout=timeout, cwd=course.parent, stdin=subprocess.DEVNULL)
+
+
+def sandbox_flags():
+    from butterfly_edu.grading import sandbox
+
+    return [] if sandbox.probe() is None else ["--unsandboxed"]
+
+
+@pytest.fixture(scope="module")
+def graded(tmp_path_factory):
+    """Every assignment's batch graded by ``grade autograde``; ``{assignment: (report rows, autograde run)}``."""
+    course = tmp_path_factory.mktemp("fairness") / "grader"
+    shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns(
+        "__pycache__", "gradebook.db", "submitted", "autograded", "feedback", "grading", "downloaded", "release"))
+    released = run(course, "release", *NOTEBOOKS)
+    assert released.returncode == 0, released.stderr[-3000:]
+    flags = sandbox_flags()
+    out = {}
+    for assignment, name in NOTEBOOKS.items():
+        master = nbformat.read(course / "source" / assignment / f"{name}.ipynb", as_version=4)
+        for student, (changes, _) in {"master": ({}, {}), **STUDENTS[assignment]}.items():
+            folder = course / "submitted" / student / assignment
+            folder.mkdir(parents=True)
+            nbformat.write(submission(master, changes), folder / f"{name}.ipynb")
+        autograde = run(course, "autograde", assignment, "--jobs", "2", "--no-progress", *flags)
+        assert autograde.returncode in (0, 3), autograde.stdout[-3000:] + autograde.stderr[-3000:]
+        report = run(course, "report", assignment, "--json")
+        assert report.returncode in (0, 3), report.stderr[-3000:]
+        out[assignment] = ({row["student"]: row for row in json.loads(report.stdout)}, autograde)
+    return out
+
+
+@pytest.mark.parametrize("assignment", list(NOTEBOOKS))
+def test_the_fairness_set_has_four_correct_forms_and_four_subtle_mistakes(assignment):
+    students = STUDENTS[assignment]
+    assert sum(not costs for _, costs in students.values()) >= 4
+    assert sum(bool(costs) for _, costs in students.values()) >= 4
+    assert all(set(costs) <= set(RUBRIC[assignment]) for _, costs in students.values())
+
+
+@pytest.mark.parametrize("assignment", list(NOTEBOOKS))
+def test_every_item_earns_the_points_the_rubric_gives(graded, assignment):
+    rows, autograde = graded[assignment]
+    assert set(rows) == {"master", *STUDENTS[assignment]}, autograde.stdout[-2000:]
+    wrong = {}
+    for student, row in rows.items():
+        expected = expected_points(assignment, student)
+        got = {item: row["items"].get(item) for item in expected}
+        if any(got[item] is None or abs(got[item] - points) > 1e-9 for item, points in expected.items()):
+            wrong[student] = {item: (got[item], points) for item, points in expected.items() if got[item] != points}
+        assert row["max_score"] == sum(RUBRIC[assignment].values())
+    assert not wrong, f"(got, expected) per item: {wrong}\n{autograde.stdout[-3000:]}"
+
+
+@pytest.mark.parametrize("assignment", list(NOTEBOOKS))
+def test_honest_answers_are_neither_suspicious_nor_tampered(graded, assignment):
+    """Annotated locals and comments naming the library are no hint of anything; no one is flagged."""
+    rows, _ = graded[assignment]
+    for student, row in rows.items():
+        assert row["status"] == "graded", (student, row["status"], row["notes"])
+        assert not [note for note in row["notes"] if "suspicious" in note], (student, row["notes"])
