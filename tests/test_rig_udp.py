@@ -424,7 +424,29 @@ def fault_old_protocol_version(emulator, solution):
     assert emulator.session is None and emulator.rig is None
     lines = [line for line in emulator.log_lines if "protocol version 1" in line]
     assert len(lines) == 1, emulator.log_lines
-    return lines[0]
+    # And the other way round: this client against a rig that still speaks version 1.
+    old_rig = _raw_socket()
+    stop = threading.Event()
+
+    def serve_version_1():
+        measurement = struct.pack("<4sBBHId", MAGIC, 1, 1, 0, 1, 0.0) + PAYLOADS[1].pack(0, 0, False, *[0.0] * 4, 0, 0)
+        while not stop.is_set():
+            try:
+                _, client = old_rig.recvfrom(2048)
+            except OSError:
+                continue
+            old_rig.sendto(_with_crc(measurement), client)
+
+    server = threading.Thread(target=serve_version_1, daemon=True)
+    server.start()
+    try:
+        with pytest.raises(RigError, match="rejected, most for: protocol version 1") as error:
+            UdpRig(*old_rig.getsockname(), initial_state=(0.0, 0.0, 0.0, 0.0), connect_timeout=0.3).open()
+    finally:
+        stop.set()
+        server.join(timeout=2)
+        old_rig.close()
+    return f"{lines[0]}; and a client's view: {error.value}"
 
 
 NETWORK_FAULTS = {
