@@ -1,6 +1,6 @@
 """Build the master notebooks of the graded assignments from the cell sources below.
 
-    python grader/build_sources.py            # write grader/source/*/ (masters + course_checks.py)
+    python grader/build_sources.py            # write grader/source/*/ (masters + course_checks.py), checks/answer_specs/
     python grader/build_sources.py --release  # also regenerate ../exercises with nbgrader, in a temp copy
 
 The cell sources live here so that a change to an assignment is a readable
@@ -568,6 +568,10 @@ def write_sources(target=HERE / "source", precomputed=HERE / "checks" / "precomp
         nbformat.write(build_notebook(cells), path)
         shutil.copyfile(HERE / "checks" / "visible.py", folder / "course_checks.py")
         written += [path, folder / "course_checks.py"]
+    # what the grading kernel records per item, with the hidden inputs of function answers (checks/hidden_calls.py)
+    from checks import hidden_calls
+
+    written += hidden_calls.write_specs(HERE / "checks" / "answer_specs", list(ASSIGNMENTS))
     return written
 
 

@@ -2,10 +2,13 @@
 
 Autograde (``Autograde.autograde_preprocessors``):
 
-* :class:`RecordAnswers` (before ``Execute``) adds after each hidden test cell a
-  cell that records the answer the test saw (:mod:`butterfly_edu.grading.recorder`);
-* :class:`HarvestAnswers` (after ``Execute``) removes those cells again and writes
-  their records to ``<course>/grading/records/<assignment>/<student>/<notebook>.json``;
+* :class:`RecordAnswers` (before ``Execute``) drops the hidden block of each test cell
+  (the checks never run in the student's kernel) and adds after it a cell that records
+  the answer as plain data (:mod:`butterfly_edu.grading.recorder`);
+* :class:`HarvestAnswers` (after ``Execute``) removes those cells again, restores the test
+  cells' sources and writes the records to
+  ``<course>/grading/records/<assignment>/<student>/<notebook>.json``; the trusted scores
+  are computed from them outside the kernel (:mod:`butterfly_edu.grading.verify`);
 * :class:`TruncateOutputs` cuts every output to ``max_chars`` characters (nbgrader's
   ``LimitOutput`` counts lines only, so one 50 MB line passes it);
 * :class:`HarmlessStderr` (before ``SaveAutoGrades``) turns stderr streams of cells
@@ -37,11 +40,11 @@ from nbgrader.preprocessors import NbGraderPreprocessor as Preprocessor  # enabl
 from nbformat.v4 import new_code_cell
 from traitlets import Integer, Unicode
 
-from .recorder import MIME
+from .recorder import HIDDEN_CALL, MIME
 
 __all__ = ['is_test_cell', 'course_root', 'records_path', 'RecordAnswers', 'HarvestAnswers', 'TruncateOutputs', 'HarmlessStderr', 'ScrubTracebacks', 'GRADE_CALL', 'TRUNCATION_NOTE']
 
-GRADE_CALL = re.compile(r"""\.grade\(\s*(['"])(?P<item>\w+)\1\s*,\s*globals\(\)\s*\)""")
+GRADE_CALL = HIDDEN_CALL  # the name older code used
 TRUNCATION_NOTE = "\n... [output truncated by the grader: {dropped} characters dropped]\n"
 
 
@@ -69,65 +72,102 @@ def records_path(root, assignment, student, notebook):
     return Path(root) / "grading" / "records" / assignment / student / f"{notebook}.json"
 
 
+HIDDEN_BEGIN, HIDDEN_END = "### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"
+
+
+def without_hidden_tests(source):
+    """A test cell's source without its hidden block (the kernel runs only the visible tests)."""
+    kept, inside = [], False
+    for line in source.splitlines():
+        if line.strip() == HIDDEN_BEGIN:
+            inside = True
+        elif line.strip() == HIDDEN_END:
+            inside = False
+        elif not inside:
+            kept.append(line)
+    return "\n".join(kept)
+
+
 class RecordAnswers(Preprocessor):
-    """Insert, after every hidden test cell, a cell recording the answer it graded."""
+    """Make each hidden test a recording of the answer: the checks themselves never run in the kernel.
+
+    Each test cell naming an item (:data:`~butterfly_edu.grading.recorder.HIDDEN_CALL`) keeps
+    only its visible tests for the run, and a cell calling
+    :func:`~butterfly_edu.grading.recorder.record` follows it. The scores come from the trusted
+    re-check of the records (:mod:`butterfly_edu.grading.verify`); nbgrader's own result of the
+    cell is a preview.
+    """
 
     checks_module = Unicode("checks.items", help="module (under the course root) with grade(item, namespace)").tag(
         config=True)
 
     def preprocess(self, nb, resources):
         nonce = secrets.token_hex(8)
-        resources.setdefault("butterfly_edu", {})["nonce"] = nonce
+        originals = {}
+        resources.setdefault("butterfly_edu", {}).update(nonce=nonce, hidden_sources=originals)
         cells = []
         for cell in nb.cells:
             cells.append(cell)
-            match = GRADE_CALL.search(cell.source) if is_test_cell(cell) else None
+            match = HIDDEN_CALL.search(cell.source) if is_test_cell(cell) else None
             if match:
-                # the module path is split so that the source does not name the library
-                # (the course's checks treat a cell naming butterfly_edu as using the library)
-                source = (f'__import__("importlib").import_module("butterfly" + "_edu.grading.recorder").record('
-                          f'{match["item"]!r}, globals(), module={self.checks_module!r}, nonce={nonce!r})')
-                recorder = new_code_cell(source)
-                recorder.metadata["butterfly_edu"] = {"recorder": match["item"],
-                                                      "grade_id": _meta(cell).get("grade_id")}
+                grade_id = _meta(cell).get("grade_id")
+                originals[grade_id] = cell.source
+                cell.source = without_hidden_tests(cell.source)
+                recorder = new_code_cell(f'__import__("butterfly_edu.grading.recorder", fromlist=["record"]).record('
+                                         f'{match["item"]!r}, globals(), nonce={nonce!r})')
+                recorder.metadata["butterfly_edu"] = {"recorder": match["item"], "grade_id": grade_id}
                 cells.append(recorder)
         nb.cells = cells
         return nb, resources
 
 
 class HarvestAnswers(Preprocessor):
-    """Remove the recorder cells and write their records next to the course's grading state."""
+    """Remove the recorder cells, restore the hidden tests' sources, and write the records and code cells.
+
+    The records file (:func:`records_path`) holds ``{"assignment", "notebook", "items": {grade_id:
+    record}, "sources": [code cells]}``; a recorder cell with no record, a record of another item
+    or several records gives ``{"kind": "not-run"}`` (no answer).
+    """
 
     def preprocess(self, nb, resources):
-        nonce = resources.get("butterfly_edu", {}).get("nonce")
+        state = resources.get("butterfly_edu", {})
+        nonce, originals = state.get("nonce"), state.get("hidden_sources", {})
         records, kept = {}, []
         for cell in nb.cells:
             info = cell.get("metadata", {}).get("butterfly_edu", {})
             if "recorder" not in info:
+                grade_id = _meta(cell).get("grade_id")
+                if is_test_cell(cell) and grade_id in originals:
+                    cell.source = originals[grade_id]
                 kept.append(cell)
                 continue
             record = {"item": info["recorder"], "kind": "not-run"}
-            errors = []
+            candidates, errors = [], []
             for output in cell.get("outputs", []):
                 data = output.get("data", {})
-                if MIME in data and isinstance(data[MIME], dict):
-                    candidate = dict(data[MIME])
-                    if candidate.get("nonce") == nonce and candidate.get("item") == info["recorder"]:
-                        record = candidate
-                    else:
-                        errors.append("a record with a wrong nonce or item (forged?)")
+                if MIME in data:
+                    candidates.append(data[MIME])
                 elif output.get("output_type") == "error":
-                    errors.append(f"{output.get('ename')}: {output.get('evalue', '')[:200]}")
+                    errors.append(f"{output.get('ename')}: {str(output.get('evalue', ''))[:200]}")
+            valid = [c for c in candidates if isinstance(c, dict) and c.get("nonce") == nonce
+                     and c.get("item") == info["recorder"]]
+            if len(candidates) == 1 and len(valid) == 1:
+                record = dict(valid[0])
+            elif candidates:
+                errors.append(f"{len(candidates)} answer records, {len(valid)} with this run's nonce and item "
+                              "(forged?): none is used")
             if errors:
                 record["recorder_errors"] = errors
-            record["grade_id"] = info.get("grade_id")
+            record["item"] = info["recorder"]
             records[info.get("grade_id") or info["recorder"]] = record
         nb.cells = kept
         meta = resources.get("nbgrader", {})
         if {"assignment", "student", "notebook"} <= set(meta):
+            sources = [c.source for c in kept if c.get("cell_type") == "code"]
             path = records_path(course_root(), meta["assignment"], meta["student"], meta["notebook"])
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps(records, indent=1))
+            path.write_text(json.dumps({"assignment": meta["assignment"], "notebook": meta["notebook"],
+                                        "items": records, "sources": sources}))
         return nb, resources
 
 

@@ -1,84 +1,225 @@
-"""Re-check recorded answers in a fresh interpreter that no student code has touched.
+"""The trusted score: the course's checks run on the answer records, in a fresh interpreter.
 
-    python -m butterfly_edu.grading.verify COURSE RECORDS.json [--module checks.items]
-    python -m butterfly_edu.grading.verify COURSE --batch MANIFEST.json   # {"key": "records.json", ...}
+    python -m butterfly_edu.grading.verify COURSE RECORDS.json ASSIGNMENT NOTEBOOK [--module checks.items]
+    python -m butterfly_edu.grading.verify COURSE --batch MANIFEST.json
+        # MANIFEST: {"key": {"records": "records.json" or null, "assignment": ..., "notebook": ...}, ...}
 
-prints ``{grade_id: {"item", "score"|"error"}}`` (batch: ``{key: {...}}``) as JSON;
-one interpreter re-checks a whole batch, so the checks are imported once. The checks are imported
-from the course folder given on the command line (its ``checks`` package), never
-from this package.
+prints ``{grade_id: {"item", "score", "message"[, "note"]}}`` (batch: ``{key: {...}}``) as JSON.
+This interpreter never runs student code: a record is data, rebuilt by the strict parser of
+:mod:`~butterfly_edu.grading.records` (a file answer becomes a fresh file holding its
+content; a function answer becomes :class:`Replay` of the outputs the kernel computed on the
+spec's hidden inputs). The checks and the answer spec are read from the course folder given on
+the command line (never from the submission). An item without a valid record scores 0 with the
+note "no answer recorded"; the printed message of the check is kept for the feedback.
 
 Examples
 --------
->>> from butterfly_edu.grading.verify import verify_records
->>> callable(verify_records)
-True
+>>> from butterfly_edu.grading.verify import Replay
+>>> replay = Replay([[{"int": "2"}]], [{"value": {"int": "4"}}])
+>>> replay(2)
+4
 """
 from __future__ import annotations
 
 import contextlib
+import importlib
 import io
 import json
+import os
 import sys
+import tempfile
 import warnings
 
-__all__ = ['verify_records', 'main']
+from .records import RecordError, decode
+from .recorder import HIDDEN_CALL, MAX_FILE_BYTES, input_key, spec_path
+
+__all__ = ["verify_records", "expected_items", "score_record", "Replay", "NO_RECORD", "main"]
+
+NO_RECORD = "no answer recorded"
+MAX_MESSAGE = 2000
 
 
-def verify_records(course, records, module="checks.items"):
-    """Re-check recorded answers with the course's checks; returns the score of each item."""
-    import importlib
+class Replay:
+    """A student's function as its recorded outputs on the spec's hidden inputs.
 
+    Called with arguments that are not among the hidden inputs, it raises: the kernel never
+    computed that output.
+    """
+
+    def __init__(self, calls, outputs, encode_call=None):
+        if not isinstance(outputs, list) or len(outputs) > len(calls):
+            raise RecordError("outputs: expected a list with at most one entry per hidden input")
+        self.encode_call = encode_call
+        self.outputs = {input_key(call): output for call, output in zip(calls, outputs)}
+
+    def _encode(self, args):
+        if self.encode_call is not None:
+            return self.encode_call(args)
+        from .records import encode
+
+        return [encode(a) for a in args]
+
+    def __call__(self, *args):
+        output = self.outputs.get(input_key(self._encode(args)))
+        if output is None:
+            raise RuntimeError("your function was not called on this input while grading")
+        if not isinstance(output, dict):
+            raise RecordError("an output is not an object")
+        if "error" in output and isinstance(output["error"], str):
+            raise RuntimeError(output["error"][:300])
+        if "unrecordable" in output:
+            raise RecordError(f"your function returned a value that cannot be graded: {str(output['unrecordable'])[:200]}")
+        if "value" not in output:
+            raise RecordError("an output has no value")
+        return decode(output["value"], path="output")
+
+
+def _value_of(record, entry, encode_call):
+    """The answer of a valid record, as the check sees it."""
+    kind = record.get("kind")
+    if kind != entry["kind"]:
+        raise RecordError(f"a {kind!r} record for a {entry['kind']} answer")
+    if kind == "value":
+        return decode(record.get("value"))
+    if kind == "function":
+        return Replay(entry.get("calls", []), record.get("outputs"), encode_call)
+    if kind == "file":
+        name = os.path.basename(str(record.get("name") or "answer"))[:100] or "answer"
+        path = os.path.join(tempfile.mkdtemp(prefix="butterfly-edu-verify-"), name)
+        content = record.get("content")
+        if content is not None:  # a file the notebook could not read stays missing here too
+            if not isinstance(content, str) or len(content) > MAX_FILE_BYTES:
+                raise RecordError("the file's content is not text within the size limit")
+            with open(path, "w") as handle:
+                handle.write(content)
+        return path
+    raise RecordError(f"unknown record kind {str(kind)[:30]!r}")
+
+
+def score_record(checks, item, record, entry, encode_call=None):
+    """``{"item", "score", "message"[, "note"]}`` of one item from its record (or None)."""
+    if entry is None:
+        return {"item": item, "score": 0.0, "message": "", "note": f"{item} is not in the answer spec"}
+    answer = entry["answer"]
+    if not isinstance(record, dict) or record.get("kind") in (None, "not-run", "test-failed"):
+        return {"item": item, "score": 0.0, "message": f"✗ {NO_RECORD}", "note": NO_RECORD}
+    namespace = {}
+    note = None
+    if record.get("kind") == "unrecordable":
+        return {"item": item, "score": 0.0, "note": "the answer could not be recorded",
+                "message": f"✗ {answer} cannot be graded: {str(record.get('error', ''))[:300]}"}
+    if record.get("kind") != "missing":
+        try:
+            namespace[answer] = _value_of(record, entry, encode_call)
+        except RecordError as error:
+            return {"item": item, "score": 0.0, "message": f"✗ {NO_RECORD}: the answer record is invalid",
+                    "note": f"{NO_RECORD} (invalid record: {str(error)[:200]})"}
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            score = float(checks.grade(item, namespace))
+    except BaseException as error:  # noqa: BLE001 - even SystemExit: one record never ends the batch
+        if isinstance(error, KeyboardInterrupt):
+            raise
+        score, note = 0.0, f"the check failed on this record ({type(error).__name__}: {str(error)[:200]})"
+    result = {"item": item, "score": score, "message": out.getvalue().strip()[:MAX_MESSAGE]}
+    if note:
+        result["note"] = note
+    return result
+
+
+def _course_checks(course, module):
     if str(course) not in sys.path:
         sys.path.insert(0, str(course))
     checks = importlib.import_module(module)
-    from .recorder import value_of
+    package = module.split(".")[0]
+    try:
+        calls = importlib.import_module(f"{package}.hidden_calls")
+    except ImportError:
+        return checks, None, None
+    calls.prepare()
+    return checks, calls, calls.encode_call
 
+
+def _use_sources(module, sources):
+    """Give the checks the submitted code cells (the anti-copy rule reads them instead of IPython's ``In``)."""
+    core = importlib.import_module(f"{module.split('.')[0]}.core")
+    if hasattr(core, "use_sources"):
+        core.use_sources([s for s in sources if isinstance(s, str)] if isinstance(sources, list) else [])
+
+
+def expected_items(course, assignment, notebook):
+    """``{grade_id: item}`` of the master's hidden tests (the trusted list of what must be scored)."""
+    import nbformat
+
+    from .preprocessors import is_test_cell
+
+    master = nbformat.read(os.path.join(course, "source", assignment, f"{notebook}.ipynb"), as_version=4)
+    found = {}
+    for cell in master.cells:
+        match = HIDDEN_CALL.search(cell.source) if is_test_cell(cell) else None
+        if match:
+            found[cell.metadata["nbgrader"]["grade_id"]] = match["item"]
+    return found
+
+
+def verify_records(course, records, assignment, notebook, module="checks.items"):
+    """Trusted scores of one notebook: ``{grade_id: {"item", "score", "message"[, "note"]}}``.
+
+    ``records`` is the harvested file's content (``{"items": {grade_id: record}, "sources": [...]}``),
+    or None when there is none; the items to score come from the master, so a record that is
+    missing (blanked cells, a dead kernel) scores 0 by name.
+    """
+    checks, _calls, encode_call = _course_checks(course, module)
+    with open(spec_path(course, assignment)) as handle:
+        spec = json.load(handle)
+    records = records if isinstance(records, dict) else {}
+    items = records.get("items") if isinstance(records.get("items"), dict) else {}
+    _use_sources(module, records.get("sources", []))
     results = {}
-    for grade_id, record in records.items():
-        item, kind = record.get("item"), record.get("kind")
-        if kind in ("test-failed", "not-run"):
-            results[grade_id] = {"item": item, "score": None, "note": kind}
-            continue
-        namespace = {}
-        try:
-            if kind != "missing":
-                namespace[record.get("answer", item)] = value_of(record)
-            with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                score = float(checks.grade(item, namespace))
-            results[grade_id] = {"item": item, "score": score}
-        except Exception as error:  # noqa: BLE001 - an unreadable record is a finding, not a crash
-            results[grade_id] = {"item": item, "score": 0.0, "error": f"{type(error).__name__}: {error}"[:300]}
+    try:
+        for grade_id, item in expected_items(course, assignment, notebook).items():
+            record = items.get(grade_id)
+            if isinstance(record, dict) and record.get("item") != item:
+                record = None  # a record of another item under this id is no record of this one
+            results[grade_id] = score_record(checks, item, record, spec["items"].get(item), encode_call)
+    finally:
+        _use_sources(module, [])
     return results
 
 
 def main(argv=None):
-    """Entry point of the fresh interpreter: read records, re-check them, write the verdicts."""
+    """Entry point of the fresh interpreter: read records, score them, write the verdicts."""
     argv = list(sys.argv[1:] if argv is None else argv)
     module = "checks.items"
     if "--module" in argv:
         i = argv.index("--module")
         module = argv[i + 1]
         del argv[i:i + 2]
-    if "--batch" in argv:
+    batch = "--batch" in argv
+    if batch:
         argv.remove("--batch")
         course, manifest = argv
         with open(manifest) as handle:
             files = json.load(handle)
-        out = {}
-        for key, path in files.items():
-            try:
-                with open(path) as handle:
-                    out[key] = verify_records(course, json.load(handle), module)
-            except Exception as error:  # noqa: BLE001 - one unreadable file is reported, the batch goes on
-                out[key] = {"error": f"{type(error).__name__}: {error}"[:300]}
-        print(json.dumps(out))
-        return 0
-    course, path = argv
-    with open(path) as handle:
-        records = json.load(handle)
-    print(json.dumps(verify_records(course, records, module)))
+    else:
+        course, path, assignment, notebook = argv
+        files = {"": {"records": path, "assignment": assignment, "notebook": notebook}}
+    out = {}
+    for key, job in files.items():
+        try:
+            records = None
+            try:  # an unreadable records file is no record: every item scores 0 by name
+                if job.get("records") and os.path.getsize(job["records"]) <= 20 * MAX_FILE_BYTES:
+                    with open(job["records"]) as handle:
+                        records = json.load(handle)
+            except (OSError, ValueError):
+                records = None
+            out[key] = verify_records(course, records, job["assignment"], job["notebook"], module)
+        except Exception as error:  # noqa: BLE001 - one unreadable file is reported, the batch goes on
+            out[key] = {"error": f"{type(error).__name__}: {error}"[:300]}
+    print(json.dumps(out if batch else out[""]))
     return 0
 
 
