@@ -1,14 +1,19 @@
-"""The lecture notebooks in a real JupyterLab, driven by headless Chromium (playwright).
+"""The lectures in a real JupyterLab, driven by headless Chromium (playwright).
 
-One JupyterLab server (random port and token, ``BUTTERFLY_EDU_FAST=1`` for its kernels) serves a
-temporary copy of ``lectures/``, so the committed, cleared notebooks are never touched. For each
-notebook the test runs all cells from the Run menu, waits until every cell has run, and checks:
+One JupyterLab server (random port and token, ``BUTTERFLY_EDU_FAST=1`` for its kernels), started
+the way ``butterfly-edu lab`` starts it (its command line and configuration), serves a temporary
+student workspace synced from the course, so the tracked sources are never touched. Each lecture
+(``lectures/NN_name.md``, jupytext MyST) opens as a notebook on a double click's default viewer.
+For each notebook the test runs all cells from the Run menu, waits until every cell has run, and
+checks:
 
 - no error output and no traceback anywhere in the page;
 - every widget rendered (no "Loading widget...", no widget error), with the expected sliders;
 - in each interactive figure, a key press on a slider changes the figure's image;
 - a screenshot of each notebook (and of each interactive figure) goes to ``test-output/browser/``
   (ignored by git).
+
+And an edit typed into a lecture and saved with Ctrl+S lands in the ``.md`` text source.
 
 Needs Debian's ``/usr/bin/chromium`` (CI installs it); skipped with a message without it.
 ``playwright install`` is never used.
@@ -17,7 +22,6 @@ from __future__ import annotations
 
 import os
 import secrets
-import shutil
 import signal
 import socket
 import subprocess
@@ -36,9 +40,9 @@ SCREENSHOTS = ROOT / "test-output" / "browser"
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run", "--disable-quic"]
-NOTEBOOKS = sorted(p.name for p in LECTURES.glob("[0-9][0-9]_*.ipynb"))
+NOTEBOOKS = sorted(p.name for p in LECTURES.glob("[0-9][0-9]_*.md"))
 #: Sliders per notebook (ipywidgets); notebooks not listed have none.
-SLIDERS = {"02_kinematics.ipynb": 3, "05_motion_planning.ipynb": 2}
+SLIDERS = {"02_kinematics.md": 3, "05_motion_planning.md": 2}
 RUN_TIMEOUT = 180  # s, for "Run All Cells" on one notebook
 
 BAD_TEXT = ("Traceback", "Loading widget...", "Error displaying widget", "Failed to load model class",
@@ -71,20 +75,21 @@ def jupyter_lab(tmp_path_factory):
     if not CHROMIUM.exists():
         pytest.skip(f"{CHROMIUM} is missing: install Debian's chromium (apt-get install chromium); CI does")
     pytest.importorskip("playwright.sync_api", reason="the pip package playwright is not installed")
+    from butterfly_edu import cli, workspace
+
     base = tmp_path_factory.mktemp("lab")
-    served = base / "lectures"
-    shutil.copytree(LECTURES, served, ignore=shutil.ignore_patterns(".ipynb_checkpoints", "__pycache__", "_build.py"))
-    settings = base / "settings"
-    _settings(settings)
+    served = base / "workspace"
+    workspace.sync(ROOT, served)                     # what `butterfly-edu lab` does first
+    paths = workspace.lab_config(served)
+    _settings(paths["settings_dir"])
     port, token = _free_port(), secrets.token_hex(16)
-    env = {**os.environ, "BUTTERFLY_EDU_FAST": "1", "JUPYTER_CONFIG_DIR": str(base / "config"),
+    argv, _, lab_env = cli.lab_command(no_browser=True, workspace=served)
+    env = {**lab_env, "BUTTERFLY_EDU_FAST": "1", "JUPYTER_CONFIG_DIR": str(base / "config"),
            "JUPYTER_RUNTIME_DIR": str(base / "runtime"), "JUPYTER_PLATFORM_DIRS": "1"}
     env.pop("MPLBACKEND", None)
     log = open(base / "jupyter.log", "w")
     server = subprocess.Popen(
-        [sys.executable, "-m", "jupyter", "lab", "--no-browser", f"--ServerApp.token={token}", "--port", str(port),
-         "--ServerApp.ip=127.0.0.1", "--allow-root", f"--ServerApp.root_dir={served}",
-         f"--LabApp.user_settings_dir={settings}", f"--LabApp.workspaces_dir={base / 'workspaces'}",
+        [*argv, f"--ServerApp.token={token}", "--port", str(port), "--ServerApp.ip=127.0.0.1", "--allow-root",
          "--ServerApp.port_retries=0", "--LabServerApp.open_browser=False"],
         stdout=log, stderr=subprocess.STDOUT, env=env, cwd=served, start_new_session=True,
     )
@@ -164,7 +169,7 @@ def test_notebook_runs_in_jupyterlab(name, jupyter_lab, browser):
     try:
         # a workspace of its own (reset), so that no notebook of an earlier test is restored next to it
         workspace = name.split(".")[0].replace("_", "-")
-        page.goto(f"{jupyter_lab['url']}/lab/workspaces/{workspace}/tree/{name}?reset&token={jupyter_lab['token']}",
+        page.goto(f"{jupyter_lab['url']}/lab/workspaces/{workspace}/tree/lectures/{name}?reset&token={jupyter_lab['token']}",
                   timeout=90_000)
         page.locator(".jp-Notebook .jp-Cell").first.wait_for(timeout=90_000)
         _wait_for_kernel_idle(page, 90)
@@ -182,7 +187,7 @@ def test_notebook_runs_in_jupyterlab(name, jupyter_lab, browser):
                 f"() => document.querySelectorAll('.jp-Notebook .widget-slider').length >= {expected_sliders}",
                 timeout=60_000)
         page.wait_for_timeout(1500)  # let MathJax and the last images settle
-        page.screenshot(path=str(SCREENSHOTS / name.replace(".ipynb", ".png")))
+        page.screenshot(path=str(SCREENSHOTS / name.replace(".md", ".png")))
 
         # errors: stderr outputs with a traceback, error text anywhere in rendered outputs
         stderr = page.locator('.jp-OutputArea-output[data-mime-type="application/vnd.jupyter.stderr"]')
@@ -214,7 +219,45 @@ def test_notebook_runs_in_jupyterlab(name, jupyter_lab, browser):
             assert after != before, f"{name}: moving a slider did not change the figure"
             figure.scroll_into_view_if_needed()
             page.wait_for_timeout(500)
-            figure.screenshot(path=str(SCREENSHOTS / name.replace(".ipynb", "-widget.png")))
+            figure.screenshot(path=str(SCREENSHOTS / name.replace(".md", "-widget.png")))
         assert not messages, f"{name}: {messages}"
     finally:
         page.close()
+
+
+def test_an_edit_saved_in_jupyterlab_lands_in_the_text_source(jupyter_lab, browser):
+    """Open a lecture (.md) as a notebook, type a new cell, Ctrl+S: the MyST file holds the cell."""
+    import jupytext
+
+    source = jupyter_lab["dir"] / "lectures" / "01_overview.md"
+    before = source.read_text(encoding="utf-8")
+    marker = "edited_in_jupyterlab = 6 * 7"
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    try:
+        page.goto(f"{jupyter_lab['url']}/lab/workspaces/edit/tree/lectures/01_overview.md?reset"
+                  f"&token={jupyter_lab['token']}", timeout=90_000)
+        first = page.locator(".jp-Notebook .jp-Cell").first
+        first.wait_for(timeout=90_000)           # a notebook view, not the Markdown editor
+        first.click()
+        page.keyboard.press("Escape")
+        page.keyboard.press("b")                 # a new code cell below the title
+        page.keyboard.press("Enter")
+        page.keyboard.type(marker)
+        page.keyboard.press("Escape")
+        page.keyboard.press("Control+s")
+        deadline = time.monotonic() + 30
+        while marker not in source.read_text(encoding="utf-8") and time.monotonic() < deadline:
+            time.sleep(0.5)
+        after = source.read_text(encoding="utf-8")
+        assert marker in after, "the save did not reach the .md source"
+        notebook = jupytext.reads(after, fmt="md:myst")
+        assert [c.source for c in notebook.cells if c.cell_type == "code"][0] == marker
+        assert not (source.parent / "01_overview.ipynb").exists(), "no notebook copy next to the source"
+        # only the new cell was added: every line of the old text is still there, in order
+        old_lines, new_lines = before.splitlines(), after.splitlines()
+        it = iter(new_lines)
+        assert all(line in it for line in old_lines)
+        assert len(new_lines) - len(old_lines) <= 6
+    finally:
+        page.close()
+        source.write_text(before, encoding="utf-8")
