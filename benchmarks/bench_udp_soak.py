@@ -16,6 +16,7 @@ Run: ``python benchmarks/bench_udp_soak.py`` (20 x 60 s, about 21 min), or
 from __future__ import annotations
 
 import argparse
+import signal
 import subprocess
 import sys
 import tempfile
@@ -66,6 +67,8 @@ def main(argv=None):
     parser.add_argument("--baseline-sessions", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="3 sessions of 3 s, one baseline session")
     args = parser.parse_args(argv)
+    # SIGTERM ends the benchmark through its finally blocks, so the emulator process goes with it.
+    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))
     if args.quick:
         args.sessions, args.seconds, args.baseline_sessions = 3, 3.0, 1
     robot = be.ButterflyRobot()
@@ -82,10 +85,12 @@ def main(argv=None):
         port = int(emulator.stdout.readline().strip().rsplit(":", 1)[1])
         plan = [("soak", True)] * args.sessions + [("baseline", False)] * args.baseline_sessions
         for i, (kind, priority) in enumerate(plan):
-            _, row = session(port, solution, args.seconds, folder / f"s{i}.npz", realtime_priority=priority)
+            report, row = session(port, solution, args.seconds, folder / f"s{i}.npz", realtime_priority=priority)
             rows.append((kind, i, row))
             print(f"{kind} session {i}: {row['status']}, {row['missed']} missed deadlines, worst cycle "
                   f"{row['worst_cycle']:.2f} ms", file=sys.stderr, flush=True)
+            if report.status == "interrupted":  # Ctrl-C or SIGTERM ends the session and the benchmark
+                break
     finally:
         emulator.terminate()
         try:
@@ -114,9 +119,11 @@ def main(argv=None):
         print(f"{kind}: {completed}/{len(chosen)} sessions completed; missed deadlines {missed} of {cycles} cycles "
               f"({missed / max(cycles, 1) * 100:.3f} %); worst cycle {max(r['worst_cycle'] for r in chosen):.2f} ms; "
               f"worst lateness p99 {max(r['late_p99'] for r in chosen):.2f} ms")
-    sessions_logged = err.count("ended by the client")
-    print(f"emulator: {sessions_logged} sessions ended by the client, "
-          f"{err.count('timed out')} timed out, {err.count('refused')} refusals")
+    summary = [line for line in err.splitlines() if line.startswith("rig emulate: ") and "sessions (" in line]
+    print(f"emulator: {summary[-1][len('rig emulate: '):] if summary else 'no summary (it did not exit cleanly)'}")
+    frozen = [line for line in err.splitlines() if "frozen for" in line]
+    if frozen:
+        print(f"emulator loop frozen {len(frozen)} times for > 20 ms, e.g. {frozen[0][len('rig emulate: '):]}")
     soak = [r for k, _, r in rows if k == "soak"]
     ok = all(r["status"] == "completed" for r in soak)
     print("PASS: every soak session completed" if ok else "FAIL: a soak session did not complete")

@@ -221,6 +221,11 @@ def _end(process):
     return process.returncode, err
 
 
+def _session_events(err):
+    """The session start and end lines of ``rig emulate``'s stderr."""
+    return [line for line in err.splitlines() if line.startswith("rig emulate: session ")]
+
+
 def test_killed_emulator_is_detected_and_the_loop_stops(solution, tmp_path):
     process, port = _emulate()
     try:
@@ -497,7 +502,9 @@ def test_rig_emulate_and_rig_run_as_commands_run_stop_run_again(solution_path, t
     finally:
         code, err = _end(process)
     assert code == 0 and "Traceback" not in err, err
-    assert err.count("ended by the client") == 2 and "refused a reset" in err
+    events = _session_events(err)
+    assert sum(line.endswith("ended by the client") for line in events) == 2, err
+    assert "refused a reset" in err and "2 sessions (2 ended by the client, 0 timed out)" in err.splitlines()[-1]
 
 
 def test_rig_run_against_a_keyed_emulator(solution_path, tmp_path):
@@ -538,8 +545,10 @@ def test_twenty_back_to_back_sessions_on_one_emulator(solution):
     failed = [f"session {i}: {r.reason}" for i, r in enumerate(reports) if not r.ok]
     assert not failed, failed
     assert all(r.cycles == SOAK_SECONDS * 1000 for r in reports)
-    assert code == 0 and err.count("ended by the client") == SOAK_SESSIONS, err
-    assert "timed out" not in err and "refused" not in err
+    events = _session_events(err)
+    assert code == 0 and sum(line.endswith("ended by the client") for line in events) == SOAK_SESSIONS, err
+    assert len(events) == 2 * SOAK_SESSIONS and "refused" not in err.replace("0 resets refused", ""), err
+    print(err.splitlines()[-1])
     print(f"{SOAK_SESSIONS} sessions of {SOAK_SECONDS:g} s completed; scheduling {rigs[0].scheduling}; "
           f"worst jitter p99 {max(r.lateness_p99 for r in reports) * 1e3:.2f} ms, "
           f"overruns {sum(r.overruns for r in reports)}")

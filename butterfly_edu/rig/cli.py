@@ -414,6 +414,7 @@ def _emulate(args):
         pass
     finally:
         emulator.socket.close()
+        print(f"rig emulate: {emulator.summary()}", file=sys.stderr, flush=True)
     return 0
 
 

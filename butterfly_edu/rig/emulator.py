@@ -215,6 +215,7 @@ class Emulator:
         self.latencies = []
         self.watchdog_delays = []
         self.cycle_lateness_max = 0.0
+        self.worst_stall = 0.0
         self._sent_at = {}
         self._seq = random.getrandbits(32) if initial_seq is None else int(initial_seq) & 0xFFFFFFFF
         self._ended = deque(maxlen=64)
@@ -274,6 +275,11 @@ class Emulator:
                 # This loop did not run (the machine froze it): that time is not the client's silence.
                 self._stalled += now - previous - period
                 self.stats["emulator stalls"] += 1
+                self.worst_stall = max(self.worst_stall, now - previous)
+                if now - previous > 0.02 and self.stats["stalls told"] < 100:
+                    self.stats["stalls told"] += 1
+                    self._event(f"serving loop frozen for {(now - previous) * 1e3:.1f} ms (not counted against "
+                                f"the client)")
             previous = now
             self._expire(now)
             if self.rig is not None:
@@ -286,6 +292,15 @@ class Emulator:
             elif wait < -0.05:  # far behind (the machine stalled): resynchronise
                 tick = int((time.perf_counter() - start) / period)
                 self.stats["resynchronised"] += 1
+
+    def summary(self):
+        """One line: sessions, watchdog trips, stalls, refusals and dropped packets so far."""
+        ended = Counter(str(item["end"]).split(" (")[0] for item in self.sessions)
+        return (f"{len(self.sessions)} sessions ({ended['ended by the client']} ended by the client, "
+                f"{ended['timed out']} timed out), {self.stats['watchdog trips']} watchdog trips, "
+                f"{self.stats['emulator stalls']} stalls of the serving loop (worst {self.worst_stall * 1e3:.1f} ms), "
+                f"{self.stats['resets refused']} resets refused, {self.stats['foreign packets']} foreign and "
+                f"{sum(self.invalid.values())} invalid packets dropped; {self.scheduling}")
 
     def _event(self, text):
         self.stats["events"] += 1
