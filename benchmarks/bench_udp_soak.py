@@ -41,6 +41,10 @@ def session(port, solution, seconds, log_path, realtime_priority=True):
     rig = UdpRig("127.0.0.1", port, initial_state=orbit_start_state(solution), connect_timeout=10.0,
                  realtime_priority=realtime_priority)
     report = run_loop(rig, solution, seconds, deadline=DEADLINE, log_path=log_path)
+    if report.cycles == 0:  # it never connected: nothing to measure
+        return report, {"status": f"{report.status}: {report.reason}", "scheduling": rig.scheduling, "cycles": 0,
+                        "missed": 0, "late_p99": 0.0, "late_max": 0.0, "m2c_p99": 0.0, "m2c_max": 0.0,
+                        "worst_cycle": 0.0, "own_stalls": 0}
     arrays, _ = load_log(log_path)
     lateness = np.abs(arrays["lateness"][np.isfinite(arrays["lateness"])])
     compute = arrays["compute_time"][np.isfinite(arrays["compute_time"])]
