@@ -200,6 +200,24 @@ def test_first_read_is_clean_and_the_watchdog_zeroes_torque_when_commands_stop(s
     assert emulator.watchdog_delays and max(emulator.watchdog_delays) < 0.1
 
 
+def test_the_emulators_own_freeze_is_not_the_clients_silence(solution):
+    """Both ends of a loopback link freeze together when the machine stalls; a drive on its own
+    computer would not have. The watchdog counts only time in which the emulator ran."""
+    emulator = Emulator(solution.robot, seed=1)
+    try:
+        emulator.rig = SimRig(solution.robot, orbit_start_state(solution), realtime=True)
+        emulator.rig.open()
+        emulator._last_command_at, emulator._stalled_at_command = 100.0, 0.0
+        emulator._stalled = 0.060  # the serving loop was frozen for 60 ms since that command
+        emulator._watchdog(100.070)  # 70 ms of wall time, 10 ms of it awake: no trip
+        assert not emulator.watchdog_active
+        emulator._watchdog(100.081)  # 21 ms awake without a command: trip
+        assert emulator.watchdog_active and emulator.rig._command == 0.0
+        assert emulator.watchdog_delays == [pytest.approx(0.021)]
+    finally:
+        emulator.socket.close()
+
+
 def _emulate(*args, env=None):
     """``butterfly-edu rig emulate`` as a subprocess: ``(process, port)``."""
     process = subprocess.Popen([*BUTTERFLY_EDU, "rig", "emulate", "--port", "0", *args],
@@ -556,7 +574,7 @@ def test_twenty_back_to_back_sessions_on_one_emulator(solution):
 
 # -- CLI --------------------------------------------------------------------------------------
 def test_cli_check_accepts_a_good_solution(solution_path, capsys):
-    assert cli.main(["check", str(solution_path), "--duration", "3", "--rig-preset", "icra2015"]) == 0
+    assert cli.main(["check", str(solution_path), "--duration", "3", "--rig-preset", "icra2015", "--seeds", "1"]) == 0
     assert "OK: ready for the rig" in capsys.readouterr().out
 
 
@@ -569,7 +587,7 @@ def test_cli_check_refuses_a_broken_file(tmp_path, capsys):
 
 def test_cli_check_refuses_when_saturating(solution_path, capsys):
     assert cli.main(["check", str(solution_path), "--duration", "1", "--max-saturation", "-1",
-                     "--rig-preset", "icra2015"]) == 1
+                     "--rig-preset", "icra2015", "--seeds", "1"]) == 1
     err = capsys.readouterr().err
     assert "REFUSED" in err and "saturat" in err
 
