@@ -32,6 +32,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "GeometryError",
@@ -67,23 +68,24 @@ class PolarProfile:
     derivative of r with respect to p for ``order`` in 0..3.
     """
 
-    def radius(self, p, order=0):  # pragma: no cover - interface
+    def radius(self, p: ArrayLike, order: int = 0) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError
 
-    def derivatives(self, p):
+    def derivatives(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return ``(r, r', r'', r''')`` at p."""
-        return tuple(self.radius(p, k) for k in range(4))
+        return self.radius(p, 0), self.radius(p, 1), self.radius(p, 2), self.radius(p, 3)
 
-    def derivatives_and_trig(self, p):
+    def derivatives_and_trig(self, p: ArrayLike) -> tuple[np.ndarray, ...]:
         """``(r, r', r'', r''', sin p, cos p)`` at p: the edge maps need both."""
         p = np.asarray(p, dtype=float)
         return (*self.derivatives(p), np.sin(p), np.cos(p))
 
-    def derivatives_scalar(self, p):
+    def derivatives_scalar(self, p: float) -> tuple[float, float, float, float]:
         """The same four derivatives at one float p, as floats (simulator fast path)."""
-        return tuple(float(self.radius(p, k)) for k in range(4))
+        r, r1, r2, r3 = self.derivatives(p)
+        return float(r), float(r1), float(r2), float(r3)
 
-    def edge_point(self, p):
+    def edge_point(self, p: ArrayLike) -> np.ndarray:
         """Edge point ``delta(p)`` in frame coordinates, shape ``(2,) + p.shape``."""
         p = np.asarray(p, dtype=float)
         r = self.radius(p)
@@ -104,7 +106,7 @@ class CosineSeries(PolarProfile):
     0.069
     """
 
-    def __init__(self, coefficients):
+    def __init__(self, coefficients: ArrayLike) -> None:
         coefficients = _as_float_array(coefficients, "cosine coefficients")
         if coefficients.ndim != 1 or coefficients.size == 0:
             raise GeometryError(
@@ -114,7 +116,7 @@ class CosineSeries(PolarProfile):
         self._frequencies = 2.0 * np.arange(coefficients.size)
         self._terms = [(float(c), float(w)) for c, w in zip(coefficients, self._frequencies) if c != 0.0]
 
-    def radius(self, p, order=0):
+    def radius(self, p: ArrayLike, order: int = 0) -> np.ndarray:
         p = np.asarray(p, dtype=float)
         if order not in (0, 1, 2, 3):
             raise ValueError(f"order must be 0..3, got {order}")
@@ -122,10 +124,11 @@ class CosineSeries(PolarProfile):
         weights = self.coefficients * self._frequencies**order
         return np.cos(phase) @ weights
 
-    def derivatives(self, p):
-        return self.derivatives_and_trig(p)[:4]
+    def derivatives(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        r, r1, r2, r3, _, _ = self.derivatives_and_trig(p)
+        return r, r1, r2, r3
 
-    def derivatives_and_trig(self, p):
+    def derivatives_and_trig(self, p: ArrayLike) -> tuple[np.ndarray, ...]:
         # The hot path of every map: cos 2kp and sin 2kp by angle addition from sin p and cos p,
         # two transcendental calls per point instead of 2 + 2K (rounding grows like k eps).
         p = np.asarray(p, dtype=float)
@@ -148,7 +151,7 @@ class CosineSeries(PolarProfile):
                 cosine, sine = cosine * cos_2p - sine * sin_2p, sine * cos_2p + cosine * sin_2p
         return r, r1, r2, r3, sin_p, cos_p
 
-    def derivatives_scalar(self, p):
+    def derivatives_scalar(self, p: float) -> tuple[float, float, float, float]:
         r = r1 = r2 = r3 = 0.0
         for c, w in self._terms:
             cosine, sine = math.cos(w * p), math.sin(w * p)
@@ -162,7 +165,7 @@ class CosineSeries(PolarProfile):
         return f"CosineSeries({self.coefficients.tolist()!r})"
 
 
-def Butterfly(a=0.1095, b=0.0405):
+def Butterfly(a: float = 0.1095, b: float = 0.0405) -> CosineSeries:
     """The butterfly edge ``r(p) = a - b cos 2p`` (Surov et al., ICRA 2015).
 
     Examples
@@ -194,7 +197,7 @@ class SampledContour(PolarProfile):
         the 2021 rig's waist curvature (a 1e-10 m^2 setting bends it by 10 %).
     """
 
-    def __init__(self, x, y, smoothing=1e-12):
+    def __init__(self, x: ArrayLike, y: ArrayLike, smoothing: float = 1e-12) -> None:
         x = _as_float_array(x, "contour x")
         y = _as_float_array(y, "contour y")
         if x.shape != y.shape or x.ndim != 1 or x.size < 16:
@@ -217,7 +220,7 @@ class SampledContour(PolarProfile):
         self._tck = interpolate.splrep(p, r, k=5, s=smoothing * p.size, per=1)
 
     @classmethod
-    def from_spline(cls, knots, coefficients, degree=5):
+    def from_spline(cls, knots: ArrayLike, coefficients: ArrayLike, degree: int = 5) -> SampledContour:
         """Rebuild a contour from its fitted spline ``r(p)`` (as saved by :meth:`spline`)."""
         knots = _as_float_array(knots, "spline knots")
         coefficients = _as_float_array(coefficients, "spline coefficients")
@@ -227,12 +230,12 @@ class SampledContour(PolarProfile):
         contour._tck = (knots, coefficients, int(degree))
         return contour
 
-    def spline(self):
+    def spline(self) -> tuple[np.ndarray, np.ndarray, int]:
         """``(knots, coefficients, degree)`` of the fitted periodic spline ``r(p)``."""
         knots, coefficients, degree = self._tck
         return np.asarray(knots), np.asarray(coefficients), int(degree)
 
-    def radius(self, p, order=0):
+    def radius(self, p: ArrayLike, order: int = 0) -> np.ndarray:
         p = np.asarray(p, dtype=float)
         from scipy import interpolate
 
@@ -272,7 +275,7 @@ def _edge_terms(r, r1, r2, r3, sin_p, cos_p, sqrt):
     return r * sin_p, r * cos_p, t_x, t_y, kappa, kappa_p, speed, speed_p
 
 
-def edge_geometry(profile, p):
+def edge_geometry(profile: PolarProfile, p: ArrayLike) -> EdgePoint:
     """Tangent, outward normal and signed curvature of the edge at p.
 
     Parameters
@@ -384,7 +387,7 @@ class BallCurve:
     butterfly_edu.geometry.GeometryError: rolling radius R = 0.06 m makes the ball-centre curve cusp: ...
     """
 
-    def __init__(self, profile, rolling_radius):
+    def __init__(self, profile: PolarProfile, rolling_radius: float) -> None:
         if not isinstance(profile, PolarProfile):
             raise GeometryError(f"profile must be a PolarProfile, got {type(profile).__name__}")
         R = float(rolling_radius)
@@ -481,14 +484,14 @@ class BallCurve:
         return value + reduced
 
     # -- maps between p, s and phi ----------------------------------------------
-    def s_from_p(self, p):
+    def s_from_p(self, p: ArrayLike) -> np.ndarray:
         """Arc length of rho from p = 0 to p (any real p, continues past a turn)."""
         p = np.asarray(p, dtype=float)
         phase = np.multiply.outer(p, self._arc_k)
         periodic = (np.sin(phase) * self._arc_c.real + (np.cos(phase) - 1) * self._arc_c.imag) / self._arc_k
         return self._arc_mean * p + periodic.sum(axis=-1)
 
-    def p_from_s(self, s, tolerance=1e-13):
+    def p_from_s(self, s: ArrayLike, tolerance: float = 1e-13) -> np.ndarray:
         """Inverse of :meth:`s_from_p` by Newton's method."""
         s = np.asarray(s, dtype=float)
         p = s / self._arc_mean
@@ -503,12 +506,12 @@ class BallCurve:
         edge = edge_geometry(self.profile, p)
         return edge.speed * (1 + self.rolling_radius * edge.curvature)
 
-    def rho_at_p(self, p):
+    def rho_at_p(self, p: ArrayLike) -> np.ndarray:
         """Ball centre ``rho(p)`` in frame coordinates."""
         edge = edge_geometry(self.profile, p)
         return edge.delta + self.rolling_radius * edge.normal
 
-    def phi_from_p(self, p):
+    def phi_from_p(self, p: ArrayLike) -> np.ndarray:
         """Polar angle of the ball centre, continuous in p (``phi(p + 2pi) = phi(p) + 2pi``)."""
         p = np.asarray(p, dtype=float)
         return self._phi_from_rho(p, self.rho_at_p(p))
@@ -520,10 +523,10 @@ class BallCurve:
         phi = phi + 2 * np.pi * np.round((first_guess - phi) / (2 * np.pi))
         return phi + 2 * np.pi * turns
 
-    def p_from_phi(self, phi, tolerance=1e-14):
+    def p_from_phi(self, phi: ArrayLike, tolerance: float = 1e-14) -> np.ndarray | float:
         """Inverse of :meth:`phi_from_p`: the edge angle under the ball at phi."""
         if np.ndim(phi) == 0:
-            return self._p_from_phi_scalar(float(phi), tolerance)
+            return self._p_from_phi_scalar(float(np.asarray(phi)), tolerance)
         phi = np.asarray(phi, dtype=float)
         phi0 = self._table_phi[0]
         turns = np.floor((phi - phi0) / (2 * np.pi))
@@ -560,16 +563,16 @@ class BallCurve:
                 break
         return p + 2 * math.pi * turns
 
-    def s_from_phi(self, phi):
+    def s_from_phi(self, phi: ArrayLike) -> np.ndarray:
         """Arc length of rho at polar angle phi."""
         return self.s_from_p(self.p_from_phi(phi))
 
-    def phi_from_s(self, s):
+    def phi_from_s(self, s: ArrayLike) -> np.ndarray:
         """Polar angle of the ball centre at arc length s."""
         return self.phi_from_p(self.p_from_s(s))
 
     # -- local geometry ----------------------------------------------------
-    def at_p(self, p, with_s=True, phi=None):
+    def at_p(self, p: ArrayLike, with_s: bool = True, phi: ArrayLike | None = None) -> CurvePoint:
         """All local quantities of rho at edge angles p. See :class:`CurvePoint`.
 
         ``phi``, when the caller knows it (:meth:`at_phi`), is used as it is instead of being
@@ -598,7 +601,7 @@ class BallCurve:
             p, phi, s, rho, edge.tangent, edge.normal, curvature, curvature_ds, s_p, s_pp, s_phi, s_phiphi
         )
 
-    def terms_at_phi_scalar(self, phi):
+    def terms_at_phi_scalar(self, phi: float) -> tuple[float, float, float, float, float, float, float]:
         """``(rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi)`` at one float phi."""
         rho_x, rho_y, t_x, t_y, kappa, s_p, _ = self.terms_at_p_scalar(self._p_from_phi_scalar(phi, 1e-14))
         rho_sq = rho_x * rho_x + rho_y * rho_y
@@ -608,7 +611,7 @@ class BallCurve:
         s_phiphi = rho_sq * (rho_x * t_x + rho_y * t_y) * (2 * c - rho_sq * kappa) / c**3
         return rho_x, rho_y, t_x, t_y, kappa, s_phi, s_phiphi
 
-    def terms_at_p_scalar(self, p):
+    def terms_at_p_scalar(self, p: float) -> tuple[float, float, float, float, float, float, float]:
         """``(rho_x, rho_y, tau_x, tau_y, kappa, s_p, s_pp)`` at one float p.
 
         The simulator's fast path: plain floats and ``math``, same formulas as
@@ -630,17 +633,17 @@ class BallCurve:
             speed_p * stretch + speed * R * kappa_p,
         )
 
-    def at_phi(self, phi, with_s=False):
+    def at_phi(self, phi: ArrayLike, with_s: bool = False) -> CurvePoint:
         """Local quantities of rho at ball polar angles phi."""
         phi = np.asarray(phi, dtype=float)
         return self.at_p(self.p_from_phi(phi), with_s=with_s, phi=phi)
 
-    def at_s(self, s):
+    def at_s(self, s: ArrayLike) -> CurvePoint:
         """Local quantities of rho at arc lengths s."""
         return self.at_p(self.p_from_s(s))
 
     # -- diagnostics -------------------------------------------------------
-    def waist_radius_of_curvature(self):
+    def waist_radius_of_curvature(self) -> float:
         """Smallest radius of curvature of a concave part of the edge (inf if convex)."""
         p = self._table_p[:-1]
         kappa = edge_geometry(self.profile, p).curvature

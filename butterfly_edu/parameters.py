@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
+from typing import Any
 
 from .geometry import Butterfly, CosineSeries, PolarProfile, SampledContour
 
@@ -113,7 +114,7 @@ class SensorSpec:
                 raise ParameterError(f"{name} must be (min, max) with min <= max, got {(low, high)!r}")
 
     @property
-    def encoder_resolution(self):
+    def encoder_resolution(self) -> float:
         """Frame angle per encoder count (rad)."""
         return 2 * math.pi / self.encoder_counts
 
@@ -182,7 +183,7 @@ class RobotParameters:
     rail_half_gap: float
     mass: float
     frame_inertia: float
-    ball_inertia: float | None = None
+    ball_inertia: float = None  # type: ignore[assignment]  # None means 2/3 m R_b^2, set in __post_init__
     friction_coefficient: float = 0.4
     gravity: float = 9.81
     sensors: SensorSpec = field(default_factory=SensorSpec)
@@ -205,20 +206,20 @@ class RobotParameters:
         _check_positive("ball_inertia", self.ball_inertia)
 
     @property
-    def rolling_radius(self):
+    def rolling_radius(self) -> float:
         """``R = sqrt(R_b^2 - r_f^2)``: ball centre to the line through both edge contacts."""
         return math.sqrt(self.ball_radius**2 - self.rail_half_gap**2)
 
     @property
-    def effective_friction(self):
+    def effective_friction(self) -> float:
         """``mu_eff = mu R_b / R`` for the planar model of the two-edge contact."""
         return self.friction_coefficient * self.ball_radius / self.rolling_radius
 
-    def replace(self, **changes):
+    def replace(self, **changes: Any) -> RobotParameters:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         """Every parameter as plain JSON data (the ``parameters`` block of solution and preset files).
 
         Examples
@@ -249,7 +250,7 @@ class RobotParameters:
         }
 
     @classmethod
-    def from_dict(cls, data, prefix="parameters"):
+    def from_dict(cls, data: dict, prefix: str = "parameters") -> RobotParameters:
         """Parameters from :meth:`to_dict` data, strictly checked (data from a file is untrusted).
 
         Every number must be finite and within :data:`PLAUSIBLE_RANGES`, the
@@ -270,7 +271,7 @@ class RobotParameters:
         """
         return _parameters_from_dict(data, prefix)
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
         """Scalar parameters by name (shape and specs omitted)."""
         skip = {"shape", "sensors", "actuator"}
         values = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
@@ -462,7 +463,7 @@ def _ntnu2021():
 PRESETS = {"icra2015": _icra2015, "ntnu2021": _ntnu2021}
 
 
-def preset(name="icra2015"):
+def preset(name: str = "icra2015") -> RobotParameters:
     """Parameters of a named rig.
 
     Parameters

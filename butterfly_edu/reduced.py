@@ -25,13 +25,18 @@ True
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
 from .terms import contact_force_terms
 from .servo import ServoConstraint, ServoConstraintError
+
+if TYPE_CHECKING:
+    from .robot import ButterflyRobot
 
 __all__ = ["alpha_beta_gamma", "ReducedDynamics", "SingularServoConstraintError"]
 
@@ -50,7 +55,8 @@ class SingularServoConstraintError(ServoConstraintError):
         self.locations = np.asarray(locations)
 
 
-def alpha_beta_gamma(robot, vhc, phi):
+def alpha_beta_gamma(robot: ButterflyRobot, vhc: ServoConstraint,
+                     phi: ArrayLike) -> tuple[Any, Any, Any]:  # floats for a float phi, else arrays
     """``alpha, beta, gamma`` of the servo constraint ``vhc`` at phi (arrays).
 
     Parameters
@@ -62,14 +68,16 @@ def alpha_beta_gamma(robot, vhc, phi):
     if not isinstance(vhc, ServoConstraint):
         raise TypeError(f"vhc must be a ServoConstraint, got {type(vhc).__name__}")
     params = robot.params
+    sin: Any
+    cos: Any
+    Theta: Any
     if np.ndim(phi) == 0:  # scalar fast path (the reduced-dynamics integrator)
-        phi = float(phi)
-        rho_x, rho_y, tau_x, tau_y, _, s_phi, s_phiphi = robot.curve.terms_at_phi_scalar(phi)
-        Theta, Theta_1, Theta_2 = (float(f(phi)) for f in vhc._functions)
+        angle = float(np.asarray(phi))
+        rho_x, rho_y, tau_x, tau_y, _, s_phi, s_phiphi = robot.curve.terms_at_phi_scalar(angle)
+        Theta, Theta_1, Theta_2 = (float(f(angle)) for f in vhc._functions)
         sin, cos = math.sin, math.cos
     else:
-        phi = np.asarray(phi, dtype=float)
-        point = robot.curve.at_phi(phi)
+        point = robot.curve.at_phi(np.asarray(phi, dtype=float))
         rho_x, rho_y = point.rho
         tau_x, tau_y = point.tangent
         s_phi, s_phiphi = point.s_phi, point.s_phiphi
@@ -110,21 +118,21 @@ class ReducedDynamics:
     vhc : ServoConstraint
     """
 
-    def __init__(self, robot, vhc):
+    def __init__(self, robot: ButterflyRobot, vhc: ServoConstraint) -> None:
         self.robot = robot
         self.vhc = vhc
 
-    def coefficients(self, phi):
+    def coefficients(self, phi: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(alpha, beta, gamma)`` at phi."""
         return alpha_beta_gamma(self.robot, self.vhc, phi)
 
     # -- singularity -------------------------------------------------------
-    def alpha_zeros(self, phi_min=0.0, phi_max=2 * np.pi, samples=4096):
+    def alpha_zeros(self, phi_min: float = 0.0, phi_max: float = 2 * np.pi, samples: int = 4096) -> np.ndarray:
         """Phi values in ``[phi_min, phi_max]`` where alpha changes sign (refined by bisection)."""
         zeros = _sign_change_roots(lambda x: self.coefficients(x)[0], np.linspace(phi_min, phi_max, samples))
         return np.unique(np.round(zeros, 12))
 
-    def equilibria(self, phi_min=-np.pi, phi_max=np.pi, samples=4096):
+    def equilibria(self, phi_min: float = -np.pi, phi_max: float = np.pi, samples: int = 4096) -> list:
         """Rest points ``(phi, 0)`` of the reduced dynamics and their stability.
 
         Equilibria are the zeros of gamma (with ``phi_d = 0``); one is stable
@@ -136,7 +144,7 @@ class ReducedDynamics:
         list of (float, bool)
             ``(phi, stable)`` pairs, sorted by phi.
         """
-        result = []
+        result: list[tuple[float, bool]] = []
         for root in _sign_change_roots(lambda x: self.coefficients(x)[2], np.linspace(phi_min, phi_max, samples)):
             if result and abs(root - result[-1][0]) < 1e-9:
                 continue
@@ -145,7 +153,8 @@ class ReducedDynamics:
             result.append((float(root), bool(slope / self.coefficients(root)[0] > 0)))
         return result
 
-    def check_alpha(self, phi_min=0.0, phi_max=2 * np.pi, samples=4096, relative_margin=0.0):
+    def check_alpha(self, phi_min: float = 0.0, phi_max: float = 2 * np.pi, samples: int = 4096,
+                    relative_margin: float = 0.0) -> float:
         """Raise :class:`SingularServoConstraintError` if alpha vanishes on the range.
 
         ``relative_margin`` also rejects ``|alpha| < margin * max|alpha|``.
@@ -171,12 +180,12 @@ class ReducedDynamics:
         return float(alpha.min())
 
     # -- motion along the constraint ----------------------------------------
-    def phi_dd(self, phi, phi_d):
+    def phi_dd(self, phi: ArrayLike, phi_d: ArrayLike) -> np.ndarray:
         """``phi_dd = -(beta phi_d^2 + gamma) / alpha``."""
         alpha, beta, gamma = self.coefficients(phi)
         return -(beta * np.asarray(phi_d) ** 2 + gamma) / alpha
 
-    def servo_state(self, phi, phi_d):
+    def servo_state(self, phi: ArrayLike, phi_d: ArrayLike) -> tuple:
         """``q, dq, ddq`` of the full model when the constraint holds exactly."""
         phi = np.asarray(phi, dtype=float)
         phi_d = np.asarray(phi_d, dtype=float)
@@ -188,12 +197,12 @@ class ReducedDynamics:
         ddq = np.array([Theta_1 * phi_dd + Theta_2 * phi_d**2, phi_dd])
         return q, dq, ddq
 
-    def servo_torque(self, phi, phi_d):
+    def servo_torque(self, phi: ArrayLike, phi_d: ArrayLike) -> np.ndarray:
         """Nominal torque u that keeps ``theta = Theta(phi)`` at ``(phi, phi_d)``."""
         q, dq, ddq = self.servo_state(phi, phi_d)
         return self.robot.inverse_dynamics(q, dq, ddq)[0]
 
-    def contact_forces(self, phi, phi_d):
+    def contact_forces(self, phi: ArrayLike, phi_d: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(F_n, F_t)`` along the constraint at ``(phi, phi_d)``.
 
         Geometry and coefficients are evaluated on phi's own shape and then
@@ -213,7 +222,7 @@ class ReducedDynamics:
             point.tangent[0], point.tangent[1], point.curvature, self.robot.params,
         )
 
-    def forbidden_regions(self, phi, phi_d):
+    def forbidden_regions(self, phi: ArrayLike, phi_d: ArrayLike) -> dict:
         """Masks of the ``(phi, phi_d)`` plane where rolling under the constraint fails.
 
         Parameters
@@ -234,8 +243,9 @@ class ReducedDynamics:
         return {"contact_lost": contact_lost, "slip": slip & ~contact_lost, "forbidden": contact_lost | slip,
                 "F_n": F_n, "F_t": F_t}
 
-    def integrate(self, phi0, phi_d0, t_final, rtol=1e-10, atol=1e-12, max_step=np.inf, t_eval=None,
-                  singular_fraction=1e-4):
+    def integrate(self, phi0: float, phi_d0: float, t_final: float, rtol: float = 1e-10, atol: float = 1e-12,
+                  max_step: float = np.inf, t_eval: ArrayLike | None = None,
+                  singular_fraction: float = 1e-4) -> Any:
         """Solve the reduced dynamics from ``(phi0, phi_d0)`` over ``[0, t_final]``.
 
         Stops early, with ``status == 1`` and a message, where ``|alpha|``
@@ -251,7 +261,7 @@ class ReducedDynamics:
         def near_singular(t, x):
             return abs(self.coefficients(float(x[0]))[0]) / scale - singular_fraction
 
-        near_singular.terminal = True
+        near_singular.terminal = True  # type: ignore[attr-defined]  # solve_ivp reads event attributes
         solution = solve_ivp(rhs, (0.0, float(t_final)), [float(phi0), float(phi_d0)], method="DOP853",
                              rtol=rtol, atol=atol, max_step=max_step, t_eval=t_eval, events=near_singular)
         if solution.status == 1:
@@ -278,7 +288,7 @@ class ReducedDynamics:
         source = CubicSpline(grid, 2 * gamma / alpha * growth).antiderivative()
         return exponent, source
 
-    def integral_of_motion(self, phi, phi_d, phi0=0.0):
+    def integral_of_motion(self, phi: ArrayLike, phi_d: ArrayLike, phi0: float = 0.0) -> np.ndarray:
         """``I(phi, phi_d)``, constant along solutions; equals ``phi_d^2`` at ``phi0``."""
         phi = np.asarray(phi, dtype=float)
         phi_d = np.asarray(phi_d, dtype=float)
@@ -288,7 +298,7 @@ class ReducedDynamics:
         growth = np.exp(exponent(phi) - exponent(phi0))
         return phi_d**2 * growth + (source(phi) - source(phi0))
 
-    def phase_portrait(self, phi, phi_d, phi0=0.0):
+    def phase_portrait(self, phi: ArrayLike, phi_d: ArrayLike, phi0: float = 0.0) -> np.ndarray:
         """Integral of motion on a grid: its level sets are the phase curves.
 
         Returns ``I`` with shape ``(len(phi), len(phi_d))``.

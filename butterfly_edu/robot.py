@@ -31,12 +31,19 @@ from __future__ import annotations
 
 import math
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .geometry import BallCurve
 from .parameters import RobotParameters, preset
 from .terms import contact_force_terms, rolling_terms
 from .terms import solve_2x2 as _solve_2x2
+
+if TYPE_CHECKING:  # names in annotations only: reduced imports robot's terms at run time
+    from .reduced import ReducedDynamics
+    from .servo import ServoConstraint
 
 __all__ = ["ButterflyRobot", "rolling_terms", "contact_force_terms"]  # the terms live in butterfly_edu.terms
 
@@ -76,14 +83,14 @@ class ButterflyRobot:
     (2, 2)
     """
 
-    def __init__(self, params: RobotParameters | None = None):
+    def __init__(self, params: RobotParameters | None = None) -> None:
         self.params = preset("icra2015") if params is None else params
         if not isinstance(self.params, RobotParameters):
             raise TypeError(f"params must be RobotParameters, got {type(self.params).__name__}")
         self.curve = BallCurve(self.params.shape, self.params.rolling_radius)
 
     @classmethod
-    def preset(cls, name="icra2015"):
+    def preset(cls, name: str = "icra2015") -> ButterflyRobot:
         """A robot with the named parameter preset (``icra2015`` or ``ntnu2021``)."""
         return cls(preset(name))
 
@@ -103,12 +110,12 @@ class ButterflyRobot:
         return (theta, phi, theta_d, phi_d, point), terms
 
     # -- Lagrange equations ------------------------------------------------
-    def M(self, q):
+    def M(self, q: ArrayLike) -> np.ndarray:
         """Inertia matrix in ``(theta, phi)``, shape ``(2, 2, ...)``."""
         _, (M11, M12, M22, *_rest) = self._terms(q)
         return np.array([[M11, M12], [M12, M22]])
 
-    def C(self, q, dq):
+    def C(self, q: ArrayLike, dq: ArrayLike) -> np.ndarray:
         """Coriolis/centrifugal matrix from the Christoffel symbols, ``C(q, dq) dq``-ready."""
         (theta, phi, theta_d, phi_d, point), _ = self._terms(q, dq)
         p = self.params
@@ -118,17 +125,17 @@ class ButterflyRobot:
         C12 = a * theta_d + (-p.mass * point.curvature * point.rho_dot_tangent * point.s_phi**2 + h * point.s_phiphi) * phi_d
         return np.array([[a * phi_d, C12], [-a * theta_d, m_e * point.s_phi * point.s_phiphi * phi_d]])
 
-    def G(self, q):
+    def G(self, q: ArrayLike) -> np.ndarray:
         """Gravity vector ``dU/dq``, shape ``(2, ...)``."""
         _, (*_rest, G1, G2) = self._terms(q)
         return np.array([G1, G2])
 
-    def forward_dynamics(self, q, dq, u):
+    def forward_dynamics(self, q: ArrayLike, dq: ArrayLike, u: ArrayLike) -> np.ndarray:
         """Accelerations ``(theta_dd, phi_dd)`` under the frame torque u (N m)."""
         _, (M11, M12, M22, c1, c2, G1, G2) = self._terms(q, dq)
         return np.array(_solve_2x2(M11, M12, M22, np.asarray(u, dtype=float) - c1 - G1, -c2 - G2))
 
-    def inverse_dynamics(self, q, dq, ddq):
+    def inverse_dynamics(self, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Torque u and residual of the unactuated row for given accelerations.
 
         Returns
@@ -142,33 +149,33 @@ class ButterflyRobot:
         return M11 * theta_dd + M12 * phi_dd + c1 + G1, M12 * theta_dd + M22 * phi_dd + c2 + G2
 
     # -- energy and kinematics ------------------------------------------------
-    def kinetic_energy(self, q, dq):
+    def kinetic_energy(self, q: ArrayLike, dq: ArrayLike) -> np.ndarray:
         """``K = 1/2 dq^T M dq`` (the slides drop the 1/2, erratum 1)."""
         (theta, phi, theta_d, phi_d, _), (M11, M12, M22, *_r) = self._terms(q, dq)
         return 0.5 * (M11 * theta_d**2 + 2 * M12 * theta_d * phi_d + M22 * phi_d**2)
 
-    def potential_energy(self, q):
+    def potential_energy(self, q: ArrayLike) -> np.ndarray:
         """``U = m g y^T T(theta) rho(phi)``, zero at the axis height."""
         return self.params.mass * self.params.gravity * self.ball_position(q)[1]
 
-    def energy(self, q, dq):
+    def energy(self, q: ArrayLike, dq: ArrayLike) -> np.ndarray:
         """Total mechanical energy ``K + U`` (J)."""
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
 
-    def ball_position(self, q):
+    def ball_position(self, q: ArrayLike) -> np.ndarray:
         """Ball centre ``T(theta) rho(phi)`` in world coordinates, shape ``(2, ...)``."""
         theta, phi = _pair(q, "q", "(theta, phi)")
         rho = self.curve.rho_at_p(self.curve.p_from_phi(phi))
         c, s = np.cos(theta), np.sin(theta)
         return np.array([c * rho[0] - s * rho[1], s * rho[0] + c * rho[1]])
 
-    def ball_angle(self, q):
+    def ball_angle(self, q: ArrayLike) -> np.ndarray:
         """Absolute spin angle of the ball, ``theta + psi`` with ``psi = -s/R`` (0 at phi = 0)."""
         theta, phi = _pair(q, "q", "(theta, phi)")
         return theta - self.curve.s_from_phi(phi) / self.params.rolling_radius
 
     # -- contact forces ------------------------------------------------------
-    def contact_forces(self, q, dq, u):
+    def contact_forces(self, q: ArrayLike, dq: ArrayLike, u: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Exact normal and tangential force of the frame on the ball (N).
 
         ``F_n > 0`` when the frame pushes the ball outwards; ``F_t`` is along
@@ -178,7 +185,7 @@ class ButterflyRobot:
         theta_dd, _ = _solve_2x2(M11, M12, M22, np.asarray(u, dtype=float) - c1 - G1, -c2 - G2)
         return self._forces(theta, theta_d, theta_dd, phi_d, point)
 
-    def contact_forces_approx(self, q, dq, u):
+    def contact_forces_approx(self, q: ArrayLike, dq: ArrayLike, u: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """APPROXIMATION of the slides: ``theta_dd ~ u / J_f`` (heavy frame).
 
         Only valid when the frame inertia dominates; use :meth:`contact_forces`
@@ -190,7 +197,8 @@ class ButterflyRobot:
         theta_dd = np.asarray(u, dtype=float) / self.params.frame_inertia
         return self._forces(theta, theta_d, theta_dd, phi_d, point)
 
-    def contact_forces_from_acceleration(self, q, dq, theta_dd):
+    def contact_forces_from_acceleration(self, q: ArrayLike, dq: ArrayLike,
+                                         theta_dd: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(F_n, F_t)`` for a known frame acceleration (e.g. along a servo constraint)."""
         theta, phi = _pair(q, "q", "(theta, phi)")
         theta_d, phi_d = _pair(dq, "dq", "(theta_d, phi_d)")
@@ -203,26 +211,26 @@ class ButterflyRobot:
             point.tangent[0], point.tangent[1], point.curvature, self.params,
         )
 
-    def friction_usage(self, F_n, F_t):
+    def friction_usage(self, F_n: ArrayLike, F_t: ArrayLike) -> np.ndarray:
         """``|F_t| / (mu_eff F_n)``: below 1 means no slip (inf where ``F_n <= 0``)."""
         F_n = np.asarray(F_n, dtype=float)
         with np.errstate(divide="ignore", invalid="ignore"):
             usage = np.abs(F_t) / (self.params.effective_friction * F_n)
         return np.where(F_n > 0, usage, np.inf)
 
-    def is_feasible(self, q, dq, u):
+    def is_feasible(self, q: ArrayLike, dq: ArrayLike, u: ArrayLike) -> np.ndarray:
         """True where rolling holds: ``F_n > 0`` and ``|F_t| < mu_eff F_n``."""
         F_n, F_t = self.contact_forces(q, dq, u)
         return (F_n > 0) & (np.abs(F_t) < self.params.effective_friction * F_n)
 
     # -- servo constraints ---------------------------------------------------
-    def alpha_beta_gamma(self, vhc, phi):
+    def alpha_beta_gamma(self, vhc: ServoConstraint, phi: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Coefficients of ``alpha phi_dd + beta phi_d^2 + gamma = 0`` for ``theta = Theta(phi)``."""
         from .reduced import alpha_beta_gamma
 
         return alpha_beta_gamma(self, vhc, phi)
 
-    def reduced_dynamics(self, vhc):
+    def reduced_dynamics(self, vhc: ServoConstraint) -> ReducedDynamics:
         """The :class:`~butterfly_edu.reduced.ReducedDynamics` of a servo constraint."""
         from .reduced import ReducedDynamics
 

@@ -14,8 +14,11 @@ Examples
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 import sympy as sp
+from numpy.typing import ArrayLike
 
 __all__ = ["ServoConstraint", "ServoConstraintError"]
 
@@ -37,7 +40,9 @@ class ServoConstraint:
     symbol : sympy.Symbol, optional
     """
 
-    def __init__(self, function, first_derivative, second_derivative, name=None, expression=None, symbol=None):
+    def __init__(self, function: Callable, first_derivative: Callable, second_derivative: Callable,
+                 name: str | None = None, expression: sp.Expr | None = None,
+                 symbol: sp.Symbol | None = None) -> None:
         for label, f in (("Theta", function), ("Theta'", first_derivative), ("Theta''", second_derivative)):
             if not callable(f):
                 raise ServoConstraintError(f"{label} must be callable, got {type(f).__name__}")
@@ -47,7 +52,7 @@ class ServoConstraint:
         self.symbol = symbol
 
     @classmethod
-    def from_expression(cls, expression, phi_symbol, name=None):
+    def from_expression(cls, expression: sp.Expr, phi_symbol: sp.Symbol, name: str | None = None) -> ServoConstraint:
         """Build from a sympy expression in ``phi_symbol``; derivatives by sympy.
 
         Raises
@@ -66,10 +71,11 @@ class ServoConstraint:
             )
         derivatives = [expression, sp.diff(expression, phi_symbol), sp.diff(expression, phi_symbol, 2)]
         functions = [sp.lambdify(phi_symbol, d, modules="numpy") for d in derivatives]
-        return cls(*functions, name=name, expression=expression, symbol=phi_symbol)
+        return cls(functions[0], functions[1], functions[2], name=name, expression=expression, symbol=phi_symbol)
 
     @classmethod
-    def from_callables(cls, function, first_derivative, second_derivative, name=None, check=True):
+    def from_callables(cls, function: Callable, first_derivative: Callable, second_derivative: Callable,
+                       name: str | None = None, check: bool = True) -> ServoConstraint:
         """Build from callables; ``check`` compares the derivatives with finite differences.
 
         Raises
@@ -83,7 +89,7 @@ class ServoConstraint:
             vhc.check_derivatives()
         return vhc
 
-    def derivatives(self, phi):
+    def derivatives(self, phi: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Theta, Theta', Theta'')`` at phi, each with phi's shape."""
         phi = np.asarray(phi, dtype=float)
         values = []
@@ -93,12 +99,12 @@ class ServoConstraint:
                 where = phi[~np.isfinite(value)] if phi.ndim else phi
                 raise ServoConstraintError(f"{label} is not finite at phi = {np.ravel(where)[:3]}")
             values.append(value)
-        return tuple(values)
+        return values[0], values[1], values[2]
 
     def __call__(self, phi):
         return self.derivatives(phi)[0]
 
-    def check_derivatives(self, samples=64, tolerance=1e-5):
+    def check_derivatives(self, samples: int = 64, tolerance: float = 1e-5) -> None:
         """Check Theta' and Theta'' against central differences on [0, 2 pi)."""
         phi = np.linspace(0, 2 * np.pi, samples, endpoint=False) + 0.1234
         step = 1e-5
@@ -115,7 +121,7 @@ class ServoConstraint:
                     f"it gives {given[worst]:.6g}, the finite difference gives {numeric[worst]:.6g}"
                 )
 
-    def check_symmetry(self, samples=64, tolerance=1e-9):
+    def check_symmetry(self, samples: int = 64, tolerance: float = 1e-9) -> None:
         """Check ``Theta(phi + pi) = Theta(phi) + pi``, the frame's pi-symmetry."""
         phi = np.linspace(0, np.pi, samples, endpoint=False)
         error = np.abs(self(phi + np.pi) - self(phi) - np.pi)

@@ -18,11 +18,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
 from .terms import contact_force_terms
+
+if TYPE_CHECKING:
+    from .robot import ButterflyRobot
 
 __all__ = ["simulate", "simulate_sampled", "SimulationResult", "SimulationError"]
 
@@ -61,19 +66,19 @@ class SimulationResult:
     status: str
     message: str
     event_time: float | None = None
-    p: np.ndarray = field(default=None, repr=False)
+    p: np.ndarray | None = field(default=None, repr=False)
 
     @property
-    def states(self):
+    def states(self) -> np.ndarray:
         """``(4, N)`` array ``(theta, phi, theta_d, phi_d)``."""
         return np.array([self.theta, self.phi, self.theta_d, self.phi_d])
 
     @property
-    def q(self):
+    def q(self) -> np.ndarray:
         return np.array([self.theta, self.phi])
 
     @property
-    def dq(self):
+    def dq(self) -> np.ndarray:
         return np.array([self.theta_d, self.phi_d])
 
 
@@ -155,8 +160,10 @@ class _RollingSystem:
         return self.mu_eff * F_n - abs(F_t)
 
 
-def simulate(robot, controller, initial_state, t_final, *, t_eval=None, method="DOP853", rtol=1e-9,
-             atol=1e-11, max_step=np.inf, torque_limit=None, stop_on_contact_loss=True, stop_on_slip=True):
+def simulate(robot: ButterflyRobot, controller: Callable | float | None, initial_state: ArrayLike, t_final: float, *,
+             t_eval: ArrayLike | None = None, method: str = "DOP853", rtol: float = 1e-9, atol: float = 1e-11,
+             max_step: float = np.inf, torque_limit: float | None = None, stop_on_contact_loss: bool = True,
+             stop_on_slip: bool = True) -> SimulationResult:
     """Simulate the rolling model from ``(theta, phi, theta_d, phi_d)``.
 
     Parameters
@@ -252,8 +259,10 @@ def _result(system, t, y, status, message, event_time):
     return SimulationResult(t, theta, phi, theta_d, phi_d, torque, F_n, F_t, status, message, event_time, p=y[1])
 
 
-def simulate_sampled(robot, controller, initial_state, duration, *, dt=None, substeps=2, measure=None,
-                     torque_limit=None, stop_on_contact_loss=True, stop_on_slip=True, record_every=1):
+def simulate_sampled(robot: ButterflyRobot, controller: Callable | float | None, initial_state: ArrayLike,
+                     duration: float, *, dt: float | None = None, substeps: int = 2, measure: Callable | None = None,
+                     torque_limit: float | None = None, stop_on_contact_loss: bool = True, stop_on_slip: bool = True,
+                     record_every: int = 1) -> SimulationResult:
     """Sampled-data simulation: the controller runs every ``dt`` with a zero-order hold.
 
     This is how a digital controller meets the rig (1 kHz by default, the
