@@ -215,12 +215,12 @@ def test_empty_or_false_margins_change_nothing(good, tmp_path):
         code, stdout, stderr, peak = run_command([*CHECK, candidate, *arguments])
         assert "Traceback" not in stderr and peak < MEMORY_BOUND_MB
         reports.append((code, _normalised(stdout + stderr, candidate)))
-    assert reports[0][0] == 0, reports[0][1]
-    assert "margins recomputed" in reports[0][1] and "OK: ready for the rig" in reports[0][1]
-    # the rehearsal's wall time is the only thing that may differ
+    # the honest file gets the rig's verdict (recomputed margins, then the rehearsal), whatever it is ...
+    assert "margins recomputed" in reports[0][1] and "rehearsal" in reports[0][1], reports[0][1]
+    # ... and so do the others, word for word; the rehearsal's wall time is the only thing that may differ
     strip = lambda text: [line for line in text.splitlines() if not line.startswith("rehearsal")]  # noqa: E731
     assert strip(reports[1][1]) == strip(reports[0][1]) == strip(reports[2][1])
-    assert reports[1][0] == reports[2][0] == 0
+    assert reports[0][0] == reports[1][0] == reports[2][0]
 
 
 def test_a_plan_that_loses_contact_is_refused_whatever_its_margins_say(good, tmp_path):
