@@ -554,15 +554,15 @@ def submission_digest(folder):
     return digest.hexdigest()
 
 
-def grade_student(course, assignment, student, template, jupyter, options, worker=None, slot=0):
+def grade_student(course, assignment, student, template, jupyter, options, worker=None, uid=None):
     """Autograde one student in a private course copy; return the result (nothing touches the main course).
 
     nbgrader runs in ``worker`` (a :class:`~butterfly_edu.grading.worker.Worker`, started with
     :func:`grading_environment` of ``jupyter``) if one is given, else in a new process. With
-    ``options.sandboxed`` the kernel runs in the sandbox of job ``slot`` (the worker's own slot
-    if there is a worker), over ipc sockets in a private folder; afterwards every process
-    still running as that slot's uid is killed (there should be none: the PID namespace ends
-    with the kernel) and counted in the notes.
+    ``options.sandboxed`` the kernel runs in the sandbox as ``uid`` (the worker's own uid if
+    there is a worker; leased for this run), over ipc sockets in a private folder; afterwards
+    every process still running as that uid is killed (there should be none: the PID namespace
+    ends with the kernel) and named in the notes.
     """
     start = time.monotonic()
     digest = submission_digest(course.root / "submitted" / student / assignment)
@@ -584,7 +584,7 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
         private = Path(tempfile.mkdtemp(prefix="s-", dir=template.parent))
         (private / "rt").mkdir()
         args += client_arguments(private / "rt")
-    slot = worker.slot if worker is not None else slot
+    uid = worker.uid if worker is not None else uid
     channel = None
     try:
         if worker is not None:
@@ -594,17 +594,18 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
                 channel, rc, timed_out = str(error), -1, False
                 log = (work / "nbgrader.log").read_text(errors="replace") if (work / "nbgrader.log").exists() else ""
         else:
-            env = {**grading_environment(jupyter), sandbox.SLOT_VARIABLE: str(slot)}
+            env = {**grading_environment(jupyter), sandbox.UID_VARIABLE: str(uid)}
             rc, out, err, timed_out = _run_limited([sys.executable, "-m", "nbgrader", *args], copy, env,
                                                    options.notebook_timeout)
             log = out + err
     finally:
-        leftovers = _end_sandbox(slot) if options.sandboxed else 0
+        leftovers = _end_sandbox(uid) if options.sandboxed else []
         if private is not None:
             shutil.rmtree(private, ignore_errors=True)
     log = log[-6000:]
     if leftovers:
-        notes.append(f"{leftovers} processes of the sandbox outlived the kernel and were killed")
+        notes.append(f"{len(leftovers)} processes of the sandbox outlived the kernel and were killed: "
+                     f"{', '.join(leftovers[:3])}")
     if options.sandboxed:
         sandboxed = "bwrap"
     else:
@@ -644,18 +645,18 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
                 returncode=rc, log=log[-1500:] if flags - {"graded"} else "")
 
 
-def _end_sandbox(slot):
-    """Kill every process of job ``slot``'s sandbox uid (run as root only: that uid is this job's alone)."""
+def _end_sandbox(uid):
+    """Kill every process of the sandbox ``uid`` (as root only: that uid is this job's alone, see ``UidLease``)."""
     if os.geteuid() != 0:
-        return 0
+        return []
     import psutil
 
-    uid, killed = sandbox.sandbox_uid(slot, privileged=True), 0
-    for process in psutil.process_iter(["uids"]):
+    killed = []
+    for process in psutil.process_iter(["uids", "name", "cmdline"]):
         try:
             if process.info["uids"] and process.info["uids"].real == uid:
                 process.kill()
-                killed += 1
+                killed.append(f"{process.info['name']} ({' '.join(process.info['cmdline'] or [])[:60]})")
         except psutil.Error:
             pass
     return killed
@@ -726,9 +727,13 @@ def autograde(course, assignment, students=None, options=None):
     if not (course.root / "gradebook.db").exists():
         release(course, [assignment])
     workdir = Path(tempfile.mkdtemp(prefix="butterfly-grade-"))
-    idle, workers, slots = queue.SimpleQueue(), [], queue.SimpleQueue()
-    for slot in range(max(1, options.jobs)):
-        slots.put(slot)
+    idle, workers, uids = queue.SimpleQueue(), [], queue.SimpleQueue()
+    try:
+        lease = sandbox.UidLease(max(1, options.jobs)) if options.sandboxed else None
+    except RuntimeError as error:
+        raise GradingError(f"the sandbox: {error}") from None
+    for uid in lease.uids if lease else [None] * max(1, options.jobs):
+        uids.put(uid)
     try:
         template = _template(course, workdir)
         jupyter = workdir / "jupyter"
@@ -739,13 +744,13 @@ def autograde(course, assignment, students=None, options=None):
         results = []
 
         def grade(student):
-            # at most `jobs` threads run this, so at most `jobs` workers (one per sandbox slot) are ever started
+            # at most `jobs` threads run this, so at most `jobs` workers (one per sandbox uid) are ever started
             try:
                 worker = idle.get_nowait()
             except queue.Empty:
-                slot = slots.get_nowait()
-                worker = Worker({**grading_environment(jupyter), sandbox.SLOT_VARIABLE: str(slot)})
-                worker.slot = slot
+                uid = uids.get_nowait()
+                worker = Worker({**grading_environment(jupyter), sandbox.UID_VARIABLE: str(uid)})
+                worker.uid = uid
                 workers.append(worker)
             try:
                 return grade_student(course, assignment, student, template, jupyter, options, worker)
@@ -753,11 +758,11 @@ def autograde(course, assignment, students=None, options=None):
                 idle.put(worker)
 
         def grade_fresh(student):
-            slot = slots.get()
+            uid = uids.get()
             try:
-                return grade_student(course, assignment, student, template, jupyter, options, slot=slot)
+                return grade_student(course, assignment, student, template, jupyter, options, uid=uid)
             finally:
-                slots.put(slot)
+                uids.put(uid)
 
         task = grade if options.reuse_processes else grade_fresh
         _progress(0, len(students), "", options.progress)
@@ -785,6 +790,8 @@ def autograde(course, assignment, students=None, options=None):
     finally:
         for worker in workers:
             worker.kill()
+        if lease is not None:
+            lease.release()
         shutil.rmtree(workdir, ignore_errors=True)
 
 

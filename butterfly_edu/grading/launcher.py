@@ -1,7 +1,7 @@
 """Start a Jupyter kernel under resource limits, as an unprivileged user (the last step inside the sandbox).
 
     python -I -S launcher.py --memory-mb 1500 --cpu-seconds 60 --processes 256 --file-mb 64 \\
-        [--uid 65100] -- python -m ipykernel_launcher -f CONN
+        [--uid 1900000123] -- python -m ipykernel_launcher -f CONN
 
 This file is run as a plain script (it imports nothing but the standard library, so
 a kernel starts without importing ``butterfly_edu``). It sets
@@ -21,8 +21,8 @@ replaces itself with the kernel.
 Examples
 --------
 >>> from butterfly_edu.grading import launcher
->>> launcher.parse(["--memory-mb", "100", "--uid", "65100", "--", "python", "-c", "pass"])
-({'memory-mb': 100, 'uid': 65100}, ['python', '-c', 'pass'])
+>>> launcher.parse(["--memory-mb", "100", "--uid", "1900000123", "--", "python", "-c", "pass"])
+({'memory-mb': 100, 'uid': 1900000123}, ['python', '-c', 'pass'])
 """
 import os
 import resource

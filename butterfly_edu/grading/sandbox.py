@@ -15,9 +15,10 @@ descriptors (``--unshare-pid``), a new session, and it dies with the nbgrader pr
 started it (``--die-with-parent``). When the kernel ends, the PID namespace ends with it:
 the kernel sends every process left in it (a double-forked daemon included) SIGKILL.
 Inside, :mod:`.launcher` sets the resource limits and drops to the sandbox uid before it
-starts the kernel. Run as root, the sandbox gets a real unprivileged uid (``65100 + slot``,
-one per parallel job, so that the process limit of one student cannot starve another);
-run as another user, a user namespace maps that user to uid 65534.
+starts the kernel. Run as root, the sandbox gets a real unprivileged uid of its own, one per
+parallel job and grading run (:class:`UidLease`: the process limit of one student cannot
+starve another, and the grader may kill every process of that uid afterwards without
+touching anyone else's); run as another user, a user namespace maps that user to uid 65534.
 
 This file is also run as a script (``python -I -S sandbox.py launch CONFIG -- CONNECTION_FILE``,
 the grading kernelspec's command): it then imports nothing but the standard library.
@@ -42,11 +43,13 @@ import subprocess
 import sys
 import tempfile
 
-__all__ = ['SANDBOX_UID_BASE', 'UNPRIVILEGED_UID', 'environment_paths', 'sandbox_uid', 'bwrap_command',
+__all__ = ['SANDBOX_UID_BASE', 'UNPRIVILEGED_UID', 'UidLease', 'environment_paths', 'sandbox_uid', 'bwrap_command',
            'copy_folder', 'hand_over', 'probe', 'launch', 'main']
 
-#: Root runs job ``slot``'s kernel as uid ``SANDBOX_UID_BASE + slot`` (no passwd entry, owns nothing).
-SANDBOX_UID_BASE = 65100
+#: Root runs kernels as uids from ``SANDBOX_UID_BASE`` on (no passwd entry, own nothing outside a sandbox).
+SANDBOX_UID_BASE, SANDBOX_UID_SPAN = 1_900_000_000, 1_000_000
+#: Where a grading run locks the uids it uses (one file per uid, held with flock).
+LOCK_DIR = "/run/lock/butterfly-edu-sandbox"
 #: Without root, a user namespace maps the grader's user to this uid ("nobody").
 UNPRIVILEGED_UID = 65534
 #: Size of the private /tmp (a tmpfs, so it is memory; RLIMIT_FSIZE bounds each file).
@@ -55,8 +58,10 @@ TMP_BYTES = 256 * 2 ** 20
 ETC_FILES = ("ld.so.cache", "ld.so.conf", "localtime", "nsswitch.conf")
 #: How much of the notebook's folder is copied into the sandbox.
 COPY_MAX_FILES, COPY_MAX_BYTES = 200, 200 * 2 ** 20
-#: The slot of a parallel job, read by the kernelspec's launch command (set per worker).
-SLOT_VARIABLE = "BUTTERFLY_EDU_SANDBOX_SLOT"
+#: The uid of a parallel job's sandbox, read by the kernelspec's launch command (set per worker).
+UID_VARIABLE = "BUTTERFLY_EDU_SANDBOX_UID"
+#: Another bwrap executable than the one on PATH.
+BWRAP_VARIABLE = "BUTTERFLY_EDU_BWRAP"
 
 
 def environment_paths(packages=("butterfly_edu",)):
@@ -88,22 +93,76 @@ def _outermost(paths):
     return [p for p in unique if not any(p != q and p.startswith(q.rstrip("/") + "/") for q in unique)]
 
 
-def sandbox_uid(slot=None, privileged=None):
-    """The uid the kernel of job ``slot`` runs as (``slot`` default: :data:`SLOT_VARIABLE`, else 0)."""
+class UidLease:
+    """``count`` sandbox uids that no other grading run on this machine holds, until :meth:`release`.
+
+    Each uid is held by an exclusive ``flock`` on ``LOCK_DIR/<uid>.lock`` (the kernel drops the lock
+    when this process ends, however it ends) and is taken only if no process runs as it.
+    Without root the sandbox always maps to :data:`UNPRIVILEGED_UID` and nothing is locked.
+    """
+
+    def __init__(self, count, privileged=None):
+        import fcntl
+        import random
+
+        self.uids, self._handles = [], []
+        if not (os.geteuid() == 0 if privileged is None else privileged):
+            self.uids = [UNPRIVILEGED_UID] * count
+            return
+        os.makedirs(LOCK_DIR, mode=0o700, exist_ok=True)
+        busy = _uids_in_use()
+        candidates = random.SystemRandom().sample(range(SANDBOX_UID_BASE, SANDBOX_UID_BASE + SANDBOX_UID_SPAN),
+                                                  count + 64)
+        for uid in candidates:
+            if len(self.uids) == count:
+                break
+            if uid in busy:
+                continue
+            handle = open(os.path.join(LOCK_DIR, f"{uid}.lock"), "a")
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                handle.close()
+                continue
+            self.uids.append(uid)
+            self._handles.append(handle)
+        if len(self.uids) < count:
+            self.release()
+            raise RuntimeError(f"could not lease {count} free sandbox uids")
+
+    def release(self):
+        for handle in self._handles:
+            handle.close()
+        self._handles = []
+
+
+def _uids_in_use():
+    uids = set()
+    for pid in os.listdir("/proc"):
+        try:
+            uids.add(os.stat(f"/proc/{pid}").st_uid)
+        except (FileNotFoundError, ProcessLookupError, NotADirectoryError, ValueError):
+            pass
+    return uids
+
+
+def sandbox_uid(privileged=None):
+    """The uid the kernel runs as: :data:`UID_VARIABLE` (leased by the grading run) as root, else 65534."""
     privileged = os.geteuid() == 0 if privileged is None else privileged
     if not privileged:
         return UNPRIVILEGED_UID
-    if slot is None:
-        slot = int(os.environ.get(SLOT_VARIABLE, "0") or 0)
-    if not 0 <= int(slot) < 400:
-        raise ValueError(f"sandbox slot {slot} out of range 0..399")
-    return SANDBOX_UID_BASE + int(slot)
+    value = os.environ.get(UID_VARIABLE, "")
+    if not value.isdigit() or not SANDBOX_UID_BASE <= int(value) < SANDBOX_UID_BASE + SANDBOX_UID_SPAN:
+        raise SystemExit(f"sandbox: no leased sandbox uid in ${UID_VARIABLE} (got {value!r})")
+    return int(value)
 
 
 def _bwrap():
-    found = shutil.which("bwrap") or ("/usr/bin/bwrap" if os.path.exists("/usr/bin/bwrap") else None)
-    if found is None:
-        raise FileNotFoundError("bwrap (Debian package bubblewrap) is not installed")
+    """The bwrap executable: ``$BUTTERFLY_EDU_BWRAP`` if set, else ``bwrap`` on PATH or /usr/bin/bwrap."""
+    chosen = os.environ.get(BWRAP_VARIABLE)
+    found = chosen or shutil.which("bwrap") or ("/usr/bin/bwrap" if os.path.exists("/usr/bin/bwrap") else None)
+    if found is None or not os.access(found, os.X_OK):
+        raise FileNotFoundError(f"bwrap (Debian package bubblewrap) is not installed{f' at {found}' if chosen else ''}")
     return found
 
 
@@ -241,7 +300,8 @@ def probe(python=None, timeout=60):
         cwd, scratch, runtime = (os.path.join(work, name) for name in ("nb", "box", "rt"))
         for folder in (cwd, scratch, runtime):
             os.mkdir(folder)
-        uid = sandbox_uid(0, privileged)
+        lease = UidLease(1, privileged)
+        uid = lease.uids[0]
         if privileged:
             hand_over(scratch, uid)
             hand_over(runtime, uid)
@@ -264,9 +324,11 @@ def probe(python=None, timeout=60):
         if not os.path.isfile(written) or open(written).read() != str(uid):
             return "bwrap ran, but the sandbox did not write its scratch folder as the sandbox uid"
         return None
-    except FileNotFoundError as error:
+    except (FileNotFoundError, RuntimeError) as error:
         return str(error)
     finally:
+        if "lease" in locals():
+            lease.release()
         shutil.rmtree(work, ignore_errors=True)
 
 

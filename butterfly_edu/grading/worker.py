@@ -137,9 +137,9 @@ class Worker:
     """
 
     def __init__(self, env, max_runs=100):
-        # env may carry the sandbox slot (sandbox.SLOT_VARIABLE): the kernels of this worker's jobs get its uid
+        # env may carry a sandbox uid (sandbox.UID_VARIABLE): the kernels of this worker's jobs run as it
         self.env = env
-        self.slot = 0
+        self.uid = None
         self.max_runs = max_runs
         self.process = None
         self.runs = 0
