@@ -7,7 +7,9 @@ It behaves like the rig computer (``PROTOCOL.md``, version 2):
   put in the packet. Packets from any other address or session are dropped
   (and answered, at most 20 times a second, with a "busy" refusal) until the
   client ends the session (``END`` flag) or is silent for ``session_timeout``.
-  Measurements go only to the bound client, with its session id.
+  Measurements go only to the bound client, with its session id. Between
+  sessions the twin is paused (and the emulator idles): a session that
+  starts without a reset finds it as the last one left it.
 - **Sequence numbers** are compared modulo 2^32 within a window
   (:func:`~butterfly_edu.rig.protocol.is_newer`): duplicates and reordered
   packets are ignored, the counter may wrap, one packet far ahead cannot
@@ -44,6 +46,7 @@ Examples
 """
 from __future__ import annotations
 
+import gc
 import math
 import random
 import socket
@@ -252,9 +255,12 @@ class Emulator:
             self.scheduling, restore = request_realtime_priority()
         else:
             self.scheduling = "normal"
+        gc.collect()
+        gc.freeze()  # later collections look only at new objects: no 0.1 s full collection mid-session
         try:
             self._serve(duration)
         finally:
+            gc.unfreeze()
             restore()
 
     def _serve(self, duration):
@@ -282,7 +288,7 @@ class Emulator:
                                 f"the client)")
             previous = now
             self._expire(now)
-            if self.rig is not None:
+            if self.rig is not None and self.session is not None:  # between sessions the twin is paused
                 self._watchdog(now)
                 self._send_measurement()
             tick += 1
@@ -388,6 +394,8 @@ class Emulator:
     def _bind(self, sender, packet, arrival):
         session = _Session(sender, packet.session, packet.seq, arrival)
         self.session = session
+        if self.rig is not None:
+            self.rig.open()  # the twin was paused since the last session: its clock restarts from now
         self.sessions.append({"client": sender, "session": packet.session, "start": arrival, "end": None})
         self.stats["sessions"] += 1
         self._event(f"session {packet.session:#010x} from {sender[0]}:{sender[1]} started")
@@ -498,7 +506,7 @@ class Emulator:
         m = self.rig.read()
         session = self.session
         if session is None:
-            return  # the twin runs on, nobody listens
+            return
         self._seq = seq_add(self._seq)
         faults = m.faults | (int(Fault.WATCHDOG) if self.watchdog_active else 0)
         packet = MeasurementPacket(session.id, self._seq, m.time, m.encoder, m.camera_seq, m.camera_valid,

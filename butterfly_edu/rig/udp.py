@@ -36,6 +36,7 @@ Examples
 """
 from __future__ import annotations
 
+import gc
 import os
 import random
 import select
@@ -139,6 +140,14 @@ class UdpRig(Rig):
     realtime_priority : bool
         Run the thread that opens the rig under ``SCHED_FIFO`` while open, when
         the OS allows (:func:`request_realtime_priority`); see :attr:`scheduling`.
+
+    Notes
+    -----
+    :meth:`open` freezes the objects that exist (:func:`gc.freeze`) until
+    :meth:`close`: a full collection of the cyclic garbage collector in a
+    process with the scientific stack loaded took 0.2-0.6 s on the course's
+    2-core machine, ten times the rig's watchdog or more, and it can fall in
+    any cycle of a run.
     """
 
     def __init__(self, host, port, preset="icra2015", initial_state=None, silence_timeout=0.05,
@@ -163,6 +172,7 @@ class UdpRig(Rig):
         self.invalid = Counter()
         self.refusal = None
         self._restore_priority = lambda: None
+        self._frozen_gc = False
         self._socket = None
         self._latest = None
         self._latest_at = None
@@ -170,6 +180,11 @@ class UdpRig(Rig):
         self._start = None
 
     def open(self):
+        # A full collection of the cyclic GC in a process that has loaded numpy/scipy/sympy takes
+        # 0.2-0.6 s, far beyond the rig's 20 ms watchdog: freeze what exists (no collection now,
+        # that would cost the same), so collections inside the run only look at objects made during it.
+        gc.freeze()
+        self._frozen_gc = True
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._socket.connect(self.address)  # the kernel drops datagrams from any other address
@@ -217,7 +232,13 @@ class UdpRig(Rig):
     def _fail(self, message):
         self._socket.close()
         self._socket = None
+        self._unfreeze_gc()
         raise RigError(message)
+
+    def _unfreeze_gc(self):
+        if self._frozen_gc:
+            gc.unfreeze()
+            self._frozen_gc = False
 
     def _rejected_summary(self):
         if not self.invalid:
@@ -231,6 +252,7 @@ class UdpRig(Rig):
             self._socket = None
         self._restore_priority()
         self._restore_priority = lambda: None
+        self._unfreeze_gc()
         super().close()
 
     def now(self):
