@@ -178,14 +178,25 @@ def find_non_finite(node, prefix=""):
 
     Iterative, so any depth the JSON parser accepted is walked without recursion.
     """
+    if isinstance(node, float):
+        return None if math.isfinite(node) else (prefix or "(top level)")
     stack = [(prefix, node)]
     while stack:
         where, value = stack.pop()
-        if isinstance(value, float):
-            if not math.isfinite(value):
-                return where or "(top level)"
-        elif isinstance(value, dict):
-            stack.extend((f"{where}.{key}" if where else str(key), item) for key, item in reversed(value.items()))
-        elif isinstance(value, list):
-            stack.extend((f"{where}[{i}]", item) for i, item in reversed(list(enumerate(value))))
+        items = value.items() if isinstance(value, dict) else enumerate(value)
+        containers = []
+        for key, item in items:
+            # scalars are checked in place: no path is built for the millions of numbers of a big table
+            if isinstance(item, float):
+                if not math.isfinite(item):
+                    return _child(where, key)
+            elif isinstance(item, (dict, list)):
+                containers.append((_child(where, key), item))
+        stack.extend(reversed(containers))
     return None
+
+
+def _child(where, key):
+    if isinstance(key, int):
+        return f"{where}[{key}]"
+    return f"{where}.{key}" if where else str(key)
