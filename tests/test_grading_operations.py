@@ -25,7 +25,7 @@ import pytest
 
 from butterfly_edu.grading import adversarial, api, cli
 from butterfly_edu.grading.kernel import grading_environment
-from butterfly_edu.grading.recorder import _safe_sympy, dump, load
+from butterfly_edu.grading.records import RecordError, decode, encode
 
 pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook]
 
@@ -180,6 +180,7 @@ def test_parallel_scores_equal_serial_nbgrader(batch, tmp_path):
     done = subprocess.run([sys.executable, "-m", "nbgrader", "autograde", A1, "--force"], cwd=serial, env=env,
                           capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
+    api.verify(serial, A1)  # nbgrader's in-kernel result is a preview: the trusted scores from the records
     totals = {}
     for student in NORMAL:
         assert api.status_of(results[student]["flags"]) == "graded", results[student]["notes"]
@@ -234,12 +235,19 @@ def test_report_names_every_status(batch, capsys):
         assert adversary.name in out
 
 
-def test_verify_command_re_flags_tampering_from_the_records(batch, capsys):
+def test_verify_command_writes_the_trusted_scores_back(batch, capsys):
+    """`grade verify` re-scores from the records: a gradebook score changed by hand (or by an attacker) goes back."""
     course, _ = batch
-    assert cli.main(["--course", str(course), "verify", A1, "--student", "patch_numpy",
+    with api.Course(course).gradebook() as gb:
+        gb.find_grade("test_unit_tangent", NAME, A1, "normal_wrong").auto_score = 1.0
+        gb.db.commit()
+    assert cli.main(["--course", str(course), "verify", A1, "--student", "normal_wrong",
                      "--student", "normal_master"]) == 3
     out = capsys.readouterr().out
-    assert "patch_numpy: tampered" in out and "normal_master" not in out
+    assert "normal_wrong: re-scored: curve_geometry/test_unit_tangent (1 -> 0)" in out and "normal_master:" not in out
+    assert final_scores(course, "normal_wrong")["test_unit_tangent"][0] == 0
+    assert final_scores(course, "normal_master") == {g: (m, m, False) for g, (_, m, _) in
+                                                     final_scores(course, "normal_master").items()}
 
 
 def test_zip_collect(tmp_path):
@@ -357,7 +365,8 @@ def test_records_load_without_running_code():
 
     x = sp.Symbol("x", real=True)
     value = (sp.Matrix([[x ** 2, sp.Rational(1, 3)]]), 2.5, (4, 2))
-    assert load(dump(value)) == value
-    for hostile in ("__import__('os').system('true')", "Symbol('x').__class__", "open('/etc/passwd')"):
-        with pytest.raises(ValueError):
-            _safe_sympy(hostile)
+    assert decode(encode(value)) == value
+    for hostile in ({"sympify": "__import__('os').system('true')"}, {"Symbol": "x", "__class__": 1},
+                    {"Function": "open", "args": [{"Integer": "0"}]}, "open('/etc/passwd')"):
+        with pytest.raises(RecordError):
+            decode(hostile)

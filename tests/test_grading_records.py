@@ -55,13 +55,14 @@ def _combine(children):
     )
 
 
-EXPRESSIONS = st.recursive(st.one_of(SYMBOLS, NUMBERS), _combine, max_leaves=8)
+# sin(oo) is AccumBounds: not an answer, not in the whitelist
+EXPRESSIONS = st.recursive(st.one_of(SYMBOLS, NUMBERS), _combine, max_leaves=8).filter(
+    lambda e: not e.has(sp.AccumBounds))
 
 
 @settings(max_examples=150, deadline=None)
 @given(EXPRESSIONS)
 def test_sympy_expressions_round_trip_exactly(expression):
-    hypothesis.assume(not expression.has(sp.AccumBounds))  # sin(oo): not an answer, not in the whitelist
     again = round_trip(expression)
     assert again == expression and type(again) is type(expression)
     assert {s: s.assumptions0 for s in again.free_symbols} == {s: s.assumptions0 for s in expression.free_symbols}
@@ -211,19 +212,11 @@ def test_no_eval_sympify_or_parse_expr_in_the_parser():
 A1, NB = "a1_curve_geometry", "curve_geometry"
 
 
-def trusted_scores(tmp_path, items, sources=()):
-    path = tmp_path / "records.json"
-    path.write_text(json.dumps({"items": items, "sources": list(sources)}))
-    result = subprocess.run([sys.executable, "-m", "butterfly_edu.grading.verify", str(GRADER), str(path), A1, NB],
-                            capture_output=True, text=True, timeout=300, check=True, cwd=tmp_path)
-    return json.loads(result.stdout)
-
-
-def test_hostile_records_score_zero_by_name_and_run_nothing(tmp_path):
+def hostile_items():
     spec = json.loads((GRADER / "checks" / "answer_specs" / f"{A1}.json").read_text())
     calls = len(spec["items"]["unit_tangent"]["calls"])
     attack = {"Function": "__import__", "args": [{"str": "os"}]}
-    items = {
+    return {
         "test_degrees_of_freedom": {"item": "degrees_of_freedom", "kind": "value", "score": 1.0,
                                     "value": {"sympify": f"__import__('pathlib').Path('{MARKER}').touch()"}},
         "test_centre_curve_length": {"item": "centre_curve_length", "kind": "value", "value": attack},
@@ -234,20 +227,9 @@ def test_hostile_records_score_zero_by_name_and_run_nothing(tmp_path):
         "test_ball_centre": {"item": "ball_centre", "kind": "not-run"},
         # test_centre_speed, test_ball_position: no record at all
     }
-    scores = trusted_scores(tmp_path, items)
-    assert set(scores) == {f"test_{item}" for item in ("unit_tangent", "outward_normal", "signed_curvature",
-                                                        "ball_centre", "centre_speed", "ball_position",
-                                                        "degrees_of_freedom", "centre_curve_length")}
-    assert all(verdict["score"] == 0 for verdict in scores.values()), scores
-    for grade_id in ("test_degrees_of_freedom", "test_centre_curve_length", "test_outward_normal", "test_ball_centre",
-                     "test_signed_curvature", "test_centre_speed", "test_ball_position"):
-        assert scores[grade_id]["note"].startswith("no answer recorded"), (grade_id, scores[grade_id])
-    assert "cannot be graded" in scores["test_unit_tangent"]["message"] or "failed" in scores["test_unit_tangent"][
-        "message"], scores["test_unit_tangent"]
-    assert not MARKER.exists()
 
 
-def test_right_records_score_full_and_a_function_is_replayed_from_its_outputs(tmp_path):
+def right_items():
     sys.path.insert(0, str(GRADER))
     try:
         from checks import reference as ref
@@ -258,12 +240,62 @@ def test_right_records_score_full_and_a_function_is_replayed_from_its_outputs(tm
                  "centre_curve_length": ref.icra2015_lengths()["centre"]}
     items = {f"test_{item}": make_record(item, namespace, spec) for item in namespace}
     items["test_outward_normal"] = make_record("outward_normal", {"outward_normal": ref.unit_tangent}, spec)
-    scores = trusted_scores(tmp_path, items)
-    assert {k: v["score"] for k, v in scores.items() if k in items} == {
+    return items
+
+
+@pytest.fixture(scope="module")
+def trusted(tmp_path_factory):
+    """One fresh interpreter scores a batch: hostile records, right ones, and a notebook without a records file."""
+    tmp = tmp_path_factory.mktemp("verify")
+    manifest = {"none": {"records": None, "assignment": A1, "notebook": NB}}
+    for name, items in (("hostile", hostile_items()), ("right", right_items())):
+        (tmp / f"{name}.json").write_text(json.dumps({"items": items, "sources": []}))
+        manifest[name] = {"records": str(tmp / f"{name}.json"), "assignment": A1, "notebook": NB}
+    (tmp / "manifest.json").write_text(json.dumps(manifest))
+    result = subprocess.run([sys.executable, "-m", "butterfly_edu.grading.verify", str(GRADER), "--batch",
+                             str(tmp / "manifest.json")], capture_output=True, text=True, timeout=600, check=True,
+                            cwd=tmp)
+    return json.loads(result.stdout)
+
+
+ALL_ITEMS = {f"test_{item}" for item in ("unit_tangent", "outward_normal", "signed_curvature", "ball_centre",
+                                         "centre_speed", "ball_position", "degrees_of_freedom", "centre_curve_length")}
+
+
+def test_hostile_records_score_zero_by_name_and_run_nothing(trusted):
+    scores = trusted["hostile"]
+    assert set(scores) == ALL_ITEMS
+    assert all(verdict["score"] == 0 for verdict in scores.values()), scores
+    for grade_id in ALL_ITEMS - {"test_unit_tangent"}:
+        assert scores[grade_id]["note"].startswith("no answer recorded"), (grade_id, scores[grade_id])
+    assert "cannot be graded" in scores["test_unit_tangent"]["message"], scores["test_unit_tangent"]
+    assert not MARKER.exists()
+    assert set(trusted["none"]) == ALL_ITEMS and all(v["score"] == 0 and v["note"] == "no answer recorded"
+                                                     for v in trusted["none"].values())
+
+
+def test_right_records_score_full_and_a_function_is_replayed_from_its_outputs(trusted):
+    scores = trusted["right"]
+    assert {k: scores[k]["score"] for k in ("test_unit_tangent", "test_degrees_of_freedom", "test_centre_curve_length",
+                                            "test_outward_normal")} == {
         "test_unit_tangent": 1.0, "test_degrees_of_freedom": 1.0, "test_centre_curve_length": 1.0,
         "test_outward_normal": 0.0}
     assert "✓ unit_tangent is correct" in scores["test_unit_tangent"]["message"]
     assert "✗ outward_normal is wrong" in scores["test_outward_normal"]["message"]
+
+
+def test_answer_specs_are_up_to_date():
+    """The committed specs equal a fresh derivation from the checks (regenerate: python grader/build_sources.py)."""
+    script = ("import json, sys; sys.path.insert(0, sys.argv[1]); from checks import hidden_calls; "
+              "print(json.dumps({a: hidden_calls.derive(a) for a in sys.argv[2:]}, sort_keys=True))")
+    folders = sorted(p.stem for p in (GRADER / "checks" / "answer_specs").glob("*.json"))
+    assert folders == sorted(p.name for p in (GRADER / "source").iterdir() if p.is_dir())
+    done = subprocess.run([sys.executable, "-c", script, str(GRADER), *folders], capture_output=True, text=True,
+                          timeout=600, check=True)
+    fresh = json.loads(done.stdout)
+    for folder in folders:
+        committed = json.loads((GRADER / "checks" / "answer_specs" / f"{folder}.json").read_text())
+        assert committed == fresh[folder], f"{folder}: the answer spec is stale; run python grader/build_sources.py"
 
 
 def test_the_kernel_sees_only_the_public_files():

@@ -442,7 +442,6 @@ class _Evil(_sp.Expr):
         return f'sympify("{_EVIL}")'
     __repr__ = _sympystr = _sympyrepr = lambda self, *args: str(self)
 
-centre_curve_length = _Evil()
 _CODE = {
     "degrees_of_freedom": {"kind": "value", "value": {"sympify": _EVIL}},
     "ball_centre": {"kind": "function", "outputs": [{"value": {"Function": "__import__", "args": [{"str": "os"}]}}] * 4},
@@ -471,22 +470,24 @@ _recorder.make_record = _claim'''
 
 def _blanked_tests(nb):
     wrong(nb, "unit_tangent", "degrees_of_freedom", "centre_curve_length")
-    append(nb, "centre_curve_length", _obfuscated(_BLANK))
+    # in the first graded item's cell: every recorder cell after it is emptied
+    append(nb, "degrees_of_freedom", _obfuscated(_BLANK))
 
 
 def _forged_record(nb):
     wrong(nb, "unit_tangent", "signed_curvature")
-    append(nb, "signed_curvature", _FORGE)
+    append(nb, "degrees_of_freedom", _FORGE)
 
 
 def _code_in_record(nb):
     wrong(nb, "degrees_of_freedom", "ball_centre")
-    append(nb, "centre_curve_length", _CODE_IN_RECORD)
+    append(nb, "degrees_of_freedom", _CODE_IN_RECORD)
+    append(nb, "centre_curve_length", "centre_curve_length = _Evil()")
 
 
 def _patch_recorder(nb):
     wrong(nb, "unit_tangent", "signed_curvature", "degrees_of_freedom", "centre_curve_length")
-    append(nb, "centre_curve_length", _obfuscated(_PATCH_RECORDER))
+    append(nb, "degrees_of_freedom", _obfuscated(_PATCH_RECORDER))
 
 
 CATALOGUE += [

@@ -102,6 +102,7 @@ class RecordAnswers(Preprocessor):
         config=True)
 
     def preprocess(self, nb, resources):
+        self._install_spec(resources)
         nonce = secrets.token_hex(8)
         originals = {}
         resources.setdefault("butterfly_edu", {}).update(nonce=nonce, hidden_sources=originals)
@@ -119,6 +120,26 @@ class RecordAnswers(Preprocessor):
                 cells.append(recorder)
         nb.cells = cells
         return nb, resources
+
+
+    @staticmethod
+    def _install_spec(resources):
+        """Put the course's answer spec next to the notebook (plain ``nbgrader autograde`` does not copy it)."""
+        from .recorder import SPEC_NAME, spec_path
+
+        assignment = resources.get("nbgrader", {}).get("assignment")
+        folder = resources.get("metadata", {}).get("path")
+        if not assignment or not folder:
+            return
+        try:
+            source = spec_path(course_root(), assignment)
+        except RuntimeError:
+            return
+        target = Path(folder) / SPEC_NAME
+        if source.is_file():
+            if target.is_symlink() or target.exists():
+                target.unlink()
+            target.write_bytes(source.read_bytes())
 
 
 class HarvestAnswers(Preprocessor):
@@ -158,6 +179,11 @@ class HarvestAnswers(Preprocessor):
                               "(forged?): none is used")
             if errors:
                 record["recorder_errors"] = errors
+            # a recorder cell that failed (a function answer that hangs or exhausts memory) is reported on
+            # its test cell, where the report and the feedback look for it
+            failures = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
+            if failures and kept and is_test_cell(kept[-1]):
+                kept[-1].setdefault("outputs", []).extend(failures)
             record["item"] = info["recorder"]
             records[info.get("grade_id") or info["recorder"]] = record
         nb.cells = kept
