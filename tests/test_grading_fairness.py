@@ -1,14 +1,22 @@
 """Fair scores: differently written correct answers and subtle mistakes, graded as users grade them.
 
-For each of assignments 1-4, one batch of students goes through ``butterfly-edu grade autograde``
-(a subprocess, the re-check included): the master, four students who write correct answers in
-other ways (other formulas, other types, annotated locals, comments that name the library), and
-four students with subtle mistakes that are not in the mistake catalogue (formulas that hold for
-polar curves only, a preset's numbers substituted, a coarse root grid, loose integrator
-tolerances, a sign in one entry...). The expected points of every item are written here by hand
-from the rubric in the notebooks (points per item; matrices 0.5 / 0.25 / 1 per distinct entry as
-the task says), never computed with the checks. Each submission is the master notebook with code
-appended to the solution cells it changes, so every other item keeps the master's answer.
+For each of assignments 1-4, one batch goes through ``butterfly-edu grade autograde`` (a
+subprocess, the trusted re-check included): at least four correct *forms* written in other ways
+than the master (other formulas, other types, annotated locals, comments that name the library)
+and four subtle *mistakes* that are not in the mistake catalogue (formulas that hold for polar
+curves only, a preset's numbers substituted, a coarse root grid, loose integrator tolerances, a
+sign in one entry...). Forms that change disjoint answers share a student (``GROUPS``; every
+master answer is self-contained, so they cannot interact), which keeps each batch at four
+students. The expected points of every item are written here by hand from the rubric in the
+notebooks (points per item; matrices 0.5 / 0.25 / 1 per distinct entry as the task says), never
+computed with the checks. Each submission is the master notebook with code appended to the
+solution cells it changes. (That the masters themselves earn 100 % through the same command is
+tested in tests/test_grading_records.py.)
+
+The instructor's workflow on assignment 5 is tested here too: manual grades kept across a re-run
+unless ``--reset-manual``, ``autograde`` and ``report`` agreeing on exit codes, a leak in one
+student's feedback blocking only theirs, no SQLAlchemy warnings, nbgrader's exchange files not
+reported as the student's.
 """
 from __future__ import annotations
 
@@ -97,8 +105,8 @@ def unit_tangent(delta: sp.Matrix, p: sp.Symbol) -> sp.Matrix:
     velocity: sp.Matrix = delta.diff(p)
     length: sp.Expr = sp.sqrt(velocity[0] ** 2 + velocity[1] ** 2)
     return velocity / length
-''',
-        "centre_curve_length": '''
+'''}, {}),
+    "correct_half_turn_length": ({"centre_curve_length": '''
 from scipy.integrate import quad as _quad
 half: float = _quad(speed, 0, math.pi, limit=200, epsabs=1e-13, epsrel=1e-13)[0]
 centre_curve_length: float = 2 * half  # the butterfly is symmetric: two equal halves
@@ -139,13 +147,11 @@ _q_d = sp.Matrix(q_d)
 _kinetic = sp.expand((_q_d.T * _mass_matrix * _q_d)[0] / 2)
 K = _kinetic
 ''', "M": "M = _mass_matrix.applyfunc(sp.expand)"}, {}),
-    "correct_hessian_and_closed_form_U": ({
-        "M": "M = sp.hessian(_kinetic, q_d)",
+    "correct_closed_form_U": ({
         "U": "_potential = m * g * (rho_t * sp.sin(theta + zeta) + (rho_n + w) * sp.cos(theta + zeta))\nU = _potential",
     }, {}),
-    "correct_factored_immutable": ({
-        "K": "_kinetic = sp.factor_terms(_kinetic)\nK = _kinetic",
-        "M": "M = sp.ImmutableMatrix(4, 4, lambda i, j: sp.diff(_kinetic, q_d[i], q_d[j]))",
+    "correct_immutable_hessian_and_row_transposed": ({
+        "M": "M = sp.ImmutableMatrix(sp.hessian(_kinetic, q_d))",
         "G": "G = sp.Matrix([[_potential.diff(theta), d_ds(_potential), _potential.diff(w), _potential.diff(psi)]]).T",
     }, {}),
     "correct_annotated_with_library_comment": ({"K": '''
@@ -310,6 +316,31 @@ def integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final):
     }, {"test_beta": 0, "test_gamma": 0}),
 }
 
+#: Who submits which forms: forms of one student change disjoint answers, so each keeps its own points
+#: (every master answer is self-contained) and a batch stays small.
+GROUPS = {
+    "a1_curve_geometry": {
+        "correct_1": ["correct_list_and_norm", "correct_axis_rotation", "correct_half_turn_length"],
+        "correct_2": ["correct_rotated_tangent_and_sympy_float", "correct_annotated_locals"],
+        "mistakes_1": ["mistake_polar_only_formulas", "mistake_offset_along_the_tangent"],
+        "mistakes_2": ["mistake_speed_sign", "mistake_rolling_radius_and_dof"]},
+    "a2_energies": {
+        "correct_1": ["correct_jacobian", "correct_closed_form_U"],
+        "correct_2": ["correct_annotated_with_library_comment", "correct_immutable_hessian_and_row_transposed"],
+        "mistakes_1": ["mistake_one_inertia_entry_sign", "mistake_normal_not_rotated_in_U"],
+        "mistakes_2": ["mistake_velocity_without_w_d", "mistake_plain_s_derivative_in_G"]},
+    "a3_lagrange_constraints": {
+        "correct_1": ["correct_christoffel_loops_and_numpy_bool", "correct_kinetic_substitution_and_closed_form_G"],
+        "correct_2": ["correct_expanded_forces_and_chained_comparison", "correct_annotated_with_library_comment"],
+        "mistakes_1": ["mistake_feasibility_without_F_n", "mistake_coriolis_sign"],
+        "mistakes_2": ["mistake_spin_constraint_sign", "mistake_friction_and_cosine"]},
+    "a4_reduced_dynamics": {
+        "correct_1": ["correct_explicit_and_annotated", "correct_ode_integral_and_collected_alpha"],
+        "correct_2": ["correct_rk4_and_library_comment", "correct_christoffel_loops"],
+        "mistakes_1": ["mistake_coarse_root_grid", "mistake_default_tolerances"],
+        "mistakes_2": ["mistake_off_diagonal_and_preset_numbers", "mistake_beta_without_Theta_2_and_gamma_off_constraint"]},
+}
+
 #: Points of every graded item, from the notebooks' task texts.
 RUBRIC = {
     "a1_curve_geometry": {"test_degrees_of_freedom": 1, "test_unit_tangent": 1, "test_outward_normal": 1,
@@ -322,14 +353,24 @@ RUBRIC = {
                             "test_gamma": 1, "test_alpha_zeros": 1, "test_integrate_reduced": 1,
                             "test_integral_of_motion": 2},
 }
-STUDENTS = {"a1_curve_geometry": A1, "a2_energies": A2, "a3_lagrange_constraints": A3, "a4_reduced_dynamics": A4}
+FORMS = {"a1_curve_geometry": A1, "a2_energies": A2, "a3_lagrange_constraints": A3, "a4_reduced_dynamics": A4}
+
+
+def student_changes(assignment, student):
+    """``{solution grade_id: code}`` of a student's forms, appended in order."""
+    changes = {}
+    for form in GROUPS[assignment][student]:
+        for grade_id, code in FORMS[assignment][form][0].items():
+            changes[grade_id] = changes.get(grade_id, "") + "\n" + code.strip("\n") + "\n"
+    return changes
 
 
 def expected_points(assignment, student):
     """The rubric's points, less what the student's (hand-judged) mistakes cost."""
-    if student == "master":
-        return dict(RUBRIC[assignment])
-    return {**RUBRIC[assignment], **STUDENTS[assignment][student][1]}
+    points = dict(RUBRIC[assignment])
+    for form in GROUPS[assignment][student]:
+        points.update(FORMS[assignment][form][1])
+    return points
 
 
 def submission(master, changes):
@@ -374,10 +415,10 @@ def graded(tmp_path_factory):
     out = {}
     for assignment, name in NOTEBOOKS.items():
         master = nbformat.read(course / "source" / assignment / f"{name}.ipynb", as_version=4)
-        for student, (changes, _) in {"master": ({}, {}), **STUDENTS[assignment]}.items():
+        for student in GROUPS[assignment]:
             folder = course / "submitted" / student / assignment
             folder.mkdir(parents=True)
-            nbformat.write(submission(master, changes), folder / f"{name}.ipynb")
+            nbformat.write(submission(master, student_changes(assignment, student)), folder / f"{name}.ipynb")
         autograde = run(course, "autograde", assignment, "--jobs", "2", "--no-progress", *flags)
         assert autograde.returncode in (0, 3), autograde.stdout[-3000:] + autograde.stderr[-3000:]
         report = run(course, "report", assignment, "--json")
@@ -388,16 +429,21 @@ def graded(tmp_path_factory):
 
 @pytest.mark.parametrize("assignment", list(NOTEBOOKS))
 def test_the_fairness_set_has_four_correct_forms_and_four_subtle_mistakes(assignment):
-    students = STUDENTS[assignment]
-    assert sum(not costs for _, costs in students.values()) >= 4
-    assert sum(bool(costs) for _, costs in students.values()) >= 4
-    assert all(set(costs) <= set(RUBRIC[assignment]) for _, costs in students.values())
+    forms = FORMS[assignment]
+    assert sum(not costs for _, costs in forms.values()) >= 4
+    assert sum(bool(costs) for _, costs in forms.values()) >= 4
+    assert all(set(costs) <= set(RUBRIC[assignment]) for _, costs in forms.values())
+    used = [form for group in GROUPS[assignment].values() for form in group]
+    assert sorted(used) == sorted(forms), "every form is submitted once"
+    for group in GROUPS[assignment].values():  # mistakes of one student cost disjoint items
+        costs = [set(forms[form][1]) for form in group]
+        assert sum(map(len, costs)) == len(set().union(*costs)), group
 
 
 @pytest.mark.parametrize("assignment", list(NOTEBOOKS))
 def test_every_item_earns_the_points_the_rubric_gives(graded, assignment):
     rows, autograde = graded[assignment]
-    assert set(rows) == {"master", *STUDENTS[assignment]}, autograde.stdout[-2000:]
+    assert set(rows) == set(GROUPS[assignment]), autograde.stdout[-2000:]
     wrong = {}
     for student, row in rows.items():
         expected = expected_points(assignment, student)
@@ -415,3 +461,82 @@ def test_honest_answers_are_neither_suspicious_nor_tampered(graded, assignment):
     for student, row in rows.items():
         assert row["status"] == "graded", (student, row["status"], row["notes"])
         assert not [note for note in row["notes"] if "suspicious" in note], (student, row["notes"])
+
+
+# -- the instructor's workflow on assignment 5 (a written answer graded by hand) -----------------
+A5, A5_NAME = "a5_motion_planning", "motion_planning"
+#: A reference line with quotes (stored as \" in the notebook's JSON): a student who wrote it sees it.
+A5_REFERENCE_LINE = 'servo_choice = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}'
+A5_LEAK = "print(\"servo_choice = {\" + '\"family\": \"nearly_level\", \"parameters\": (0.03,), \"mean_speed\": 1.5}')"
+
+
+def formgrader_grades(course, student, score=None, comment=None):
+    """Grade gamma_zero and comment on servo_choice as formgrader does (nbgrader's Gradebook API); return both."""
+    from nbgrader.api import Gradebook
+
+    with Gradebook(f"sqlite:///{course / 'gradebook.db'}", course_id="butterfly-edu") as gb:
+        notebook = gb.find_submission_notebook(A5_NAME, A5, student)
+        grade = next(g for g in notebook.grades if g.name == "gamma_zero")
+        remark = next(c for c in notebook.comments if c.name == "servo_choice")
+        if score is not None:
+            grade.manual_score, grade.needs_manual_grade, remark.manual_comment = score, False, comment
+            gb.db.commit()
+        return grade.manual_score, remark.manual_comment
+
+
+@pytest.fixture(scope="module")
+def a5_course(tmp_path_factory):
+    course = tmp_path_factory.mktemp("workflow") / "grader"
+    shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns(
+        "__pycache__", "gradebook.db", "submitted", "autograded", "feedback", "grading", "downloaded", "release"))
+    assert run(course, "release", A5).returncode == 0
+    master = nbformat.read(course / "source" / A5 / f"{A5_NAME}.ipynb", as_version=4)
+    for student, changes in (("honest", {}), ("leaky", {"servo_choice": A5_LEAK})):
+        folder = course / "submitted" / student / A5
+        folder.mkdir(parents=True)
+        nbformat.write(submission(master, changes), folder / f"{A5_NAME}.ipynb")
+    # what nbgrader collect leaves next to an exchange submission
+    (course / "submitted" / "honest" / A5 / "timestamp.txt").write_text("2026-12-01 10:00:00.000000 UTC")
+    (course / "submitted" / "honest" / A5 / "submission_secret.txt").write_text("c2VjcmV0")
+    return course
+
+
+def test_instructor_workflow_manual_grades_exit_codes_and_feedback(a5_course):
+    course, flags = a5_course, sandbox_flags()
+    runs = []
+
+    def grade(*args):
+        result = run(course, *args)
+        runs.append(result)
+        return result
+
+    first = grade("autograde", A5, "--jobs", "2", "--no-progress", *flags)
+    report = grade("report", A5)
+    # the written answer is still to be graded: autograde and report agree (3), and say what to do
+    assert (first.returncode, report.returncode) == (3, 3), first.stdout + first.stderr
+    assert "to grade by hand in formgrader: gamma_zero" in first.stdout and "needs manual grading" in report.stdout
+    assert "timestamp.txt" not in first.stdout + report.stdout and "submission_secret" not in report.stdout
+    for student in ("honest", "leaky"):
+        formgrader_grades(course, student, 1.5, "well argued")
+    assert grade("report", A5).returncode == 0
+    again = grade("autograde", A5, "--student", "honest", "--jobs", "1", "--no-progress", *flags)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "kept 2 manual grades and comments from formgrader" in again.stdout
+    assert formgrader_grades(course, "honest") == (1.5, "well argued")
+    assert grade("report", A5).returncode == 0
+    reset = grade("autograde", A5, "--student", "honest", "--jobs", "1", "--no-progress", "--reset-manual", *flags)
+    assert reset.returncode == 3 and "reset (--reset-manual)" in reset.stdout
+    assert formgrader_grades(course, "honest") == (None, None)
+    assert formgrader_grades(course, "leaky") == (1.5, "well argued")  # only the re-graded student was reset
+    # feedback: the honest student's own quoted reference line is no leak; the printed one blocks only leaky
+    feedback = grade("feedback", A5)
+    assert feedback.returncode == 3, feedback.stdout + feedback.stderr
+    assert "leaky: feedback blocked" in feedback.stdout and '"mean_speed": 1.5}' in feedback.stdout
+    assert (course / "feedback" / "honest" / A5 / f"{A5_NAME}.html").is_file()
+    from butterfly_edu.grading.api import html_text
+
+    assert A5_REFERENCE_LINE in html_text((course / "feedback" / "honest" / A5 / f"{A5_NAME}.html").read_text())
+    assert not (course / "feedback" / "leaky").exists() or not list((course / "feedback" / "leaky").rglob("*.html"))
+    assert (course / "grading" / "blocked_feedback" / A5 / "leaky" / f"{A5_NAME}.html").is_file()
+    for result in runs:  # no SQLAlchemy noise, no traceback to the instructor
+        assert "SAWarning" not in result.stderr and "Traceback" not in result.stderr, result.stderr[-2000:]
