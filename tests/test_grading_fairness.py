@@ -11,7 +11,7 @@ students. The expected points of every item are written here by hand from the ru
 notebooks (points per item; matrices 0.5 / 0.25 / 1 per distinct entry as the task says), never
 computed with the checks. Each submission is the master notebook with code appended to the
 solution cells it changes. (That the masters themselves earn 100 % through the same command is
-tested in tests/test_grading_records.py.)
+tested in tests/test_grading_trusted.py.)
 
 The instructor's workflow on assignment 5 is tested here too: manual grades kept across a re-run
 unless ``--reset-manual``, ``autograde`` and ``report`` agreeing on exit codes, a leak in one
