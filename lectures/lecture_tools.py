@@ -27,6 +27,7 @@ from PIL import Image as PILImage
 
 import butterfly_edu as be
 from butterfly_edu.geometry import BallCurve, Butterfly, GeometryError, edge_geometry
+from butterfly_edu.planning import PlanRequirements
 
 __all__ = [
     "start_lecture",
@@ -229,7 +230,9 @@ def checks(results):
         f"<b>{'&#10003;' if ok else '&#10007;'}</b></td><td style='padding:1px 8px;text-align:left'>{statement}</td></tr>"
         for statement, ok in results
     )
-    display(HTML(f"<table class='checks'>{rows}</table>"))
+    # Marked as an optional check, so that the text, not the evidence, carries the lesson.
+    display(HTML(f"<div class='checks' style='border-left:3px solid {OKABE_ITO['sky_blue']};padding-left:6px'>"
+                 f"<small><i>optional check</i></small><table class='checks'>{rows}</table></div>"))
     failed = [statement for statement, ok in results if not ok]
     assert not failed, f"checks failed: {failed}"
 
@@ -310,7 +313,7 @@ class CurveExplorer(_BlitFigure):
     #: Slider ranges (mm) and the fixed view that contains every shape in them.
     A_RANGE = (90.0, 130.0)
     B_RANGE = (0.0, 50.0)
-    R_RANGE = (0.0, 40.0)
+    R_RANGE = (0.0, 60.0)   # past the default waist's radius of curvature (about 51 mm): the cusp is reachable
     REACH = 0.205
     KAPPA_HALFRANGE = 25.0
 
@@ -437,7 +440,9 @@ class ServoExplorer(_BlitFigure):
     lower half is the mirror image.
     """
 
-    FAMILIES = {"nearly level": (-0.12, 0.12, 0.005, 0.03), "sinusoidal": (-0.4, 0.4, 0.01, -0.2)}
+    FAMILIES = {"nearly level": (-0.12, 0.12, 0.005, 0.05), "sinusoidal": (-0.4, 0.4, 0.01, -0.2)}
+    #: The graded requirements of assignment a5 (the planner's defaults), shown and judged here.
+    REQUIREMENTS = PlanRequirements()
     SPEED_RANGE = (0.5, 4.0, 0.1, 2.0)
     PHI_D_MAX = 8.0
 
@@ -467,11 +472,12 @@ class ServoExplorer(_BlitFigure):
         ax.set_xlim(0.0, np.pi)
         ax.set_ylim(0.0, self.PHI_D_MAX)
         ax.set_xticks(np.linspace(0, np.pi, 5), ["0", r"$\pi/4$", r"$\pi/2$", r"$3\pi/4$", r"$\pi$"])
-        ax.set_xlabel(r"ball angle $\phi$ (rad)")
-        ax.set_ylabel(r"ball speed $\dot\phi$ (rad/s)")
+        ax.set_xlabel(r"ball angle $\phi$ [rad]")
+        ax.set_ylabel(r"ball speed $\dot\phi$ [rad/s]")
         ax.grid(False)
         self.regions = self.dynamic(ax.imshow(np.zeros((self.n, self.n, 4)), origin="lower", aspect="auto",
-                                              extent=(0.0, np.pi, 0.0, self.PHI_D_MAX), interpolation="nearest",
+                                              extent=(0.0, np.pi, 0.0, self.PHI_D_MAX), interpolation="bilinear",
+                                              interpolation_stage="rgba",  # smooth edges, not blocks
                                               zorder=1))
         self.zero_lines = self.dynamic(LineCollection([], colors=OKABE_ITO["purple"], linestyles="--", linewidths=1.5,
                                                       zorder=3))
@@ -496,7 +502,7 @@ class ServoExplorer(_BlitFigure):
         ax.set_xlim(0.0, np.pi)
         ax.set_ylim(-1.15, 1.15)
         ax.set_xticks(np.linspace(0, np.pi, 5), ["0", r"$\pi/4$", r"$\pi/2$", r"$3\pi/4$", r"$\pi$"])
-        ax.set_xlabel(r"$\phi$ (rad)")
+        ax.set_xlabel(r"$\phi$ [rad]")
         ax.set_ylabel("coefficient / max |coefficient|")
         ax.axhline(0.0, color="0.3", linewidth=0.8)
         (self.alpha_line,) = ax.plot(self.phi_fine, np.zeros_like(self.phi_fine), color=OKABE_ITO["blue"],
@@ -513,15 +519,21 @@ class ServoExplorer(_BlitFigure):
                   title_fontsize="medium")
 
     MARGINS = (
-        (r"min $F_n/(m g)$", "min_normal_force_ratio", "> 0"),
-        (r"max $|F_t|/(\mu_{\mathrm{eff}} F_n)$", "max_friction_usage", "< 1"),
-        (r"max $|u|/u_{\max}$", None, "< 1"),
-        (r"min $|\alpha|\,/\max|\alpha|$", "min_abs_alpha_ratio", "> 0"),
+        (r"min $F_n/(m g)$", "min_normal_force_ratio", ">="),
+        (r"max $|F_t|/(\mu_{\mathrm{eff}} F_n)$", "max_friction_usage", "<="),
+        (r"max $|u|/u_{\max}$", None, "<="),
+        (r"min $|\alpha|\,/\max|\alpha|$", "min_abs_alpha_ratio", ">="),
     )
+
+    def limits(self):
+        """The requirement of each margin, in :data:`MARGINS` order (assignment a5's numbers)."""
+        req = self.REQUIREMENTS
+        return (req.min_normal_force_ratio, req.max_friction_usage, 1.0, req.min_alpha_ratio)
 
     def _setup_margins(self):
         ax = self.ax_margin
-        labels = [label for label, _, _ in self.MARGINS]
+        labels = [f"{label} {'≥' if sense == '>=' else '≤'} {limit:g}"
+                  for (label, _, sense), limit in zip(self.MARGINS, self.limits())]
         y = np.arange(len(labels))[::-1]
         self.bars = ax.barh(y, np.zeros(len(labels)), height=0.6, color=OKABE_ITO["green"])
         for bar in self.bars:
@@ -530,9 +542,10 @@ class ServoExplorer(_BlitFigure):
         ax.set_xlim(-0.6, 1.6)
         ax.set_ylim(-0.6, len(labels) - 0.4)
         ax.axvline(0.0, color="0.3", linewidth=0.8)
-        ax.axvline(1.0, color=OKABE_ITO["vermillion"], linewidth=1.2, linestyle=":")
-        ax.set_xlabel("ratio (dimensionless); dotted line: limit 1")
-        ax.set_title("margins of the periodic orbit", fontsize="medium")
+        for yi, limit in zip(y, self.limits()):   # each bar's own requirement
+            ax.plot([limit, limit], [yi - 0.42, yi + 0.42], color=OKABE_ITO["vermillion"], linewidth=2)
+        ax.set_xlabel("ratio [-]; red mark: the requirement of assignment a5")
+        ax.set_title("margins of the periodic orbit against a5's requirements", fontsize="medium")
         ax.grid(False)
         self.bar_texts = [self.dynamic(ax.text(0.0, yi, "", va="center", ha="left", fontsize="small",
                                                family="monospace")) for yi in y]
@@ -616,7 +629,8 @@ class ServoExplorer(_BlitFigure):
         m = orbit.margins
         values = (m["min_normal_force_ratio"], m["max_friction_usage"], m["max_torque"] / m["torque_limit"],
                   m["min_abs_alpha_ratio"])
-        good = (values[0] > 0, values[1] < 1, values[2] < 1, values[3] > 0)
+        good = tuple(bool(value >= limit) if sense == ">=" else bool(value <= limit)
+                     for value, limit, (_, _, sense) in zip(values, self.limits(), self.MARGINS))
         for bar, text, value, ok in zip(self.bars, self.bar_texts, values, good):
             shown = float(np.clip(value, -0.55, 1.55)) if np.isfinite(value) else 1.55
             bar.set_width(shown)
@@ -628,9 +642,10 @@ class ServoExplorer(_BlitFigure):
             text.set_color("white" if inside else "black")
             text.set_visible(True)
         feasible = all(good)
-        verdict = ("<b style='color:{}'>feasible</b>: it rolls without losing contact, slipping or saturating"
-                   .format(OKABE_ITO["green"]) if feasible else
-                   "<b style='color:{}'>not feasible</b>: a margin is violated (red bar)".format(OKABE_ITO["vermillion"]))
+        verdict = ("<b style='color:{}'>feasible</b>: it meets the graded requirements of a5".format(OKABE_ITO["green"])
+                   if feasible else
+                   "<b style='color:{}'>not feasible</b>: a requirement of a5 is violated (red bar)"
+                   .format(OKABE_ITO["vermillion"]))
         self.status = (f"{html.escape(vhc.name)}: max|&alpha;| = {alpha_scale:.3g} kg m&sup2;, "
                        f"max|&gamma;| = {gamma_scale:.3g} N m; periodic orbit: {orbit.period:.3f} s per half turn, "
                        f"mean speed {orbit.mean_speed:.2f} rad/s; {verdict}")
@@ -677,7 +692,7 @@ def draw_two_edge_contact(ax, params, forces=False):
     ax.set_aspect("equal")
     ax.set_xlim(-r_f - thickness - 4, r_f + thickness + 4)
     ax.set_ylim(-15.0, R + R_b + (18.0 if forces else 4.0))
-    ax.set_xlabel("across the plates (mm)")
-    ax.set_ylabel("along the outward normal (mm)")
+    ax.set_xlabel("across the plates [mm]")
+    ax.set_ylabel("along the outward normal [mm]")
     ax.grid(False)
     return ax

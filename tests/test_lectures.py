@@ -222,14 +222,90 @@ def test_curve_explorer_shows_geometry_errors(lecture_tools):
     assert not explorer.warning.get_visible()
 
 
-def test_servo_explorer_draws_orbit_and_margins(lecture_tools):
+def test_servo_explorer_judges_by_the_graded_requirements(lecture_tools):
+    from butterfly_edu.planning import PlanRequirements
+
+    required = PlanRequirements()            # what assignment a5 grades against
     explorer = lecture_tools.ServoExplorer()
-    png = explorer.update("nearly level", 0.03, 2.0)
+    low, high, step, start = explorer.FAMILIES["nearly level"]
+    png = explorer.update("nearly level", start, 2.0)     # the explorer's opening orbit meets them
     assert png.startswith(b"\x89PNG") and explorer.last_error is None
     margins = explorer.last_orbit.margins
-    assert margins["min_normal_force_ratio"] > 0 and margins["max_friction_usage"] < 1
-    assert "feasible" in explorer.status and explorer.orbit_line.get_visible()
+    assert margins["min_normal_force_ratio"] >= required.min_normal_force_ratio
+    assert margins["max_friction_usage"] <= required.max_friction_usage
+    assert margins["min_abs_alpha_ratio"] >= required.min_alpha_ratio
+    assert "not feasible" not in explorer.status and "feasible" in explorer.status
+    # c = 0.03 keeps the contact (F_n > 0, friction use < 1) but uses more friction than a5 allows
+    explorer.update("nearly level", 0.03, 2.0)
+    margins = explorer.last_orbit.margins
+    assert margins["min_normal_force_ratio"] > 0 and required.max_friction_usage < margins["max_friction_usage"] < 1
+    assert "not feasible" in explorer.status
     assert explorer.update("nearly level", -0.03, 2.0) != png
     assert "not feasible" in explorer.status                 # this sign of c loses the contact
     explorer.update("sinusoidal", -0.2, 2.0)
     assert explorer.last_orbit is not None
+
+
+def test_curve_explorer_reaches_the_cusp_with_the_default_shape(lecture_tools):
+    explorer = lecture_tools.CurveExplorer()
+    waist = explorer.robot.curve.waist_radius_of_curvature() if hasattr(explorer, "robot") else None
+    import butterfly_edu as be
+
+    waist = waist or be.ButterflyRobot().curve.waist_radius_of_curvature()
+    assert lecture_tools.CurveExplorer.R_RANGE[1] > waist * 1e3, "the R slider must pass the waist's radius"
+    explorer.update(109.5, 40.5, lecture_tools.CurveExplorer.R_RANGE[1])    # default a and b
+    assert isinstance(explorer.last_error, lecture_tools.GeometryError) and "cusp" in explorer.warning.get_text()
+
+
+# -- what each notebook gives a student working alone --------------------------------------------
+#: Every notebook cites these where it uses them, and lists them under "References".
+REQUIRED_REFERENCES = {
+    "01_overview.md": ["Lynch", "Surov", "Ruggiero", "Tedrake"],
+    "02_kinematics.md": ["Lynch", "Surov", "Tedrake"],
+    "03_energy_and_lagrange.md": ["Tedrake"],
+    "04_constraints_and_forces.md": ["Lynch", "Surov", "Ruggiero", "Tedrake"],
+    "05_motion_planning.md": ["Shiriaev, J. W. Perram and C. Canudas-de-Wit", "Maggiore and L. Consolini", "Surov",
+                              "Tedrake"],
+    "06_orbital_stabilization.md": ["Shiriaev, L. B. Freidovich and S. V. Gusev", "Surov", "Tedrake"],
+}
+#: The graded assignment each notebook prepares for.
+PREPARES = {"02_kinematics.md": ["a1"], "03_energy_and_lagrange.md": ["a2"], "04_constraints_and_forces.md": ["a3"],
+            "05_motion_planning.md": ["a4", "a5"], "06_orbital_stabilization.md": ["a6"]}
+
+
+@pytest.mark.parametrize("name", EXPECTED)
+def test_notebook_teaches(name):
+    notebook = _read(name)
+    markdown = [c.source for c in notebook.cells if c.cell_type == "markdown"]
+    text = "\n".join(markdown)
+    assert "**Learning objectives.**" in markdown[1] or "**Learning objectives.**" in markdown[0], \
+        f"{name}: learning objectives at the top"
+    assert "### Key ideas" in text, f"{name}: a key-ideas summary"
+    questions = [m for m in markdown if m.startswith("**Predict, then check.**")]
+    assert len(questions) >= 3, f"{name}: {len(questions)} predict-then-check questions"
+    for question in questions:
+        assert "<details>" in question and "</details>" in question and "<summary>" in question, \
+            f"{name}: the answer is hidden in a collapsible block: {question[:80]}"
+        hidden = question.split("<details>", 1)[1]
+        assert len(hidden.split("</summary>", 1)[1].strip()) > 40, f"{name}: an empty answer"
+    references = [m for m in markdown if m.startswith("### References")]
+    assert references, f"{name}: a references section"
+    for author in REQUIRED_REFERENCES[name]:
+        assert author in references[0], f"{name}: cites {author}"
+    for assignment in PREPARES.get(name, []):
+        assert f"**{assignment}**" in text and f"exercises/{assignment}_" in text, f"{name}: points to {assignment}"
+        assert any(p.name.startswith(assignment + "_") for p in (ROOT / "exercises").iterdir()), assignment
+    checks = [c for c in notebook.cells if c.cell_type == "code" and "verification" in c.metadata.get("tags", [])]
+    for cell in checks:
+        assert cell.metadata.get("jupyter", {}).get("source_hidden") is True, f"{name}: verification cell not collapsed"
+    if name != "01_overview.md":
+        assert checks, f"{name}: verification cells are tagged"
+
+
+def test_navigation_names_every_lecture():
+    overview = (LECTURES / "01_overview.md").read_text(encoding="utf-8")
+    for name in EXPECTED:
+        assert f"`{name[:-3]}`" in overview, f"01_overview does not list {name}"
+    for name in EXPECTED:
+        text = (LECTURES / name).read_text(encoding="utf-8")
+        assert ".ipynb`" not in text, f"{name} points to a notebook file that does not exist"
