@@ -38,6 +38,7 @@ True
 """
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -55,6 +56,7 @@ __all__ = [
     "RobotAnimation",
     "animate",
     "animation_html",
+    "offline_jshtml",
     "plot_phase_portrait",
     "plot_alpha_beta_gamma",
     "plot_curve_geometry",
@@ -158,8 +160,8 @@ class _RobotArtists:
         ax.set_xlim(-reach, reach)
         ax.set_ylim(-reach, reach)
         ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
 
     def update(self, theta, centre, spin):
         """Move the artists to frame angle ``theta``, ball centre and spin angle."""
@@ -390,6 +392,42 @@ def animate(robot, result, fps=25, duration=None, ax=None, max_frames=250):
     return RobotAnimation(ax.figure, update, frame_times, theta_f, phi_f, artists, interval)
 
 
+#: matplotlib's player buttons use Font Awesome icons from a CDN; these Unicode symbols replace them.
+_PLAYER_ICONS = {
+    "fa-minus": "&#8722;", "fa-plus": "+", "fa-fast-backward": "&#9198;", "fa-step-backward": "&#9664;&#10073;",
+    "fa-play fa-flip-horizontal": "&#9664;", "fa-pause": "&#10073;&#10073;", "fa-play": "&#9654;",
+    "fa-step-forward": "&#10073;&#9654;", "fa-fast-forward": "&#9197;",
+}
+
+
+def offline_jshtml(html):
+    """matplotlib's ``to_jshtml`` player without its Font Awesome stylesheet (loaded from a CDN).
+
+    The ``<link>`` to the CDN is removed and each icon is replaced by a Unicode symbol, so the
+    player works offline (exported slides, the course site, a lab without internet).
+
+    Parameters
+    ----------
+    html : str
+        The output of :meth:`matplotlib.animation.Animation.to_jshtml`.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> page = '<link rel="stylesheet" href="https://cdn.example/font-awesome.min.css">'
+    >>> page += '<button><i class="fa fa-play"></i></button>'
+    >>> offline_jshtml(page)
+    '<button>&#9654;</button>'
+    """
+    html = re.sub(r"<link[^>]*font-awesome[^>]*>", "", html, flags=re.IGNORECASE)
+    for icon, symbol in _PLAYER_ICONS.items():
+        html = html.replace(f'<i class="fa {icon}"></i>', symbol)
+    return html
+
+
 def animation_html(robot, result, **kw):
     """The animation of a run as self-contained HTML/JavaScript.
 
@@ -417,13 +455,14 @@ def animation_html(robot, result, **kw):
     >>> from butterfly_edu.simulation import simulate
     >>> robot = be.ButterflyRobot()
     >>> run = simulate(robot, None, (0.0, 0.2, 0.0, 0.0), 0.2)
-    >>> "<script" in animation_html(robot, run, fps=10)
-    True
+    >>> html = animation_html(robot, run, fps=10)
+    >>> "<script" in html, "https://" in html        # works offline: no stylesheet from a CDN
+    (True, False)
     """
     anim = animate(robot, result, **kw)
     figure = anim.figure
     try:
-        return anim.to_jshtml()
+        return offline_jshtml(anim.to_jshtml())
     finally:
         import matplotlib.pyplot as plt
 
@@ -505,7 +544,7 @@ def plot_phase_portrait(reduced, phi_range=(-np.pi, np.pi), phi_d_range=(-4.0, 4
     >>> vhc = be.ServoConstraint.from_expression(x + 0.1 * sp.sin(2 * x), x)
     >>> ax = plot_phase_portrait(be.ButterflyRobot().reduced_dynamics(vhc), n=60)
     >>> ax.get_xlabel()
-    '$\\\\phi$ (rad)'
+    '$\\\\phi$ [rad]'
     """
     phi_low, phi_high = _interval(phi_range, "phi_range")
     phi_d_low, phi_d_high = _interval(phi_d_range, "phi_d_range")
@@ -586,8 +625,8 @@ def plot_phase_portrait(reduced, phi_range=(-np.pi, np.pi), phi_d_range=(-4.0, 4
 
     ax.set_xlim(phi_low, phi_high)
     ax.set_ylim(phi_d_low, phi_d_high)
-    ax.set_xlabel(r"$\phi$ (rad)")
-    ax.set_ylabel(r"$\dot\phi$ (rad/s)")
+    ax.set_xlabel(r"$\phi$ [rad]")
+    ax.set_ylabel(r"$\dot\phi$ [rad/s]")
     ax.set_title(f"phase portrait of {getattr(reduced.vhc, 'name', 'the servo constraint')}", fontsize="medium")
     if handles:
         ax.legend(handles=handles, loc="upper right", fontsize="small", framealpha=0.9)
@@ -652,7 +691,7 @@ def plot_alpha_beta_gamma(reduced, phi_range=(0.0, 2 * np.pi), n=600, ax=None, n
         ax.plot(zeros, np.zeros_like(zeros), linestyle="none", marker="o", markersize=7, markerfacecolor="none",
                 markeredgecolor="#D55E00", markeredgewidth=1.5, gid="alpha_zeros", label=r"$\alpha = 0$ (singular)")
     ax.set_xlim(phi_low, phi_high)
-    ax.set_xlabel(r"$\phi$ (rad)")
+    ax.set_xlabel(r"$\phi$ [rad]")
     ax.set_ylabel("normalised coefficient" if normalize else "coefficient")
     ax.legend(loc="best", fontsize="small")
     return ax
@@ -710,7 +749,7 @@ def plot_curve_geometry(robot_or_curve, ax=None, normals=24):
                               gid="edge")
     coloured.set_array(kappa)
     ax.add_collection(coloured)
-    ax.figure.colorbar(coloured, ax=ax, label=r"edge curvature $\kappa$ (1/m), $>0$ convex")
+    ax.figure.colorbar(coloured, ax=ax, label=r"edge curvature $\kappa$ [1/m], $>0$ convex")
     rho = curve.rho_at_p(p)
     ax.plot(rho[0], rho[1], linestyle="--", color="0.35", linewidth=1.0, zorder=3, gid="ball_curve",
             label=rf"ball-centre curve $\rho$ (R = {curve.rolling_radius * 1e3:.2f} mm)")
@@ -741,7 +780,7 @@ def plot_curve_geometry(robot_or_curve, ax=None, normals=24):
     ax.set_xlim(-reach, reach)
     ax.set_ylim(-reach, reach)
     ax.set_aspect("equal")
-    ax.set_xlabel("x (m), frame coordinates")
-    ax.set_ylabel("y (m)")
+    ax.set_xlabel("x [m], frame coordinates")
+    ax.set_ylabel("y [m]")
     ax.legend(loc="lower right", fontsize="small")
     return ax
