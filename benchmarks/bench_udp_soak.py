@@ -48,7 +48,8 @@ def session(port, solution, seconds, log_path, realtime_priority=True):
     arrays, _ = load_log(log_path)
     lateness = np.abs(arrays["lateness"][np.isfinite(arrays["lateness"])])
     compute = arrays["compute_time"][np.isfinite(arrays["compute_time"])]
-    cycle = (arrays["lateness"] + arrays["compute_time"])
+    # The last cycle of a stopped run has no compute time: its lateness still counts.
+    cycle = np.fmax(arrays["lateness"], arrays["lateness"] + arrays["compute_time"])
     cycle = cycle[np.isfinite(cycle)]
     return report, {
         "status": report.status if report.ok else f"{report.status}: {report.reason}",
