@@ -76,6 +76,10 @@ def deliver_zip(course, adversaries, archive, earlier=False):
 @pytest.fixture(scope="module")
 def batch_run(tmp_path_factory):
     """The whole batch; students who submit twice are collected and graded a first time before it."""
+    from butterfly_edu.grading.sandbox import probe
+
+    if reason := probe():  # autograde runs every kernel in the sandbox and refuses without one
+        pytest.skip(f"no usable bubblewrap sandbox here ({reason}); install the Debian package bubblewrap")
     tmp = tmp_path_factory.mktemp("grading")
     course = copy_course(tmp)
     assert cli.main(["--course", str(course), "release", A1]) == 0
