@@ -51,6 +51,7 @@ MAX_CONTROLLER_ROWS = 20_000
 MIN_CONTROLLER_ROWS = 8
 MAX_ORBIT_SAMPLES = 200_001
 MAX_CONSTRAINT_PARAMETERS = 64
+MAX_CONSTRAINT_VALUE = 100.0
 MAX_MARGINS = 64
 
 
@@ -255,6 +256,18 @@ def _solution_from(reader):
         raise reader.error("constraint.family", f"is {family!r:.40}; known families are {sorted(FAMILIES)}")
     constraint_parameters = tuple(reader.get("constraint.parameters", "array", MAX_CONSTRAINT_PARAMETERS,
                                              ndim=1).tolist())
+    if max(abs(v) for v in constraint_parameters) > MAX_CONSTRAINT_VALUE:
+        raise reader.error("constraint.parameters", f"must lie within +-{MAX_CONSTRAINT_VALUE:g} (angles and "
+                                                    "coefficients of a servo constraint)")
+    try:
+        with np.errstate(all="ignore"):
+            Theta_check = np.asarray(FAMILIES[family](robot, constraint_parameters).derivatives(
+                np.linspace(0.0, 2 * np.pi, 64))[0], dtype=float)
+    except (ValueError, TypeError, IndexError, ArithmeticError) as error:
+        raise reader.error("constraint.parameters", f"do not make a {family} constraint "
+                                                    f"({' '.join(str(error).split())[:120]})") from None
+    if not np.all(np.isfinite(Theta_check)):
+        raise reader.error("constraint.parameters", f"make a {family} constraint that is not finite")
     phi_period = reader.get("orbit.phi_period", "number")
     if not any(abs(phi_period - k * math.pi) <= 1e-9 * math.pi for k in (1, 2)):
         raise reader.error("orbit.phi_period", f"is {phi_period!r}; it must be pi or 2 pi (one period of the frame)")

@@ -142,6 +142,8 @@ BAD_CONTENT = [
     ("too many rows", lambda d: d["orbit"].update(phi=[0.0] * 300_000), "orbit.phi"),
     ("margins not a dict", lambda d: d.update(margins=[1, 2]), "margins"),
     ("text family", lambda d: d["constraint"].update(family={"a": 1}), "constraint.family"),
+    ("constraint parameters", lambda d: d["constraint"].update(family="fourier", parameters=[1e300] * 3),
+     "constraint.parameters"),
 ]
 
 
