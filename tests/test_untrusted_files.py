@@ -194,6 +194,15 @@ def test_a_lab_preset_file_is_the_rig(good, tmp_path):
                             "0.0016")
 
 
+def test_a_bad_lab_configuration_is_one_line(good, tmp_path):
+    path, _ = good
+    lab = tmp_path / "lab.json"
+    lab.write_text('{"schema": "butterfly-edu/preset", "version": 1, "parameters": {"name": "x"}}')
+    assert_one_line_refusal(run_command(["rig", "check", path, "--rig-params", lab]), "lab rig's configuration",
+                            str(lab), "parameters.shape")
+    assert_one_line_refusal(run_command(["rig", "check", path, "--rig-preset", "mars2030"]), "unknown preset")
+
+
 def test_controller_tables_must_be_the_plans(good, tmp_path):
     path, data = good
     bad = _write(tmp_path, "shifted.json", _edited(data, lambda d: d["controller"].update(

@@ -270,7 +270,10 @@ def check_solution(path, duration=20.0, max_saturation=0.05, seed=0, rig_preset=
         solution = load_solution(path)
     except SolutionFileError as error:
         return False, [f"REFUSED: {error}"]
-    rig = rig_parameters(rig_preset, rig_params)
+    try:
+        rig = rig_parameters(rig_preset, rig_params)
+    except ValueError as error:  # an unknown preset name, a bad lab preset file
+        return False, [f"REFUSED: the lab rig's configuration: {' '.join(str(error).split())[:200]}"]
     mismatch = parameter_mismatch(solution.robot.params, rig)
     if mismatch:
         where, theirs, ours = mismatch
