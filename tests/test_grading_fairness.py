@@ -540,3 +540,31 @@ def test_instructor_workflow_manual_grades_exit_codes_and_feedback(a5_course):
     assert (course / "grading" / "blocked_feedback" / A5 / "leaky" / f"{A5_NAME}.html").is_file()
     for result in runs:  # no SQLAlchemy noise, no traceback to the instructor
         assert "SAWarning" not in result.stderr and "Traceback" not in result.stderr, result.stderr[-2000:]
+
+
+def test_validate_shows_a_visible_failure_as_one_line(tmp_path):
+    """``nbgrader validate`` (the students' Validate button) on a released notebook with the master's
+    solutions and one answer of the wrong kind: one line naming it, no traceback into course_checks.py."""
+    assignment, name = "a1_curve_geometry", "curve_geometry"
+    released = nbformat.read(ROOT / "exercises" / assignment / f"{name}.ipynb", as_version=4)
+    master = nbformat.read(ROOT / "grader" / "source" / assignment / f"{name}.ipynb", as_version=4)
+    solutions = {c.metadata["nbgrader"]["grade_id"]: c.source for c in master.cells
+                 if c.metadata.get("nbgrader", {}).get("solution")}
+    for cell in released.cells:
+        grade_id = cell.metadata.get("nbgrader", {}).get("grade_id")
+        if grade_id in solutions:
+            cell.source = solutions[grade_id]
+            if grade_id == "degrees_of_freedom":
+                cell.source = 'degrees_of_freedom = "4 and 2"'
+    folder = tmp_path / assignment
+    folder.mkdir()
+    shutil.copyfile(ROOT / "exercises" / assignment / "course_checks.py", folder / "course_checks.py")
+    nbformat.write(released, folder / f"{name}.ipynb")
+    env = {k: v for k, v in os.environ.items() if k != "BUTTERFLY_EDU_GRADING"}
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    result = subprocess.run([sys.executable, "-m", "nbgrader", "validate", f"{name}.ipynb"], cwd=folder, env=env,
+                            capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
+    out = result.stdout + result.stderr
+    assert "✗ visible test: degrees_of_freedom must be a pair (a, b)" in out, out[-3000:]
+    assert "FAILED ON 1 CELL" in out, out[-3000:]
+    assert "Traceback" not in out and "course_checks.py" not in out and "AssertionError" not in out, out[-3000:]
