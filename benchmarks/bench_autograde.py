@@ -6,9 +6,11 @@ For every assignment a temporary copy of the course gets a twin assignment
 ``<assignment>_trivial``: the same cells and the same solution code, but every
 test cell is ``assert True`` with the same points. The master notebook is
 submitted to both and graded by nbgrader's own ``nbgrader autograde`` (one
-process per call, the course's configuration), alternating the two so that
-machine noise hits both alike; the best of ``--repeat`` runs counts. The ratio
-full/trivial is the cost of the hidden tests (target: at most 1.3).
+process per call, the course's configuration) followed by the trusted scoring of
+its answer records (``butterfly_edu.grading.api.verify``: a fresh interpreter runs the
+checks; the kernel only records), alternating the two so that machine noise hits both
+alike; the best of ``--repeat`` runs counts. The ratio full/trivial is the cost of
+the hidden tests (target: at most 1.3).
 """
 from __future__ import annotations
 
@@ -67,8 +69,11 @@ def _nbgrader(course, *args):
 
 
 def timed_autograde(course, assignment):
+    from butterfly_edu.grading.api import verify
+
     start = time.perf_counter()
     _nbgrader(course, "autograde", assignment, "--force")
+    verify(course, assignment)  # the scores: the checks run here, on the records (none for the trivial twin)
     return time.perf_counter() - start
 
 

@@ -144,7 +144,12 @@ def grade_assignment(workdir, assignment):
         folder.mkdir(parents=True)
         nbformat.write(notebook, folder / f"{name}.ipynb")
         shutil.copyfile(course / "source" / assignment / "course_checks.py", folder / "course_checks.py")
-    nbgrader(course, "autograde", assignment, "--force")
+    # the scores come from the trusted re-check of the answer records (nbgrader's in-kernel result is a
+    # preview); unsandboxed: the mutations call the course's mistake catalogue from their own cells
+    done = subprocess.run([str(Path(sys.executable).parent / "butterfly-edu"), "grade", "--course", str(course),
+                           "autograde", assignment, "--jobs", "1", "--no-progress", "--unsandboxed"],
+                          capture_output=True, text=True, env=build_sources.nbgrader_env())
+    assert done.returncode in (0, 3), done.stderr[-3000:]
     nbgrader(course, "generate_feedback", assignment, "--force")
     return course
 
@@ -158,19 +163,21 @@ def graded(tmp_path_factory):
 
 
 def cell_results(course, assignment, student):
-    """``{grade_id: (score, max, text output)}`` of an autograded notebook."""
-    from nbgrader.utils import determine_grade
+    """``{grade_id: (score in the gradebook, max, text output)}`` of the autograded test cells."""
+    from nbgrader.api import Gradebook
 
     name = build_sources.ASSIGNMENTS[assignment][0]
     notebook = nbformat.read(course / "autograded" / student / assignment / f"{name}.ipynb", as_version=4)
+    with Gradebook(f"sqlite:///{course / 'gradebook.db'}", course_id="butterfly-edu") as gb:
+        grades = {g.name: (g.auto_score, g.max_score) for g in gb.find_submission_notebook(name, assignment,
+                                                                                             student).grades}
     results = {}
     for cell in notebook.cells:
         meta = cell.metadata.get("nbgrader", {})
-        if meta.get("grade") and cell.cell_type == "code":
-            score, maximum = determine_grade(cell)
-            text = "".join(o.get("text", "") + json.dumps(o.get("data", {})) + "".join(o.get("traceback", []))
+        if meta.get("grade") and not meta.get("solution") and cell.cell_type == "code":
+            text = "".join(o.get("text", "") + o.get("data", {}).get("text/plain", "") + "".join(o.get("traceback", []))
                            for o in cell.outputs)
-            results[meta["grade_id"]] = (score, maximum, text)
+            results[meta["grade_id"]] = (*grades[meta["grade_id"]], text)
     return results
 
 

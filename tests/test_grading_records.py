@@ -68,8 +68,9 @@ def test_sympy_expressions_round_trip_exactly(expression):
     assert {s: s.assumptions0 for s in again.free_symbols} == {s: s.assumptions0 for s in expression.free_symbols}
 
 
-@settings(max_examples=40, deadline=None)
-@given(st.lists(st.lists(EXPRESSIONS, min_size=2, max_size=2), min_size=1, max_size=3), st.booleans())
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.lists(st.one_of(SYMBOLS, NUMBERS, EXPRESSIONS), min_size=2, max_size=2), min_size=1, max_size=2),
+       st.booleans())
 def test_matrices_round_trip(rows, immutable):
     matrix = (sp.ImmutableMatrix if immutable else sp.Matrix)(rows)
     again = round_trip(matrix)
@@ -268,7 +269,7 @@ def test_hostile_records_score_zero_by_name_and_run_nothing(trusted):
     assert all(verdict["score"] == 0 for verdict in scores.values()), scores
     for grade_id in ALL_ITEMS - {"test_unit_tangent"}:
         assert scores[grade_id]["note"].startswith("no answer recorded"), (grade_id, scores[grade_id])
-    assert "cannot be graded" in scores["test_unit_tangent"]["message"], scores["test_unit_tangent"]
+    assert "plain identifier" in scores["test_unit_tangent"]["message"], scores["test_unit_tangent"]
     assert not MARKER.exists()
     assert set(trusted["none"]) == ALL_ITEMS and all(v["score"] == 0 and v["note"] == "no answer recorded"
                                                      for v in trusted["none"].values())

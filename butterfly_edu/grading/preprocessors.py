@@ -45,6 +45,8 @@ from .recorder import HIDDEN_CALL, MIME
 __all__ = ['is_test_cell', 'course_root', 'records_path', 'RecordAnswers', 'HarvestAnswers', 'TruncateOutputs', 'HarmlessStderr', 'ScrubTracebacks', 'GRADE_CALL', 'TRUNCATION_NOTE']
 
 GRADE_CALL = HIDDEN_CALL  # the name older code used
+#: Largest answer record kept (a file answer is at most 5 MB; a record is data, never more than this).
+MAX_RECORD_CHARS = 12_000_000
 TRUNCATION_NOTE = "\n... [output truncated by the grader: {dropped} characters dropped]\n"
 
 
@@ -171,7 +173,7 @@ class HarvestAnswers(Preprocessor):
                 elif output.get("output_type") == "error":
                     errors.append(f"{output.get('ename')}: {str(output.get('evalue', ''))[:200]}")
             valid = [c for c in candidates if isinstance(c, dict) and c.get("nonce") == nonce
-                     and c.get("item") == info["recorder"]]
+                     and c.get("item") == info["recorder"] and len(json.dumps(c)) <= MAX_RECORD_CHARS]
             if len(candidates) == 1 and len(valid) == 1:
                 record = dict(valid[0])
             elif candidates:

@@ -171,6 +171,9 @@ def verify_records(course, records, assignment, notebook, module="checks.items")
     or None when there is none; the items to score come from the master, so a record that is
     missing (blanked cells, a dead kernel) scores 0 by name.
     """
+    expected = expected_items(course, assignment, notebook)
+    if not expected:
+        return {}
     checks, _calls, encode_call = _course_checks(course, module)
     with open(spec_path(course, assignment)) as handle:
         spec = json.load(handle)
@@ -179,7 +182,7 @@ def verify_records(course, records, assignment, notebook, module="checks.items")
     _use_sources(module, records.get("sources", []))
     results = {}
     try:
-        for grade_id, item in expected_items(course, assignment, notebook).items():
+        for grade_id, item in expected.items():
             record = items.get(grade_id)
             if isinstance(record, dict) and record.get("item") != item:
                 record = None  # a record of another item under this id is no record of this one
