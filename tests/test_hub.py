@@ -157,8 +157,8 @@ class User:
         _timed(f"{self.name}: {action}", started)
         assert reply.status_code == 200, (self.name, action, reply.status_code, reply.text[:1000])
         body = reply.json()
-        assert not (isinstance(body, dict) and body.get("success") is False), (self.name, action, body)
-        return body
+        assert body.get("success") is True, (self.name, action, body)
+        return body["value"]
 
     def put_notebook(self, path, notebook):
         reply = self.api.put(f"{self.server}/api/contents/{path}",
@@ -310,6 +310,8 @@ def _browser_student(hub, user_name):
             # Nbgrader > Assignment List > Fetch, as a student does
             started = time.monotonic()
             page.locator(".lm-MenuBar-itemLabel", has_text="Nbgrader").first.click()
+            page.locator(".lm-Menu-itemLabel", has_text="Assignment List").first.wait_for(timeout=30_000)
+            menus = page.locator(".lm-Menu-itemLabel").all_inner_texts()  # the open Nbgrader menu
             page.locator(".lm-Menu-itemLabel", has_text="Assignment List").first.click()
             fetch = page.locator("#released_assignments_list button", has_text="Fetch").first
             fetch.wait_for(timeout=120_000)
@@ -318,7 +320,6 @@ def _browser_student(hub, user_name):
             page.locator("#fetched_assignments_list", has_text=A1).first.wait_for(timeout=120_000)
             _timed(f"{user_name}: fetch in the Assignment List (Chromium)", started)
             page.screenshot(path=str(SCREENSHOTS / "04_fetched.png"))
-            menus = page.locator(".lm-MenuBar-itemLabel").all_inner_texts()
             return page, browser, playwright, menus
         except BaseException:
             browser.close()
@@ -418,20 +419,31 @@ def test_a_class_on_the_hub(hub):
         page.locator("#submitted_assignments_list", has_text=A1).first.wait_for(timeout=120_000)
         _timed(f"{CYD}: submit in the Assignment List (Chromium)", started)
         page.screenshot(path=str(SCREENSHOTS / "05_submitted.png"))
-        assert "Formgrader" not in " ".join(menus) and "Nbgrader" in " ".join(menus)
+        assert "Assignment List" in menus and not [m for m in menus if "Formgrader" in m], menus
         assert (Path(pwd.getpwnam(CYD).pw_dir) / COURSE_ID / "lectures").is_dir()  # pulled by the link
     finally:
         browser.close()
         playwright.stop()
 
     def submissions(student):
-        return sorted(p for p in inbound.iterdir() if p.name.startswith(f"{student}+{A1}+"))
+        """The student's own submissions in inbound (named after them and owned by them), oldest first."""
+        uid = pwd.getpwnam(student).pw_uid
+        return sorted(p for p in inbound.iterdir() if p.name.startswith(f"{student}+{A1}+") and p.stat().st_uid == uid)
 
     assert [len(submissions(s)) for s in STUDENTS] == [2, 1, 1]
     for entry in inbound.iterdir():  # private modes, the instructors' group
         assert oct(entry.stat().st_mode & 0o7777) == "0o2750", entry
         assert grp.getgrgid(entry.stat().st_gid).gr_name == "butterfly-instructors"
         assert oct((entry / f"{NAME}.ipynb").stat().st_mode & 0o777) == "0o640"
+
+    # forgeries: `nbgrader submit --student bob` run by ada is named after ada; a folder ada drops into
+    # inbound under bob's name with a later time is not collected (nbgrader itself would only warn)
+    ada_home = Path(pwd.getpwnam(ADA).pw_dir)
+    done = _as_user(ADA, "nbgrader", "submit", A1, "--course", COURSE_ID, "--student", BOB, cwd=str(ada_home))
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert len(submissions(ADA)) == 3 and len(submissions(BOB)) == 1
+    forged = inbound / f"{BOB}+{A1}+2099-01-01 00:00:00.000000 UTC+forged"
+    assert _as_user(ADA, "cp", "-r", str(ada_home / A1), str(forged)).returncode == 0  # inbound is writable
     ada_latest = (submissions(ADA)[-1] / "timestamp.txt").read_text().strip()
 
     # -- 3. bob's server killed mid-submit: nothing half-written under a name that collect takes --
@@ -440,8 +452,14 @@ def test_a_class_on_the_hub(hub):
     for size_mb in (90, 95, 99):
         big = Path(pwd.getpwnam(BOB).pw_dir) / A1 / "data.bin"  # a large (allowed) file makes the copy slow
         _as_user(BOB, "dd", "if=/dev/urandom", f"of={big}", "bs=1M", f"count={size_mb}", "status=none")
-        submit = threading.Thread(target=lambda: bob.api.post(
-            f"{bob.server}/assignments/submit", data={"course_id": COURSE_ID, "assignment_id": A1}, timeout=300))
+        def post_submit():
+            try:
+                bob.api.post(f"{bob.server}/assignments/submit", data={"course_id": COURSE_ID, "assignment_id": A1},
+                             timeout=300)
+            except Exception:  # the server dies under it: expected
+                pass
+
+        submit = threading.Thread(target=post_submit)
         pid = _server_pid(BOB)
         submit.start()
         deadline = time.monotonic() + 60
@@ -484,6 +502,7 @@ def test_a_class_on_the_hub(hub):
     assert {s: graded[s][0] for s in STUDENTS} == {ADA: 10, BOB: 10, CYD: 9}, graded
     assert all(graded[s][1] == 10 for s in STUDENTS)
     assert (course / "submitted" / ADA / A1 / "timestamp.txt").read_text().strip() == ada_latest
+    assert not (course / "submitted" / BOB / A1 / "timestamp.txt").read_text().startswith("2099"), "forgery graded"
 
     # -- 5. each student fetches their own feedback --
     cyd = User(url, CYD, passwords[CYD])
@@ -595,3 +614,28 @@ def test_setup_hub_names_a_bad_roster(tmp_path):
     assert done.returncode == 1 and "Traceback" not in done.stderr
     expected = "not UTF-8" if os.geteuid() == 0 else "run as root"
     assert expected in done.stderr, done.stderr
+
+
+def test_kubernetes_values_match_the_one_machine_hub():
+    """Not a cluster run (there is none here): the values are YAML whose settings are the one-machine ones."""
+    yaml = pytest.importorskip("yaml")
+    here = ROOT / "deploy" / "jupyterhub"
+    values = yaml.safe_load((here / "kubernetes" / "values.yaml").read_text())
+    single = values["singleuser"]
+    assert single["cmd"] == "jupyterhub-singleuser" and single["defaultUrl"] == "/lab"
+    assert single["memory"]["limit"] and single["cpu"]["limit"]
+    mounts = {m["name"]: m["mountPath"] for m in single["storage"]["extraVolumeMounts"]}
+    volumes = {v["name"] for v in single["storage"]["extraVolumes"]}
+    assert mounts == {"nbgrader-exchange": "/srv/nbgrader/exchange"} and volumes == set(mounts)
+    assert values["cull"]["enabled"] is True and values["cull"]["timeout"] > 0
+    # the instructor role is the one the one-machine hub loads
+    config = (here / "jupyterhub_config.py").read_text()
+    scopes = re.search(r'"name": "instructor", "groups": \["instructors"\],\s*"scopes": (\[[^\]]*\])', config).group(1)
+    assert values["hub"]["loadRoles"]["instructor"]["scopes"] == json.loads(scopes)
+    assert values["hub"]["loadRoles"]["instructor"]["groups"] == ["instructors"]
+    for name, code in values["hub"]["extraConfig"].items():
+        compile(code, name, "exec")  # the hub would execute it
+    assert "/opt/butterfly-edu/instructor-config" in values["hub"]["extraConfig"]["20-course-identity"]
+    dockerfile = (here / "Dockerfile").read_text()
+    assert "build-env.sh /src /opt/butterfly-edu /srv/nbgrader/exchange" in dockerfile  # the tested build step
+    assert 'CMD ["jupyterhub-singleuser"]' in dockerfile

@@ -17,8 +17,9 @@
 # EXCHANGE  the nbgrader exchange root (default /srv/nbgrader/exchange)
 #
 # Everything under PREFIX is world-readable, nothing is world-writable. Safe to run again: the
-# venv is rebuilt only when environment.txt, the course package or this script changed (their
-# sha256 is kept in PREFIX/venv/.build-stamp); the settings are always rewritten.
+# venv is rebuilt only when environment.txt, the interpreter or VENV_STEPS_VERSION changed (a
+# sha256 in PREFIX/venv/.build-stamp); the course package and the exchange module are reinstalled
+# when they changed (PREFIX/venv/.package-stamp); the settings are always rewritten.
 set -euo pipefail
 
 die() { printf '[build-env] error: %s\n' "$*" >&2; exit 1; }
@@ -77,8 +78,10 @@ if ! usable_by_all "$python_bin"; then
 fi
 
 # What the venv is built from: a change in any of these rebuilds it.
-stamp="$( { "$PYTHON" -c 'import sys; print(sys.executable, sys.version)'; \
-            sha256sum "$SOURCE/environment.txt" "$HERE/build-env.sh"; } | sha256sum | cut -d' ' -f1)"
+# Bump when the venv's build steps below change (edits elsewhere in this script do not rebuild it).
+VENV_STEPS_VERSION=1
+stamp="$( { "$PYTHON" -c 'import sys; print(sys.executable, sys.version)'; echo "steps $VENV_STEPS_VERSION";
+            sha256sum <"$SOURCE/environment.txt"; } | sha256sum | cut -d' ' -f1)"
 package_stamp="$( { sha256sum "$SOURCE/pyproject.toml" "$HERE/nbgrader_exchange.py";
           (cd "$SOURCE" && find butterfly_edu -name '*.py' -o -name '*.md' | LC_ALL=C sort | xargs sha256sum); } \
         | sha256sum | cut -d' ' -f1)"

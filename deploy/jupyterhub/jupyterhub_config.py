@@ -169,6 +169,8 @@ c.Spawner.http_timeout = 120
 c.Spawner.environment = {
     "PATH": f"{VENV / 'bin'}:/usr/local/bin:/usr/bin:/bin",
     "BUTTERFLY_EDU_COURSE_ENV": str(VENV),
+    # marks the course's lecture repository (owned by root) safe for git, for nbgitpuller (setup_hub.py)
+    "GIT_CONFIG_SYSTEM": str(Path(SETTINGS["prefix"]) / "etc" / "gitconfig"),
 }
 
 

@@ -277,6 +277,11 @@ def publish_material(prefix):
             run(["git", "-C", str(work), "push", "--quiet", str(repo), "main"], env=env)
             say(f"published the lectures to {repo}")
     run(["chmod", "-R", "a+rX,go-w", str(prefix / "material")])
+    # git refuses a repository owned by someone else ("dubious ownership") unless a protected
+    # config says it is safe: the hub points its users' GIT_CONFIG_SYSTEM here (it includes /etc/gitconfig)
+    (prefix / "etc").mkdir(exist_ok=True)
+    (prefix / "etc" / "gitconfig").write_text(f"[include]\n\tpath = /etc/gitconfig\n[safe]\n\tdirectory = {repo}\n")
+    os.chmod(prefix / "etc" / "gitconfig", 0o644)
     return repo
 
 
