@@ -183,6 +183,8 @@ class Emulator:
     ----------
     stats, invalid : Counter
         Events, and dropped packets by reason.
+    latencies : deque of float
+        Measurement-to-command round trips seen by the emulator (s), the newest 100,000.
     watchdog_delays : list of float
         For each watchdog trip, the time from the last command's arrival to the trip (s).
     cycle_lateness_max : float
@@ -215,7 +217,7 @@ class Emulator:
         self.sessions = []
         self.stats = Counter()
         self.invalid = Counter()
-        self.latencies = []
+        self.latencies = deque(maxlen=100_000)  # bounded: the emulator serves for hours
         self.watchdog_delays = []
         self.cycle_lateness_max = 0.0
         self.worst_stall = 0.0
@@ -452,7 +454,7 @@ class Emulator:
         self.rig.write(0.0 if stop else packet.torque)
         self.stats["commands"] += 1
         sent = self._sent_at.pop(packet.answers, None)
-        if sent is not None and len(self.latencies) < 1_000_000:
+        if sent is not None:
             self.latencies.append(arrival - sent)
         if packet.flags & END_FLAG:
             self._send_measurement()  # the client's last word gets its answer
