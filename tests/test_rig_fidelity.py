@@ -216,6 +216,14 @@ def test_identify_cli_with_two_levels_says_so(two_level_logs, capsys):
     text = capsys.readouterr().out
     assert "Coulomb c (identified)" in text and "torque levels 0.01, 0.05 N m" in text
     assert "one torque level only" not in text
+    # a given Coulomb friction is kept, and J_f still comes from both levels
+    assert main(["identify", *map(str, two_level_logs), "--quick", "--coulomb", "0.0021"]) == 0
+    text = capsys.readouterr().out
+    assert "Coulomb c (given, not identified) | 0.0021 N m" in text and "given (--coulomb), not identified" in text
+    runs = [run for path in two_level_logs for run in split_runs(path)]
+    given = identify_frame(runs, coulomb=NTNU.actuator.coulomb_friction)
+    assert not given.coulomb_identified and given.coulomb == NTNU.actuator.coulomb_friction
+    assert abs(given.frame_inertia - NTNU.frame_inertia) <= 3 * max(given.frame_inertia_se, 1e-3 * NTNU.frame_inertia)
 
 
 def test_ball_inertia_and_rolling_radius_recovered_from_a_free_oscillation(oscillation_log):

@@ -193,12 +193,29 @@ def _fit_steps(runs, guess):
     return fit.x, covariance, float(np.sqrt(np.mean(fit.fun**2)))
 
 
-def _fit_levels(runs, torques, guess):
-    """Joint fit in ``(J_f, c, b)`` and ``(theta_0, t_0)`` per run: ``A_k = (u_k - c)/J_f``, ``B = b/J_f``."""
+def _fit_levels(runs, torques, guess, fixed_coulomb=None):
+    """Joint fit in ``(J_f, c, b)`` and ``(theta_0, t_0)`` per run: ``A_k = (u_k - c)/J_f``, ``B = b/J_f``.
+
+    With ``fixed_coulomb`` c is held there (its row and column of the covariance are zero).
+    """
     def residuals(x):
         J, c, b = x[:3]
         return np.concatenate([_step_model(x[3 + 2 * j:5 + 2 * j], r.t, (u - c) / J, b / J) - r.theta
                                for j, (r, u) in enumerate(zip(runs, torques))])
+
+    if fixed_coulomb is not None:
+        def fixed(x):
+            return residuals(np.concatenate([x[:1], [fixed_coulomb], x[1:]]))
+
+        x0 = [guess[0], guess[2]] + [v for r in runs for v in (r.theta[0], r.t[0])]
+        fit = least_squares(fixed, x0, x_scale="jac")
+        dof = max(1, fit.fun.size - fit.x.size)
+        reduced = np.linalg.pinv(fit.jac.T @ fit.jac) * float(np.sum(fit.fun**2)) / dof
+        x = np.concatenate([fit.x[:1], [fixed_coulomb], fit.x[1:]])
+        covariance = np.zeros((x.size, x.size))
+        keep = np.r_[0, np.arange(2, x.size)]
+        covariance[np.ix_(keep, keep)] = reduced
+        return x, covariance, float(np.sqrt(np.mean(fit.fun**2)))
 
     x0 = list(guess) + [v for r in runs for v in (r.theta[0], r.t[0])]
     fit = least_squares(residuals, x0, x_scale="jac")
@@ -247,11 +264,9 @@ def identify_frame(runs, coulomb=None):
     if min(torques) <= 0:
         raise RigError("identify_frame needs positive torque steps (the frame turning forwards)")
     levels = _levels(torques)
-    if len(levels) >= 2 and coulomb is None:
-        return _identify_two_levels(runs, torques, levels)
+    if len(levels) >= 2:
+        return _identify_two_levels(runs, torques, levels, coulomb)
     torque = float(np.median(np.concatenate([r.torque for r in runs])))
-    if len(levels) > 1:
-        raise RigError("with an assumed Coulomb friction, give runs of one torque level only")
     coulomb = preset("ntnu2021").actuator.coulomb_friction if coulomb is None else float(coulomb)
     span = np.ptp(runs[0].theta) / np.ptp(runs[0].t)
     guess = (2 * span / np.ptp(runs[0].t), 0.05)
@@ -269,7 +284,7 @@ def identify_frame(runs, coulomb=None):
                                per_run, spread, levels)
 
 
-def _identify_two_levels(runs, torques, levels):
+def _identify_two_levels(runs, torques, levels, coulomb=None):
     # Start from a straight line through each run's own (A, B): A = (u - c)/J_f.
     per_run = []
     for r in runs:
@@ -281,7 +296,9 @@ def _identify_two_levels(runs, torques, levels):
     J0 = 1.0 / line[0]
     c0 = line[1] * J0
     b0 = float(np.median([B for _, B in per_run])) * J0
-    x, covariance, rms = _fit_levels(runs, torques, (J0, c0, max(b0, 1e-9)))
+    if coulomb is not None:  # c given: only J_f and b are fitted, through all levels at once
+        c0 = float(coulomb)
+    x, covariance, rms = _fit_levels(runs, torques, (J0, c0, max(b0, 1e-9)), fixed_coulomb=coulomb)
     J, c, b = (float(v) for v in x[:3])
     J_se, c_se, b_se = (float(math.sqrt(max(covariance[i, i], 0.0))) for i in range(3))
     # the runs' scatter about the straight line, an independent standard error (needs more runs than 2)
@@ -303,8 +320,10 @@ def _identify_two_levels(runs, torques, levels):
     B = b / J
     g = np.array([-b / J**2, 0.0, 1.0 / J])
     B_se = float(math.sqrt(max(g @ covariance[:3, :3] @ g, 0.0)))
+    identified = coulomb is None
     return FrameIdentification(float(np.median(torques)), A, B, tuple(A_se), B_se, c, J, J_se, b, b_se,
-                               -1.0 / A[0], rms, len(runs), per_run, spread_J, levels, c_se, True, spread_c)
+                               -1.0 / A[0], rms, len(runs), per_run, spread_J, levels,
+                               c_se if identified else math.nan, identified, spread_c if identified else math.nan)
 
 
 # -- shapes, rolling radius and ball inertia --------------------------------------------------------
@@ -491,16 +510,18 @@ class Identification:
         f = self.frame
         if f is not None:
             low, high = f.interval()
-            if f.coulomb_identified:
+            if len(f.levels) > 1:
                 c_low, c_high = f.coulomb_interval()
+                coulomb_row = (f"| Coulomb c (identified) | {f.coulomb:.4g} N m | {f.coulomb_se:.2g} (residual), "
+                               f"{f.coulomb_spread_se:.2g} (runs); 95 %: {c_low:.4g} - {c_high:.4g} |"
+                               if f.coulomb_identified else f"| Coulomb c (given, not identified) | {f.coulomb:g} N m | |")
                 lines += [
                     "Frame (torque steps without the ball, several levels: A_k = (u_k - c)/J_f):", "",
                     "| quantity | value | standard error |", "|---|---|---|",
                     f"| runs, torque levels | {f.runs}, {', '.join(f'{u:g}' for u in f.levels)} N m | |",
                     *(f"| A at {u:g} N m | {a:.5g} rad/s^2 | {se:.2g} |" for u, a, se in zip(f.levels, f.A, f.A_se)),
                     f"| B = b/J_f | {f.B:.4g} 1/s | {f.B_se:.2g} |",
-                    f"| Coulomb c (identified) | {f.coulomb:.4g} N m | {f.coulomb_se:.2g} (residual), "
-                    f"{f.coulomb_spread_se:.2g} (runs); 95 %: {c_low:.4g} - {c_high:.4g} |",
+                    coulomb_row,
                     f"| J_f | {f.frame_inertia:.5g} kg m^2 | {f.frame_inertia_se:.2g} (residual), {f.spread_se:.2g} "
                     f"(runs); 95 %: {low:.5g} - {high:.5g} |",
                     f"| viscous b | {f.viscous:.3g} N m s | {f.viscous_se:.2g} |",
