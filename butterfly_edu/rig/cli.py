@@ -40,7 +40,7 @@ import math
 import signal
 import sys
 
-__all__ = ["main", "check_solution"]
+__all__ = ["main", "check_solution", "rig_parameters", "parameter_mismatch", "recompute_plan"]
 
 #: Planned margins (recomputed on the rig's model) below which check refuses.
 MIN_NORMAL_FORCE_RATIO = 0.0
