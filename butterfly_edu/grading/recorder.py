@@ -82,8 +82,10 @@ def install_public_files(course_root, assignment, folder):
     """Copy :func:`public_files` into a submission's folder (the unsandboxed path), replacing any student copy."""
     for name, source in public_files(course_root, assignment).items():
         target = Path(folder) / name
-        if target.is_symlink() or target.is_dir():
-            shutil.rmtree(target, ignore_errors=True) if target.is_dir() and not target.is_symlink() else target.unlink()
+        if target.is_symlink() or target.is_file():
+            target.unlink()
+        elif target.is_dir():
+            shutil.rmtree(target)
         if source.is_file():
             shutil.copyfile(source, target)
 
