@@ -6,7 +6,8 @@ Modules, split by role as in nbgrader:
 * :mod:`.preprocessors` the nbgrader preprocessors of the hardened pipeline;
 * :mod:`.kernel` / :mod:`.launcher` the resource-limited grading kernel, created at run time;
 * :mod:`.worker` long-lived nbgrader processes that parallel autograde hands students to;
-* :mod:`.records` / :mod:`.recorder` / :mod:`.verify`: answers as plain data (strict parser), recorded in the kernel, scored by the checks in a fresh interpreter (the trusted score);
+* :mod:`.records` / :mod:`.recorder` / :mod:`.verify`: answers as plain data (strict parser),
+  recorded in the kernel, scored by the checks in a fresh interpreter (the trusted score);
 * :mod:`.adversarial` a catalogue of hostile submissions, for dry runs and tests.
 
 The course folder (``grader/``) is always passed as a path; nothing here imports from it.
