@@ -20,7 +20,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from butterfly_edu.grading import adversarial, api, sandbox
+from butterfly_edu.grading import api, sandbox
 
 pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook, pytest.mark.slow]
 
@@ -63,11 +63,10 @@ def test_the_master_earns_every_point_from_its_records(course, sandbox_flag, ass
     assert trusted and not lost, (lost, status["notes"], done.stdout[-2000:])
     with api.Course(course).gradebook() as gb:
         submission = gb.find_submission(assignment, "master")
-        grades = {g.name: g for nb in submission.notebooks for g in nb.grades}
+        grades = {g.name: (g.auto_score, g.max_score) for nb in submission.notebooks for g in nb.grades}
     hidden = {key.split("/", 1)[1] for key in trusted}
-    assert hidden == {name for name, g in grades.items() if g.auto_score is not None and name.startswith("test_")}
-    assert all(grades[name].auto_score == grades[name].max_score for name in hidden), {
-        name: (grades[name].auto_score, grades[name].max_score) for name in hidden}
+    assert hidden == {name for name, (score, _) in grades.items() if score is not None and name.startswith("test_")}
+    assert all(grades[name][0] == grades[name][1] for name in hidden), {name: grades[name] for name in hidden}
     # the feedback shows the trusted message under each test cell
     notebook = next((course / "autograded" / "master" / assignment).glob("*.ipynb"))
     text = json.dumps(nbformat.read(notebook, as_version=4).cells)
