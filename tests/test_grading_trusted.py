@@ -69,6 +69,6 @@ def test_the_master_earns_every_point_from_its_records(course, sandbox_flag, ass
     assert all(grades[name][0] == grades[name][1] for name in hidden), {name: grades[name] for name in hidden}
     # the feedback shows the trusted message under each test cell
     notebook = next((course / "autograded" / "master" / assignment).glob("*.ipynb"))
-    text = json.dumps(nbformat.read(notebook, as_version=4).cells)
+    text = json.dumps(nbformat.read(notebook, as_version=4).cells, ensure_ascii=False)
     assert all(check["message"].splitlines()[0] in text for check in trusted.values() if check["message"])
     assert "[hidden test:" in text
