@@ -11,9 +11,10 @@ take concurrent writers. So each student is autograded by its own
 gradebook holding only the assignments, no student), at most ``jobs`` at a time.
 The runs happen in ``jobs`` long-lived nbgrader processes (:mod:`.worker`; starting
 nbgrader costs about 2 s of CPU, as much as half a notebook), or, with
-``Options(reuse_processes=False)``, in one new process per student. Afterwards the
-answer records are re-checked in ``jobs`` fresh interpreters and the results are
-merged into the course's gradebook by this process alone, through nbgrader's
+``Options(reuse_processes=False)``, in one new process per student. The kernel only
+records the answers as plain data; afterwards ``jobs`` fresh interpreters compute the
+trusted scores from those records (:mod:`.verify`: nbgrader's in-kernel result is a
+preview), and the results are merged into the course's gradebook by this process alone, through nbgrader's
 :class:`~nbgrader.api.Gradebook` (the old submission is removed first, so a re-run
 cannot duplicate a grade).
 
@@ -39,17 +40,23 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import nbformat
 
+# nbgrader's Gradebook.add_submission builds the submission through relationship backrefs, which
+# SQLAlchemy 2 reports on every new submission although nbgrader then adds it itself: noise, not a fault
+warnings.filterwarnings("ignore", message=r"Object of type <\w+> not in session, add operation along")
+
 from . import sandbox
 from .kernel import KERNEL_NAME, client_arguments, grading_environment, install_grading_kernel
 from .preprocessors import records_path
+from .verify import NO_RECORD
 from .worker import ChannelError, Worker
 
-__all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'drop_extra_files', 'verify_batch', 'compare', 'submission_digest', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'html_text', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
+__all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'drop_extra_files', 'verify_batch', 'compare', 'submission_digest', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'notebook_lines', 'html_text', 'FeedbackResult', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
 
 #: Statuses, most serious first; a submission's status is the first that applies.
 STATUSES = ("missing notebook", "invalid notebook", "kernel died", "timed out", "tampered", "cells missing",
@@ -77,6 +84,8 @@ class Options:
     process per student instead of reusing ``jobs`` workers (slower, for comparison).
     ``sandboxed=False`` runs student code without the bubblewrap sandbox (as the grader's
     user, with every file it can read: only for machines without one; each result says so).
+    ``reset_manual=True`` drops the manual grades, extra credit and comments given in formgrader;
+    by default a re-run keeps them (see :func:`merge`).
     """
 
     jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
@@ -90,6 +99,7 @@ class Options:
     sandboxed: bool = True
     processes: int = 256  # processes and threads of one sandbox
     file_mb: int = 64  # largest file a kernel may write
+    reset_manual: bool = False  # drop formgrader's manual grades and comments (kept by default)
 
 
 class GradingError(RuntimeError):
@@ -282,6 +292,10 @@ def _norm(source):
     return "\n".join(line.rstrip() for line in source.strip().splitlines() if line.strip())
 
 
+#: Files that nbgrader's exchange puts next to a submission (not the student's: never reported as theirs).
+EXCHANGE_FILES = ("timestamp.txt", "submission_secret.txt")
+
+
 def drop_extra_files(course, assignment, folder):
     """Remove from a grading copy every file that is neither an assignment notebook nor a course file.
 
@@ -294,6 +308,7 @@ def drop_extra_files(course, assignment, folder):
     source = course.root / "source" / assignment
     keep = {f"{notebook}.ipynb" for notebook in course.notebooks(assignment)}
     keep |= {str(path.relative_to(source)) for path in source.rglob("*") if path.is_file()}
+    keep |= set(EXCHANGE_FILES)  # nbgrader's own: the submission time and the exchange's secret
     removed = []
     for path in sorted(folder.rglob("*"), reverse=True):  # files before their folders
         relative = str(path.relative_to(folder))
@@ -464,8 +479,12 @@ def _analyse_outputs(path):
     return flags, list(dict.fromkeys(notes))
 
 
-def _verify(course_root, records_file, timeout, memory_mb, batch=False):
-    """Fresh-interpreter re-check of a records file: ``{grade_id: {...}}`` or raises GradingError."""
+def _verify(course_root, manifest_file, timeout, memory_mb):
+    """Trusted scores of a batch (``verify --batch``) from a fresh interpreter, or raises GradingError.
+
+    The interpreter runs the course's checks on the records: it never ran student code, its
+    memory is limited and its input is data parsed strictly (:mod:`.records`).
+    """
     def limits():
         import resource
 
@@ -476,70 +495,109 @@ def _verify(course_root, records_file, timeout, memory_mb, batch=False):
     env["PYTHONWARNINGS"] = "ignore"
     env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2])] + [p for p in [env.get("PYTHONPATH")] if p])
     try:
-        result = subprocess.run([sys.executable, "-m", "butterfly_edu.grading.verify", str(course_root),
-                                 *(["--batch"] if batch else []), str(records_file)],
+        result = subprocess.run([sys.executable, "-m", "butterfly_edu.grading.verify", str(course_root), "--batch",
+                                 str(manifest_file)],
                                 capture_output=True, text=True, env=env, timeout=timeout, preexec_fn=limits,
                                 cwd=tempfile.gettempdir())
     except subprocess.TimeoutExpired as error:
-        raise GradingError(f"verify timed out after {timeout} s") from error
+        raise GradingError(f"the trusted scoring timed out after {timeout} s") from error
     if result.returncode != 0:
-        raise GradingError(f"verify failed: {result.stderr.strip().splitlines()[-1:] or result.returncode}")
+        raise GradingError(f"the trusted scoring failed: {result.stderr.strip().splitlines()[-1:] or result.returncode}")
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def verify_batch(course_root, results, timeout, memory_mb, jobs=1):
-    """Re-check the records of all ``results`` in fresh interpreters; add "tampered" flags and notes.
+def verify_batch(course_root, results, timeout, memory_mb, jobs=1, notebooks=None):
+    """Score every result from its answer records in fresh interpreters: fills ``result["trusted"]``.
 
-    The results are split into ``jobs`` chunks, each re-checked by ONE interpreter, the
-    chunks at the same time (one interpreter per student would pay its start-up each time).
-    ``timeout`` is per chunk. A chunk whose interpreter fails leaves its students flagged
-    "needs manual grading", the others are unaffected.
+    ``result["trusted"]`` becomes ``{"<notebook>/<grade_id>": {"item", "score", "message"[, "note"]}}``
+    for every hidden test of the masters; an item without a valid record scores 0 and is named
+    in the notes ("no answer recorded"). The results are split into ``jobs`` chunks, each scored
+    by ONE interpreter (one per student would pay its start-up each time), the chunks at the same
+    time; ``timeout`` is per chunk. A chunk whose interpreter fails gives its students 0 on every
+    hidden test, flagged "needs manual grading"; the others are unaffected.
     """
-    with_records = [r for r in results if r.get("records")]
-    chunks = [with_records[index::max(1, jobs)] for index in range(max(1, jobs))]
+    chunks = [results[index::max(1, jobs)] for index in range(max(1, jobs))]
     chunks = [chunk for chunk in chunks if chunk]
     with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(chunks))) as pool:
-        list(pool.map(lambda item: _verify_chunk(course_root, item[1], item[0], timeout, memory_mb), enumerate(chunks)))
+        list(pool.map(lambda item: _verify_chunk(course_root, item[1], item[0], timeout, memory_mb, notebooks),
+                      enumerate(chunks)))
 
 
-def _verify_chunk(course_root, results, index, timeout, memory_mb):
-    manifest = {f"{r['student']}/{nb}": path for r in results for nb, path in r.get("records", {}).items()}
-    manifest_file = Path(course_root) / f"verify-manifest-{index}.json"
+def _verify_chunk(course_root, results, index, timeout, memory_mb, notebooks=None):
+    course_root = Path(course_root)
+    if notebooks is None:
+        notebooks = {r["assignment"]: sorted(p.stem for p in (course_root / "source" / r["assignment"]).glob("*.ipynb"))
+                     for r in results}
+    manifest = {}
+    for number, result in enumerate(results):
+        result.setdefault("trusted", {})
+        for notebook in notebooks[result["assignment"]]:
+            manifest[f"{number}/{notebook}"] = {"records": result.get("records", {}).get(notebook),
+                                                "assignment": result["assignment"], "notebook": notebook}
+    manifest_file = Path(tempfile.mkdtemp(prefix="butterfly-verify-")) / f"manifest-{index}.json"
     manifest_file.write_text(json.dumps(manifest))
     try:
-        verified = _verify(course_root, manifest_file, timeout, memory_mb, batch=True)
+        verified = _verify(course_root, manifest_file, timeout, memory_mb)
     except GradingError as error:
-        for result in results:
-            result["flags"] = sorted(set(result["flags"]) | {"needs manual grading"})
-            result["notes"].append(f"the fresh re-check failed ({error}): verify by hand")
-        return
-    for result in results:
-        scores = {tuple(k.split("/", 1)): v for k, v in result["scores"].items()}
-        for notebook in result.get("records", {}):
-            checks = verified.get(f"{result['student']}/{notebook}", {})
+        verified = {key: {"error": str(error)} for key in manifest}
+    finally:
+        shutil.rmtree(manifest_file.parent, ignore_errors=True)
+    for number, result in enumerate(results):
+        for notebook in notebooks[result["assignment"]]:
+            checks = verified.get(f"{number}/{notebook}", {"error": "no answer from the trusted scoring"})
             if "error" in checks and not isinstance(checks["error"], dict):
                 result["flags"] = sorted(set(result["flags"]) | {"needs manual grading"})
-                result["notes"].append(f"{notebook}: its answer records could not be re-checked ({checks['error']})")
+                result["notes"].append(f"{notebook}: not scored ({checks['error']}): every hidden test counts 0 "
+                                       "until it is graded by hand or again")
+                result.setdefault("unscored", []).append(notebook)
                 continue
-            for grade_id, (graded, fresh, detail) in compare(scores, checks, notebook).items():
-                result["tampered"][f"{notebook}/{grade_id}"] = (graded, fresh)
-                result["notes"].append(f"{grade_id}: nbgrader gave {graded:g}, a fresh re-check gives {fresh:g}"
-                                       f"{' (' + detail + ')' if detail else ''}: flagged for manual review")
-        if result["tampered"]:
+            unrecorded = []
+            for grade_id, check in checks.items():
+                result["trusted"][f"{notebook}/{grade_id}"] = check
+                if "MemoryError" in check.get("message", ""):
+                    result["notes"].append(f"{grade_id}: memory limit reached (MemoryError)")
+                if check.get("note"):
+                    if check["note"].startswith(NO_RECORD):
+                        unrecorded.append(grade_id)
+                    else:
+                        result["notes"].append(f"{grade_id}: {check['note']}")
+            if unrecorded:
+                result["notes"].append(f"{NO_RECORD} (0 points): {', '.join(unrecorded)}")
+                if not {"timed out", "kernel died", "missing notebook", "invalid notebook"} & set(result["flags"]):
+                    # the recorder cells ran in a live kernel and left nothing: the tests were blanked or patched
+                    result["flags"] = sorted(set(result["flags"]) | {"tampered"})
+        forged = [r for r in _record_errors(result) if "forged" in r]
+        if forged:
             result["flags"] = sorted(set(result["flags"]) | {"tampered"})
+            result["notes"].append(f"answer records that this run did not make were ignored: {forged[0]}")
 
 
-def compare(scores, verified, notebook):
-    """Items whose nbgrader score is above the fresh re-check: ``{grade_id: (nbgrader, fresh, detail)}``."""
-    tampered = {}
-    for grade_id, check in verified.items():
-        fresh = check.get("score")
-        graded = scores.get((notebook, grade_id), {}).get("auto_score")
-        if fresh is None or graded is None:
+def _record_errors(result):
+    errors = []
+    for path in result.get("records", {}).values():
+        try:
+            items = json.loads(Path(path).read_text()).get("items", {})
+            errors += [e for record in items.values() if isinstance(record, dict)
+                       for e in record.get("recorder_errors", []) if isinstance(e, str)]
+        except (OSError, ValueError, AttributeError):
             continue
-        if graded > fresh + 1e-6:
-            tampered[grade_id] = (graded, fresh, check.get("error", ""))
-    return tampered
+    return errors
+
+
+def compare(scores, trusted):
+    """Items whose ``scores`` (e.g. the gradebook's) differ from the trusted ones: ``{key: (score, trusted)}``.
+
+    Examples
+    --------
+    >>> compare({"nb/M": {"auto_score": 5.0}}, {"nb/M": {"score": 2.0}})
+    {'nb/M': (5.0, 2.0)}
+    """
+    changed = {}
+    for key, check in trusted.items():
+        graded = scores.get(key, {}).get("auto_score")
+        if graded is None or abs(graded - check["score"]) > 1e-6:
+            changed[key] = (graded, check["score"])
+    return changed
 
 
 def submission_digest(folder):
@@ -572,6 +630,9 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
     target = copy / "submitted" / student / assignment
     shutil.copytree(course.root / "submitted" / student / assignment, target)
     extras = drop_extra_files(course, assignment, target)
+    from .recorder import install_public_files
+
+    install_public_files(course.root, assignment, target)  # the answer spec the recorder reads (B)
     flags, notes = prescan(course, assignment, target)
     if extras:
         notes.append(f"submitted files not used for grading (only the notebooks and the course's own files are): "
@@ -782,10 +843,10 @@ def autograde(course, assignment, students=None, options=None):
         for worker in workers:
             worker.close()
         results.sort(key=lambda r: r["student"])
-        if options.verify:
-            jobs = max(1, options.jobs)
-            verify_batch(template, results, max(120, 10 * -(-len(results) // jobs)), options.memory_mb, jobs)
-        merge(course, assignment, results)
+        # the trusted scores, always: nbgrader's in-kernel result is only a preview (options.verify is ignored)
+        jobs = max(1, options.jobs)
+        verify_batch(template, results, max(300, 30 * -(-len(results) // jobs)), options.memory_mb, jobs)
+        merge(course, assignment, results, reset_manual=options.reset_manual)
         return results
     finally:
         for worker in workers:
@@ -795,14 +856,61 @@ def autograde(course, assignment, students=None, options=None):
         shutil.rmtree(workdir, ignore_errors=True)
 
 
-def merge(course, assignment, results):
-    """Write results into the course: gradebook (serially, via nbgrader's API), autograded folders, status files."""
+def _manual_grading(gb, assignment, student):
+    """Formgrader's work on a student's submission: ``{("grade"|"comment", notebook, name): value}``."""
     from nbgrader.api import MissingEntry
 
+    try:
+        submission = gb.find_submission(assignment, student)
+    except MissingEntry:
+        return {}
+    kept = {}
+    for notebook in submission.notebooks:
+        for grade in notebook.grades:
+            if grade.manual_score is not None or grade.extra_credit:
+                kept[("grade", notebook.name, grade.name)] = (grade.manual_score, grade.extra_credit)
+        for comment in notebook.comments:
+            if comment.manual_comment:
+                kept[("comment", notebook.name, comment.name)] = comment.manual_comment
+    return kept
+
+
+def _restore_manual(submission, kept):
+    """Put formgrader's manual grades and comments back on a new submission; returns how many were restored."""
+    restored = 0
+    for notebook in submission.notebooks:
+        for grade in notebook.grades:
+            value = kept.get(("grade", notebook.name, grade.name))
+            if value is not None:
+                grade.manual_score, grade.extra_credit = value
+                if grade.auto_score is None and grade.manual_score is not None:
+                    grade.needs_manual_grade = False  # a written answer already graded by hand
+                restored += 1
+        for comment in notebook.comments:
+            value = kept.get(("comment", notebook.name, comment.name))
+            if value is not None:
+                comment.manual_comment = value
+                restored += 1
+    return restored
+
+
+def merge(course, assignment, results, reset_manual=False):
+    """Write results into the course: gradebook (serially, via nbgrader's API), autograded folders, status files.
+
+    The student's old gradebook submission is replaced, but the manual grades, extra credit and
+    comments that formgrader gave it are carried over to the new one (``result["manual_kept"]``
+    counts them), unless ``reset_manual``.
+    """
+    from nbgrader.api import MissingEntry
+
+    from .verify import expected_items
+
+    hidden = {notebook: expected_items(course.root, assignment, notebook) for notebook in course.notebooks(assignment)}
     with course.gradebook() as gb:
         for result in results:
             student = result["student"]
             gb.update_or_create_student(student)
+            kept = {} if reset_manual else _manual_grading(gb, assignment, student)
             try:
                 gb.remove_submission(assignment, student)
             except MissingEntry:
@@ -819,10 +927,14 @@ def merge(course, assignment, results):
                         grade.manual_score = source["manual_score"]
                         grade.extra_credit = source["extra_credit"]
                         grade.needs_manual_grade = source["needs_manual_grade"]
-                    if key in result["tampered"]:
-                        graded, fresh = result["tampered"][key]
-                        grade.auto_score = min(graded, fresh)
-                        grade.needs_manual_grade = True
+                    if grade.name in hidden.get(notebook.name, {}):
+                        # a hidden test: the trusted score from the records; nbgrader's in-kernel result was a preview
+                        trusted = result.get("trusted", {}).get(key)
+                        grade.auto_score = _trusted_points(trusted, grade.max_score)
+                        if notebook.name in result.get("unscored", []) or (
+                                "tampered" in result["flags"] and grade.auto_score < (grade.max_score or 0)):
+                            grade.needs_manual_grade = True  # a person looks before the 0 stands
+            result["manual_kept"] = _restore_manual(submission, kept) if kept else 0
             gb.db.commit()
     for result in results:
         student = result["student"]
@@ -835,6 +947,7 @@ def merge(course, assignment, results):
                     shutil.rmtree(target)
                 if source.exists():
                     shutil.copytree(source, target)
+                    _write_trusted_messages(target, result.get("trusted", {}))
             records = copy / "grading" / "records" / assignment / student
             target = course.root / "grading" / "records" / assignment / student
             if target.exists():
@@ -847,6 +960,43 @@ def merge(course, assignment, results):
         status = {k: v for k, v in result.items() if k not in ("work", "records")}
         status["status"] = status_of(result["flags"])
         path.write_text(json.dumps(status, indent=1, default=str))
+
+
+def _trusted_points(trusted, max_score):
+    """Points of a hidden test from its trusted score (0 without one), within ``[0, max_score]``."""
+    if not trusted or not isinstance(trusted.get("score"), (int, float)):
+        return 0.0
+    return float(min(max(trusted["score"], 0.0), max_score if max_score is not None else trusted["score"]))
+
+
+def _write_trusted_messages(folder, trusted):
+    """Show each hidden test's trusted message (and score) under its test cell in the autograded notebooks.
+
+    The feedback is generated from these notebooks, so students read what the trusted
+    checks said, not what their own kernel printed.
+    """
+    by_notebook = {}
+    for key, check in trusted.items():
+        notebook, grade_id = key.split("/", 1)
+        by_notebook.setdefault(notebook, {})[grade_id] = check
+    for notebook, checks in by_notebook.items():
+        path = Path(folder) / f"{notebook}.ipynb"
+        if not path.is_file():
+            continue
+        nb = nbformat.read(path, as_version=4)
+        for cell in nb.cells:
+            check = checks.get(cell.get("metadata", {}).get("nbgrader", {}).get("grade_id"))
+            if check is None or cell.get("cell_type") != "code":
+                continue
+            text = (check.get("message") or "").rstrip()
+            text = f"{text}\n" if text else ""
+            points = cell.metadata["nbgrader"].get("points")
+            text += f"[hidden test: {check['score']:g} of {points:g} points]\n" if points is not None else ""
+            # replace the trusted output of an earlier merge or verify
+            cell["outputs"] = [o for o in cell.get("outputs", []) if not o.get("metadata", {}).get("butterfly_edu")]
+            cell["outputs"].append(nbformat.v4.new_output("display_data", data={"text/plain": text},
+                                                          metadata={"butterfly_edu": {"trusted": True}}))
+        nbformat.write(nb, path)
 
 
 def _note_resubmission(result, previous):
@@ -868,74 +1018,131 @@ def _note_resubmission(result, previous):
 
 
 # -- verify, feedback, export, report ------------------------------------------------------
-def verify(course, assignment, students=None, memory_mb=2000, timeout=120):
-    """Re-check the recorded answers in a fresh interpreter; flag (and mark for manual grading) any item
-    whose gradebook score is above the fresh score. Returns ``{student: {grade_id: (graded, fresh)}}``."""
+def verify(course, assignment, students=None, memory_mb=2000, timeout=300):
+    """Re-score the recorded answers in a fresh interpreter and write the trusted scores into the gradebook.
+
+    Every hidden test gets its trusted score (0 without a valid record). Returns
+    ``{student: {"<notebook>/<grade_id>": (gradebook score before, trusted score)}}`` of the items
+    whose gradebook score was different (each is also noted in the student's status file).
+    """
     course = Course(course) if not isinstance(course, Course) else course
-    findings = {}
+    results = []
     for student in students or course.students(assignment):
+        records = {nb: str(records_path(course.root, assignment, student, nb)) for nb in course.notebooks(assignment)
+                   if records_path(course.root, assignment, student, nb).exists()}
+        results.append(dict(student=student, assignment=assignment, flags=[], notes=[], records=records))
+    verify_batch(course.root, results, timeout, memory_mb, jobs=1)
+    from .verify import expected_items
+
+    hidden = {nb: expected_items(course.root, assignment, nb) for nb in course.notebooks(assignment)}
+    findings = {}
+    for result in results:
+        student = result["student"]
+        scores, _ = _scores(course.db_url, course.course_id, assignment, student)
+        scores = {f"{nb}/{gid}": v for (nb, gid), v in scores.items()}
+        found = {key: change for key, change in compare(scores, result["trusted"]).items() if key in scores}
+        findings[student] = found
+        if scores:
+            with course.gradebook() as gb:
+                for key, check in result["trusted"].items():
+                    notebook, grade_id = key.split("/", 1)
+                    if key in scores and grade_id in hidden.get(notebook, {}):
+                        grade = gb.find_grade(grade_id, notebook, assignment, student)
+                        grade.auto_score = _trusted_points(check, grade.max_score)
+                        if notebook in result.get("unscored", []):
+                            grade.needs_manual_grade = True
+                gb.db.commit()
+        autograded = course.root / "autograded" / student / assignment
+        if autograded.is_dir():
+            _write_trusted_messages(autograded, result["trusted"])
         status_file = course.status_path(assignment, student)
         status = json.loads(status_file.read_text()) if status_file.exists() else {
-            "student": student, "assignment": assignment, "flags": [], "notes": [], "tampered": {}}
-        # compare with the scores nbgrader gave (kept in the status file), not with the merged gradebook,
-        # where a flagged item was already lowered to its fresh score
-        scores = {tuple(k.split("/", 1)): v for k, v in status.get("scores", {}).items()}
-        if not scores:
-            scores, _ = _scores(course.db_url, course.course_id, assignment, student)
-        found = {}
-        for notebook in course.notebooks(assignment):
-            records = records_path(course.root, assignment, student, notebook)
-            if not records.exists():
-                continue
-            verified = _verify(course.root, records, timeout, memory_mb)
-            for grade_id, (graded, fresh, _detail) in compare(scores, verified, notebook).items():
-                found[f"{notebook}/{grade_id}"] = (graded, fresh)
-        findings[student] = found
-        if found:
-            with course.gradebook() as gb:
-                for key in found:
-                    notebook, grade_id = key.split("/", 1)
-                    grade = gb.find_grade(grade_id, notebook, assignment, student)
-                    grade.needs_manual_grade = True
-                gb.db.commit()
-            status["flags"] = sorted(set(status["flags"]) | {"tampered"})
-            for key, (graded, fresh) in found.items():
-                note = f"{key.split('/', 1)[1]}: nbgrader gave {graded:g}, a fresh re-check gives {fresh:g}: flagged for manual review"
-                if note not in status["notes"]:
-                    status["notes"].append(note)
-            status["tampered"] = {**status.get("tampered", {}), **found}
-            status["status"] = status_of(status["flags"])
-            status_file.parent.mkdir(parents=True, exist_ok=True)
-            status_file.write_text(json.dumps(status, indent=1, default=str))
+            "student": student, "assignment": assignment, "flags": [], "notes": []}
+        status["trusted"] = result["trusted"]
+        status["flags"] = sorted(set(status.get("flags", [])) | set(result["flags"]))
+        for note in result["notes"] + [f"{key.split('/', 1)[1]}: the gradebook had {'none' if old is None else f'{old:g}'}, "
+                                       f"the trusted re-score gives {new:g}: written to the gradebook"
+                                       for key, (old, new) in found.items()]:
+            if note not in status.setdefault("notes", []):
+                status["notes"].append(note)
+        status["status"] = status_of(status["flags"])
+        status_file.parent.mkdir(parents=True, exist_ok=True)
+        status_file.write_text(json.dumps(status, indent=1, default=str))
     return findings
 
 
+SECRET_MARKERS = (("### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"), ("### BEGIN SOLUTION", "### END SOLUTION"))
+
+
 def hidden_lines(course, assignment):
-    """The lines of hidden tests and reference solutions of an assignment's masters (what feedback must not show)."""
-    secrets = set()
+    """The lines of hidden tests and reference solutions of an assignment's masters (what feedback must not show).
+
+    Lines are the decoded cell sources, stripped; short lines (under 12 characters) and lines that
+    also stand outside the secret parts of a master (the released notebook shows those) are left out.
+    """
+    course = Course(course) if not isinstance(course, Course) else course
+    secrets, public = set(), set()
     for notebook in course.notebooks(assignment):
         master, _ = _source_cells(course, assignment, notebook)
         for cell in master.cells:
-            for begin, end in (("### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"), ("### BEGIN SOLUTION", "### END SOLUTION")):
-                inside = False
-                for line in cell.source.splitlines():
-                    if line.strip() == begin:
-                        inside = True
-                    elif line.strip() == end:
-                        inside = False
-                    elif inside and len(line.strip()) >= 12:
-                        secrets.add(line.strip())
-    return secrets
+            inside = None
+            for line in cell.source.splitlines():
+                stripped = line.strip()
+                begins = [end for begin, end in SECRET_MARKERS if stripped == begin]
+                if begins:
+                    inside = begins[0]
+                elif inside and stripped == inside:
+                    inside = None
+                elif inside and len(stripped) >= 12:
+                    secrets.add(stripped)
+                elif not inside and stripped:
+                    public.add(stripped)
+    return secrets - public
 
 
-def html_text(html):
-    """The visible text of a feedback HTML file (tags and scripts removed)."""
-    return html_module.unescape(re.sub(r"<[^>]+>", "", html))
+def notebook_lines(path):
+    """The stripped lines of every cell of a notebook, decoded by nbformat (not the raw JSON, where ``"``
+    is stored as ``\\"``); empty if the file is missing or unreadable."""
+    try:
+        notebook = nbformat.read(path, as_version=4)
+    except Exception:  # noqa: BLE001 - an unreadable submission owns no line
+        return set()
+    return {line.strip() for cell in notebook.cells for line in str(cell.get("source", "")).splitlines()
+            if line.strip()}
+
+
+@dataclass
+class FeedbackResult:
+    """What ``grade feedback`` produced: the checked files it kept, and per blocked student the leaks found.
+
+    Iterating gives the kept files (so ``for path in feedback(...)`` reads as before).
+    """
+
+    files: list
+    blocked: dict  # student -> ["<file>: <line>", ...]
+
+    def __iter__(self):
+        return iter(self.files)
+
+    def __len__(self):
+        return len(self.files)
 
 
 def feedback(course, assignment, students=None):
-    """``nbgrader generate_feedback``, then check every HTML file holds no hidden test line, no reference
-    solution line and no traceback; raises :class:`GradingError` naming the leaking files."""
+    """``nbgrader generate_feedback``, then check every HTML file for hidden test lines, reference solution
+    lines and tracebacks.
+
+    A line counts as leaked when the feedback shows it and the student's own submitted notebook (its
+    decoded cell sources) does not hold it: a student who wrote a reference line sees their own line.
+    A leak blocks only that student's feedback: their HTML files are moved to
+    ``grading/blocked_feedback/<assignment>/<student>/`` (so ``nbgrader release_feedback`` cannot send
+    them) and the result names each leaked line; every other student keeps theirs.
+
+    Returns
+    -------
+    FeedbackResult
+        ``files`` the checked, kept HTML files; ``blocked`` ``{student: [leak, ...]}``.
+    """
     course = Course(course) if not isinstance(course, Course) else course
     args = ["generate_feedback", assignment, "--force"]
     if students:
@@ -944,22 +1151,33 @@ def feedback(course, assignment, students=None):
     else:
         _check(course.nbgrader(*args), f"feedback of {assignment}")
     secrets = hidden_lines(course, assignment)
-    files, leaks = [], []
+    files, blocked = [], {}
     for path in sorted((course.root / "feedback").glob(f"*/{assignment}/*.html")):
-        text = html_text(path.read_text())
-        files.append(path)
-        own = ""
-        submitted = course.root / "submitted" / path.parent.parent.name / assignment / (path.stem + ".ipynb")
-        if submitted.exists():
-            own = submitted.read_text(errors="replace")
-        for secret in secrets:
-            if secret in text and secret not in own:  # a student's own copy of a line is not a leak
-                leaks.append(f"{path}: {secret[:60]}")
+        student = path.parent.parent.name
+        text = html_text(path.read_text(errors="replace"))
+        own = notebook_lines(course.root / "submitted" / student / assignment / (path.stem + ".ipynb"))
+        leaks = [f"{path.name}: {secret[:80]}" for secret in sorted(secrets) if secret in text and secret not in own]
         if "most recent call last" in text or "HIDDEN TESTS" in text:
-            leaks.append(f"{path}: traceback or hidden-test marker")
-    if leaks:
-        raise GradingError("feedback leaks:\n" + "\n".join(leaks[:20]))
-    return files
+            leaks.append(f"{path.name}: a traceback or a hidden-test marker")
+        if leaks:
+            blocked.setdefault(student, []).extend(leaks)
+        else:
+            files.append(path)
+    for student in {path.parent.parent.name for path in files} - set(blocked):  # an earlier block is lifted
+        shutil.rmtree(course.root / "grading" / "blocked_feedback" / assignment / student, ignore_errors=True)
+    for student in blocked:
+        source = course.root / "feedback" / student / assignment
+        target = course.root / "grading" / "blocked_feedback" / assignment / student
+        if target.exists():
+            shutil.rmtree(target)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(source), str(target))
+    return FeedbackResult(files=files, blocked=blocked)
+
+
+def html_text(html):
+    """The visible text of a feedback HTML file (tags and scripts removed)."""
+    return html_module.unescape(re.sub(r"<[^>]+>", "", html))
 
 
 def rows(course, assignments=None):
@@ -988,15 +1206,21 @@ def rows(course, assignments=None):
                 else:
                     row.update(score=submission.score, max_score=submission.max_score,
                                needs_manual_grade=submission.needs_manual_grade)
+                    manual = []
                     for notebook in submission.notebooks:
                         for grade in notebook.grades:
                             row["items"][grade.name] = grade.score
+                            if grade.needs_manual_grade:
+                                manual.append(grade.name)
+                    row["manual_items"] = manual
                 flags = set(status.get("flags", []))
                 if row.get("needs_manual_grade"):
                     flags.add("needs manual grading")
                 row["status"] = status_of(flags) if status else ("needs manual grading" if flags else "graded")
                 row["flags"] = sorted(flags)
-                row["notes"] = status.get("notes", [])
+                row["notes"] = list(status.get("notes", []))
+                if row.get("manual_items"):  # say what the person has to do (formgrader lists the same cells)
+                    row["notes"].append(f"to grade by hand in formgrader: {', '.join(row['manual_items'])}")
                 out.append(row)
     return out
 
