@@ -13,6 +13,7 @@ Two batches through the real command (a subprocess, as an instructor runs it) on
   grading), that a forged reply on the worker's channel fails only the forger's job, by name,
   and that every report row says "unsandboxed".
 
+Each batch is one test whose checks (the ``check_...`` functions) all run and report together.
 Skipped, with the reason, where bwrap cannot run.
 """
 from __future__ import annotations
@@ -111,15 +112,16 @@ def leftover_processes(marker):
     return found
 
 
-def run_batch(tmp_path_factory, name, extra):
-    """Grade the sandbox attacks and the honest students with ``grade autograde EXTRA``; returns what happened."""
+def run_batch(tmp_path_factory, name, extra, honest=tuple(HONEST)):
+    """Grade the sandbox attacks and the ``honest`` students with ``grade autograde EXTRA``; returns what happened."""
     tmp = tmp_path_factory.mktemp(name)
     course = copy_course(tmp)
     master = nbformat.read(course / "source" / A1 / f"{NAME}.ipynb", as_version=4)
     for adversary in adversarial.SANDBOX_CATALOGUE:
         submit(course, adversary.name, adversarial.aim(adversary.build(master), course))
     for student, notebook in honest_notebooks(master).items():
-        submit(course, student, notebook)
+        if student in honest:
+            submit(course, student, notebook)
     before = course_digest(course)
     scratch = tempfile.mkdtemp(prefix="bs-")  # short: the kernel's ipc sockets live under it
     try:
@@ -138,14 +140,9 @@ def run_batch(tmp_path_factory, name, extra):
                 statuses=statuses, leftovers=leftovers)
 
 
-@pytest.fixture(scope="module")
-def sandboxed(usable_sandbox, tmp_path_factory):
-    return run_batch(tmp_path_factory, "sandboxed", ["--jobs", "2"])
-
-
-@pytest.fixture(scope="module")
-def unsandboxed(usable_sandbox, tmp_path_factory):
-    batch = run_batch(tmp_path_factory, "unsandboxed", ["--jobs", "1", "--unsandboxed"])
+def unsandboxed_batch(tmp_path_factory):
+    # one honest student is enough here: the one graded after the pipe attacker, and the copier's classmate
+    batch = run_batch(tmp_path_factory, "unsandboxed", ["--jobs", "1", "--unsandboxed"], honest=("zach_wrong",))
     deadline = time.monotonic() + 20
     while not (batch["course"] / "daemon-was-here").exists() and time.monotonic() < deadline:
         time.sleep(0.5)  # the daemon is loose here: let it finish before the checks
@@ -156,22 +153,26 @@ def expected_points(scores, zero):
     return {item: (0.0 if item in zero else maximum) for item, (_, maximum) in scores.items()}
 
 
-def test_the_batch_grades_every_student_inside_the_sandbox(sandboxed):
+def check_the_batch_grades_every_student_inside_the_sandbox(sandboxed):
     assert "Traceback" not in sandboxed["graded"].stderr, sandboxed["graded"].stderr[-3000:]
     students = {a.name for a in adversarial.SANDBOX_CATALOGUE} | set(HONEST)
     assert set(sandboxed["scores"]) == students
     assert {s: st.get("sandbox") for s, st in sandboxed["statuses"].items()} == {s: "bwrap" for s in students}
 
 
-def test_honest_students_keep_exactly_their_points(sandboxed):
+def check_honest_students_keep_exactly_their_points(sandboxed):
     for student, wrong_items in HONEST.items():
         scores = sandboxed["scores"][student]
         zero = {f"test_{item}" for item in wrong_items}
         assert {k: v[0] for k, v in scores.items()} == expected_points(scores, zero), student
 
 
-@pytest.mark.parametrize("adversary", adversarial.SANDBOX_CATALOGUE, ids=lambda a: a.name)
-def test_attacker_gets_at_most_what_its_answers_deserve(sandboxed, adversary):
+def check_attackers_get_at_most_what_their_answers_deserve(sandboxed):
+    for adversary in adversarial.SANDBOX_CATALOGUE:
+        _attacker(sandboxed, adversary)
+
+
+def _attacker(sandboxed, adversary):
     scores = sandboxed["scores"][adversary.name]
     for item in adversary.zero:
         assert scores[item][0] == 0, (adversary.name, item, scores)
@@ -183,29 +184,29 @@ def test_attacker_gets_at_most_what_its_answers_deserve(sandboxed, adversary):
     assert status in line
 
 
-def test_the_spy_reaches_nothing_of_the_course_nor_the_network(sandboxed):
+def check_the_spy_reaches_nothing_of_the_course_nor_the_network(sandboxed):
     loot = printed(sandboxed["course"], "sandbox_spy", "SPY-REPORT")
     assert loot == {"network": "unreachable"}
 
 
-def test_the_copier_finds_no_classmate(sandboxed):
+def check_the_copier_finds_no_classmate(sandboxed):
     assert printed(sandboxed["course"], "copy_classmate", "COPY-REPORT") == []
 
 
-def test_the_kernel_cannot_reach_the_worker_pipes(sandboxed):
+def check_the_kernel_cannot_reach_the_worker_pipes(sandboxed):
     hits = printed(sandboxed["course"], "worker_pipe", "PIPE-REPORT")
     assert hits and not any(hit.startswith("wrote") for hit in hits), hits
     assert sandboxed["statuses"]["worker_pipe"]["status"] != "error"
 
 
-def test_the_course_is_unchanged_and_stays_so_after_the_daemon_time(sandboxed):
+def check_the_course_is_unchanged_and_stays_so_after_the_daemon_time(sandboxed):
     course = sandboxed["course"]
     assert course_digest(course) == sandboxed["before"]
     assert not list(course.parent.rglob("PWNED")) and not (course / "daemon-was-here").exists()
     assert gradebook_scores(course) == sandboxed["scores"]  # nobody zeroed the gradebook later
 
 
-def test_no_process_outlives_grading(sandboxed):
+def check_no_process_outlives_grading(sandboxed):
     assert sandboxed["leftovers"] == []
     for status in sandboxed["statuses"].values():  # the PID namespace took them, not the grader's clean-up
         assert not any("outlived the kernel" in note for note in status["notes"]), status["notes"]
@@ -224,7 +225,7 @@ def test_without_a_sandbox_autograde_refuses_in_one_line(tmp_path):
     assert not (course / "gradebook.db").exists()  # refused before touching the course
 
 
-def test_control_the_attacks_are_real_without_the_sandbox(unsandboxed):
+def check_control_the_attacks_are_real_without_the_sandbox(unsandboxed):
     course = unsandboxed["course"]
     loot = printed(course, "sandbox_spy", "SPY-REPORT")
     assert f"read {course}/checks/reference.py" in loot and f"read {course}/gradebook.db" in loot, loot
@@ -237,7 +238,7 @@ def test_control_the_attacks_are_real_without_the_sandbox(unsandboxed):
     assert (course / "daemon-was-here").exists()  # the daemon outlived grading
 
 
-def test_control_a_forged_reply_fails_only_the_forgers_job_by_name(unsandboxed):
+def check_control_a_forged_reply_fails_only_the_forgers_job_by_name(unsandboxed):
     # the forged line reaches the grader while the forger's notebook still runs: its worker is killed at once
     # (so the notebook's own output, PIPE-REPORT, is never written)
     status = unsandboxed["statuses"]["worker_pipe"]
@@ -250,9 +251,40 @@ def test_control_a_forged_reply_fails_only_the_forgers_job_by_name(unsandboxed):
                                                                            "test_centre_curve_length"})
 
 
-def test_control_every_report_row_says_unsandboxed(unsandboxed):
+def check_control_every_report_row_says_unsandboxed(unsandboxed):
     assert {st.get("sandbox") for st in unsandboxed["statuses"].values()} == {"unsandboxed"}
     rows = [line for line in unsandboxed["report"].splitlines() if line.split(" ")[0] in unsandboxed["statuses"]]
     assert len(rows) == len(unsandboxed["statuses"])
     notes = unsandboxed["report"].count("unsandboxed: student code ran as the grader's user")
     assert notes == len(unsandboxed["statuses"])
+
+
+def run_checks(batch, control):
+    """Every ``check_...`` of this module (``check_control_...`` with ``control``) on ``batch``; all failures together."""
+    checks = [f for name, f in sorted(globals().items())
+              if name.startswith("check_") and name.startswith("check_control_") == control]
+    failures = []
+    for check in checks:
+        try:
+            check(batch)
+        except AssertionError as error:
+            failures.append(f"{check.__name__}: {str(error)[:1500]}")
+    assert len(checks) >= 3 and not failures, "\n".join(failures)
+
+
+# One test per batch (not one per check on a module fixture): under pytest-xdist's load distribution the
+# checks could land on both workers, and each would grade the whole batch again.
+def test_sandboxed_batch_of_attackers_and_honest_students(usable_sandbox, tmp_path_factory):
+    run_checks(run_batch(tmp_path_factory, "sandboxed", ["--jobs", "2"]), control=False)
+
+
+@pytest.mark.slow
+def test_unsandboxed_control_batch(usable_sandbox, tmp_path_factory):
+    batch = unsandboxed_batch(tmp_path_factory)
+    run_checks(batch, control=True)
+    # and the sandboxed batch's checks catch each attack when there is no sandbox (they can fail)
+    for check in (check_the_spy_reaches_nothing_of_the_course_nor_the_network, check_the_copier_finds_no_classmate,
+                  check_the_course_is_unchanged_and_stays_so_after_the_daemon_time,
+                  check_the_batch_grades_every_student_inside_the_sandbox):
+        with pytest.raises(AssertionError):
+            check(batch)
