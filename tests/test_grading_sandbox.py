@@ -288,3 +288,29 @@ def test_unsandboxed_control_batch(usable_sandbox, tmp_path_factory):
                   check_the_batch_grades_every_student_inside_the_sandbox):
         with pytest.raises(AssertionError):
             check(batch)
+
+
+def test_worker_replies_are_accepted_only_for_their_own_job():
+    from butterfly_edu.grading.worker import ChannelError, parse_reply
+
+    assert parse_reply('{"job": "j1", "returncode": 3}\n', "j1") == 3
+    for forged in ('{"returncode": 0}', '{"job": "j2", "returncode": 0}', '{"job": "j1", "returncode": true}',
+                   '{"job": "j1", "returncode": 0, "scores": 10}', '["j1", 0]', "not json", ""):
+        with pytest.raises(ChannelError):
+            parse_reply(forged, "j1")
+
+
+def test_the_sandbox_binds_the_environment_never_the_repository_or_the_course():
+    readonly = sandbox.environment_paths()
+    argv = sandbox.bwrap_command("/tmp/g/s/nb", "/tmp/g/s/box", "/tmp/g/s/rt", readonly,
+                                 {"course_checks.py": ROOT / "grader" / "source" / A1 / "course_checks.py"},
+                                 {"HOME": "/tmp"}, ["python"], privileged=True)
+    binds = [(argv[i], argv[i + 1], argv[i + 2]) for i, word in enumerate(argv) if word in ("--bind", "--ro-bind")]
+    sources = {source for _, source, _ in binds}
+    assert str(ROOT) not in sources and str(ROOT / "grader") not in sources
+    assert all(not s.startswith(str(ROOT / "grader") + "/") or s.endswith("/course_checks.py") for s in sources)
+    writable = {source for kind, source, _ in binds if kind == "--bind"}
+    assert writable == {"/tmp/g/s/box", "/tmp/g/s/rt"}
+    assert ("--ro-bind", f"{ROOT}/butterfly_edu", f"{ROOT}/butterfly_edu") in binds  # the editable install, read-only
+    for flag in ("--unshare-net", "--unshare-pid", "--die-with-parent", "--new-session", "--clearenv"):
+        assert flag in argv
