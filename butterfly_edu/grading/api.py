@@ -836,7 +836,7 @@ def autograde(course, assignment, students=None, options=None):
                     index = futures.index(future)
                     result = dict(student=students[index], assignment=assignment, flags=["error"], scores={},
                                   notes=[f"grading crashed: {type(error).__name__}: {error}"], tampered={},
-                                  timestamp=None, work=None)
+                                  timestamp=None, work=None, sandbox="bwrap" if options.sandboxed else "unsandboxed")
                 results.append(result)
                 _progress(len(results), len(students), f"{result['student']}: {status_of(result['flags'])}",
                           options.progress)
