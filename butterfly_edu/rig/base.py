@@ -146,12 +146,52 @@ class Rig:
     already clamped) and, if lock-step, :meth:`advance`; optionally
     :meth:`open` and :meth:`close`.
 
+    Optional capabilities are declared here with the defaults of a rig that
+    has none (a real rig over UDP, a recording); a back end that has one
+    overrides the class attribute (or sets it per instance). The loop reads
+    them as they are, it never guesses with ``getattr``/``hasattr``:
+
+    - :attr:`robot`: the model the rig *is* (a twin simulates it); the loop's
+      estimator takes its sensors and frame inertia from it, else from the solution's;
+    - :attr:`has_true_state` and :attr:`state`: a twin knows the true
+      ``(theta, phi, theta_d, phi_d)``; the loop logs it as ``true_state``;
+    - :attr:`ball_on` and :attr:`fall_reason`: a twin knows whether the ball
+      still rolls and, once it fell, why (kept in the run's report and log).
+
     Attributes
     ----------
     spec : RigSpec
+    robot : ButterflyRobot or None
+        Default None: the rig does not say what it is.
+    has_true_state : bool
+        Default False; True means :attr:`state` is the true state while the rig is in use.
+    state : tuple of 4 floats or None
+        True ``(theta, phi, theta_d, phi_d)`` when :attr:`has_true_state`, else None.
+    ball_on : bool or None
+        True while the ball rolls, False after it fell; None (default) when the rig cannot tell.
+    fall_reason : str or None
+        What made the ball fall (``"slip at t = ..."``); None while it rolls or when the rig cannot tell.
+
+    Examples
+    --------
+    A rig without optional capabilities needs only the I/O methods:
+
+    >>> class Still(Rig):
+    ...     def read(self):
+    ...         return Measurement(1, 0.0, 0, 0, False, math.nan, math.nan, math.nan, math.nan, 0)
+    ...     def _send(self, torque):
+    ...         pass
+    >>> still = Still(RigSpec("still", 1e-3, 0.1, 8192, 100.0, 0.01, realtime=False))
+    >>> still.robot, still.has_true_state, still.state, still.ball_on, still.fall_reason
+    (None, False, None, None, None)
     """
 
     spec: RigSpec
+    robot = None
+    has_true_state = False
+    state = None
+    ball_on = None
+    fall_reason = None
 
     def __init__(self, spec):
         self.spec = spec

@@ -86,6 +86,9 @@ class SimRig(Rig):
         ``"slip"`` or ``"contact lost"`` with time and place, once the ball fell.
     """
 
+    #: The twin knows its true state (the :class:`~butterfly_edu.rig.base.Rig` capability).
+    has_true_state = True
+
     def __init__(self, robot="icra2015", initial_state=(0.0, 0.0, 0.0, 0.0), seed=0, realtime=False,
                  substeps=None, noise=True):
         self.robot = _as_robot(robot)
