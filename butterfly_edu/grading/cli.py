@@ -4,7 +4,7 @@
     butterfly-edu grade collect ASSIGNMENT [--exchange DIR | --zip FILE [--regexp RE]]
     butterfly-edu grade autograde ASSIGNMENT [--student S ...] [--jobs N] [--cell-timeout S]
                                    [--notebook-timeout S] [--memory-mb MB] [--cpu-seconds S] [--no-verify]
-                                   [--fresh-processes] [--unsandboxed]
+                                   [--fresh-processes] [--reset-manual] [--unsandboxed]
     butterfly-edu grade verify ASSIGNMENT [--student S ...]
     butterfly-edu grade feedback ASSIGNMENT [--student S ...]
     butterfly-edu grade export [ASSIGNMENT ...] [--output grades.csv]
@@ -64,6 +64,8 @@ def build_parser():
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--fresh-processes", action="store_true",
                    help="one new nbgrader process per student instead of --jobs long-lived workers")
+    p.add_argument("--reset-manual", action="store_true",
+                   help="drop the manual grades and comments given in formgrader (kept by default)")
     p.add_argument("--unsandboxed", action="store_true",
                    help="run student code without the bubblewrap sandbox (every report row then says so)")
     for name, text in (("verify", "re-check recorded answers in a fresh interpreter"),
@@ -98,12 +100,22 @@ def main(argv=None) -> int:
                                   notebook_timeout=args.notebook_timeout, memory_mb=args.memory_mb,
                                   cpu_seconds=args.cpu_seconds, verify=not args.no_verify,
                                   progress=not args.no_progress, reuse_processes=not args.fresh_processes,
-                                  sandboxed=not args.unsandboxed)
+                                  sandboxed=not args.unsandboxed, reset_manual=args.reset_manual)
             results = api.autograde(course, args.assignment, args.student, options)
-            bad = [r for r in results if api.status_of(r["flags"]) != "graded"]
+            kept = [r for r in results if r.get("manual_kept")]
+            if kept:
+                count = sum(r["manual_kept"] for r in kept)
+                print(f"kept {count} manual grade{'s' if count != 1 else ''} and comments from formgrader, of "
+                      f"{len(kept)} submission{'s' if len(kept) != 1 else ''} (--reset-manual drops them)")
+            elif args.reset_manual:
+                print("manual grades and comments were reset (--reset-manual)")
+            # the same statuses as `grade report` (gradebook included: written answers to grade by hand)
+            graded = {r["student"] for r in results}
+            table = [row for row in api.rows(course, [args.assignment]) if row["student"] in graded]
+            bad = [row for row in table if row["status"] != "graded"]
             print(f"autograded {len(results)} submissions of {args.assignment}; {len(bad)} need attention")
-            for r in bad:
-                print(f"  {r['student']}: {api.status_of(r['flags'])}: {'; '.join(r['notes'][:3])}")
+            for row in bad:
+                print(f"  {row['student']}: {row['status']}: {'; '.join(row['notes'][:3])}")
             return 3 if bad else 0
         elif args.command == "verify":
             findings = api.verify(course, args.assignment, args.student)
@@ -115,8 +127,12 @@ def main(argv=None) -> int:
                   "trusted one (now written to the gradebook)")
             return 3 if flagged else 0
         elif args.command == "feedback":
-            files = api.feedback(course, args.assignment, args.student)
-            print(f"{len(files)} feedback files checked: no hidden test, reference line or traceback")
+            result = api.feedback(course, args.assignment, args.student)
+            print(f"{len(result.files)} feedback files checked: no hidden test, reference line or traceback")
+            for student, leaks in result.blocked.items():
+                print(f"  {student}: feedback blocked (moved to grading/blocked_feedback/), it shows: "
+                      + "; ".join(leaks[:3]))
+            return 3 if result.blocked else 0
         elif args.command == "export":
             table = api.export(course, args.output, args.assignments or None)
             print(f"wrote {args.output} ({len(table)} rows)")
