@@ -31,6 +31,7 @@ from butterfly_edu.planning import PlanRequirements
 
 __all__ = [
     "start_lecture",
+    "show_figure",
     "OKABE_ITO",
     "tex",
     "tex_entries",
@@ -102,6 +103,41 @@ def start_lecture(preset="icra2015"):
     fast = os.environ.get("BUTTERFLY_EDU_FAST", "0") == "1"
     print(f"butterfly_edu {be.__version__}, preset {robot.params.name!r}, fast mode: {fast}")
     return robot, fast
+
+
+def show_figure(alt, figure=None):
+    """Show a matplotlib figure with alt text, then close it (instead of ``plt.show()``).
+
+    The output carries the PNG (``image/png``) and an ``<img>`` with the ``alt`` text
+    (``text/html``): JupyterLab, the exported slides and the course site render the HTML, so a
+    screen reader reads the description.
+
+    Parameters
+    ----------
+    alt : str
+        What the figure shows, in words.
+    figure : matplotlib.figure.Figure, optional
+        Default: pyplot's current figure.
+
+    Examples
+    --------
+    >>> import matplotlib.pyplot as plt
+    >>> _ = plt.plot([0, 1], [0, 1])
+    >>> show_figure("a rising line")        # doctest: +SKIP
+    """
+    import base64
+
+    import matplotlib.pyplot as plt
+    from IPython.display import display
+
+    figure = figure if figure is not None else plt.gcf()
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", bbox_inches="tight")
+    plt.close(figure)
+    data = base64.b64encode(buffer.getvalue()).decode("ascii")
+    display({"image/png": data,
+             "text/html": f"<img src='data:image/png;base64,{data}' alt='{html.escape(alt, quote=True)}'>",
+             "text/plain": f"<figure: {alt}>"}, raw=True)
 
 
 # -- LaTeX in the lecture's notation ---------------------------------------------------------------
@@ -672,11 +708,14 @@ def draw_two_edge_contact(ax, params, forces=False):
     ax.plot([0.0], [R], marker="o", color="k", zorder=4)
     ax.plot([-r_f, r_f], [0.0, 0.0], linestyle=":", color="0.3", zorder=3)
     ax.annotate("", xy=(0.0, 0.0), xytext=(0.0, R), arrowprops={"arrowstyle": "<->", "color": OKABE_ITO["vermillion"]})
-    ax.text(-0.8, R / 2, f"$R$ = {R:.2f} mm", color=OKABE_ITO["vermillion"], va="center", ha="right")
+    # labels above the ball, with leader lines, so that the force arrows and labels never cover them
+    ax.annotate(f"$R$ = {R:.2f} mm", xy=(0.0, R / 2), xytext=(-R_b - 4.0, R + R_b + 9.0), color=OKABE_ITO["vermillion"],
+                ha="left", va="center", arrowprops={"arrowstyle": "-", "color": OKABE_ITO["vermillion"], "lw": 0.8})
     ax.plot([0.0, r_f], [R, 0.0], color=OKABE_ITO["green"], linewidth=1.5, zorder=3)
-    ax.text(r_f / 2 + 1.2, R / 2 + 1.2, f"$R_b$ = {R_b:.2f} mm", color=OKABE_ITO["green"], ha="left")
+    ax.annotate(f"$R_b$ = {R_b:.2f} mm", xy=(r_f / 2, R / 2), xytext=(4.0, R + R_b + 9.0), color=OKABE_ITO["green"],
+                ha="left", va="center", arrowprops={"arrowstyle": "-", "color": OKABE_ITO["green"], "lw": 0.8})
     ax.annotate("", xy=(-r_f, -3.0), xytext=(0.0, -3.0), arrowprops={"arrowstyle": "<->", "color": "0.2"})
-    ax.text(-r_f / 2, -2.6, f"$r_f$ = {r_f:.1f} mm", ha="center", va="bottom", fontsize="small")
+    ax.text(-r_f / 2, -3.6, f"$r_f$ = {r_f:.1f} mm", ha="center", va="top", fontsize="small")
     if forces:
         scale = 12.0
         for side in (-1, 1):
@@ -688,10 +727,11 @@ def draw_two_edge_contact(ax, params, forces=False):
                     "$N_1$" if side < 0 else "$N_2$", color=OKABE_ITO["orange"], ha="center")
         ax.annotate("", xy=(0.0, R + 2 * scale * R / R_b), xytext=(0.0, R),
                     arrowprops={"arrowstyle": "-|>", "color": OKABE_ITO["purple"], "linewidth": 2.5})
-        ax.text(0.8, R + 1.6 * scale * R / R_b, r"$F_n = (N_1 + N_2)\,R/R_b$", color=OKABE_ITO["purple"])
+        ax.text(0.0, R + 2 * scale * R / R_b + 0.8, r"$F_n = (N_1 + N_2)\,R/R_b$", color=OKABE_ITO["purple"],
+                ha="center", va="bottom", zorder=5, bbox={"facecolor": "white", "edgecolor": "none", "pad": 1.0})
     ax.set_aspect("equal")
     ax.set_xlim(-r_f - thickness - 4, r_f + thickness + 4)
-    ax.set_ylim(-15.0, R + R_b + (18.0 if forces else 4.0))
+    ax.set_ylim(-15.0, R + R_b + (18.0 if forces else 12.0))
     ax.set_xlabel("across the plates [mm]")
     ax.set_ylabel("along the outward normal [mm]")
     ax.grid(False)

@@ -136,9 +136,13 @@ def _execute(name):
 
 
 def _untracked_changes():
-    result = subprocess.run(["git", "status", "--porcelain", "--", "lectures"], cwd=ROOT, capture_output=True,
-                            text=True)
-    return set(result.stdout.splitlines()) if result.returncode == 0 else set()
+    """Untracked files in lectures/ that a run could leave (data, figures, notebooks; not sources being written)."""
+    result = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all", "--", "lectures"], cwd=ROOT,
+                            capture_output=True, text=True)
+    if result.returncode != 0:
+        return set()
+    return {line for line in result.stdout.splitlines()
+            if line.startswith("??") and not line.endswith((".py", ".md")) and "/.ruff_cache/" not in line}
 
 
 @pytest.mark.parametrize("name", EXPECTED)
@@ -156,6 +160,8 @@ def test_notebook_executes_without_errors(name, monkeypatch):
                 problems.append(f"cell {index} wrote to stderr: {output.text[:300]}")
             data = output.get("data", {})
             images += "image/png" in data
+            if "image/png" in data and "alt=" not in data.get("text/html", ""):
+                problems.append(f"cell {index}: a figure without alt text (use lecture_tools.show_figure)")
             widgets += "application/vnd.jupyter.widget-view+json" in data
             html = data.get("text/html", "")
             if "Traceback" in html:
