@@ -693,7 +693,8 @@ def plot_alpha_beta_gamma(reduced, phi_range=(0.0, 2 * np.pi), n=600, ax=None, n
     ax.set_xlim(phi_low, phi_high)
     ax.set_xlabel(r"$\phi$ [rad]")
     ax.set_ylabel("normalised coefficient" if normalize else "coefficient")
-    ax.legend(loc="best", fontsize="small")
+    # outside the axes: inside, "best" can hide the extremes of beta (the minimum the text talks about)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
     return ax
 
 
