@@ -13,7 +13,9 @@ second, identical copy is made. Then, in the same run:
     followed by the fresh-interpreter re-check and the serial merge (everything
     ``butterfly-edu grade autograde`` does);
 (b) ``nbgrader autograde`` on the second copy: one process, one student after the
-    other, with the course's own configuration (the same preprocessors).
+    other, with the course's own configuration (the same preprocessors), then the
+    trusted scoring of its answer records in one interpreter (``api.verify``: the
+    kernel only records, so without it the serial scores would be previews).
 
 The parallel run goes first, so the serial one profits from warm file caches; the
 speed-up is, if anything, understated. Both gradebooks must give every student the
@@ -102,10 +104,12 @@ def grade_serial(course):
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "nbgrader", "autograde", A1, "--force"], cwd=course,
                           env=grading_environment(), capture_output=True, text=True)
-    elapsed = time.perf_counter() - start
     if done.returncode != 0:
         raise RuntimeError(f"serial nbgrader autograde in {course} failed:\n{done.stderr[-3000:]}")
-    return elapsed
+    # nbgrader's in-kernel result is a preview: the scores are the trusted scoring of the records,
+    # here in one interpreter after the serial run (what `grade verify` does)
+    api.verify(course, A1)
+    return time.perf_counter() - start
 
 
 def scores(course):
