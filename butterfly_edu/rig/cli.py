@@ -1,7 +1,8 @@
 """``butterfly-edu rig ...``: run, emulate, check and plot.
 
-- ``rig run SOLUTION --rig sim|udp://HOST:PORT --duration 60 --log run.npz``:
-  the loop with a live status line (time, phi, transverse error, torque, overruns);
+- ``rig run SOLUTION --rig sim|sim-realtime|udp://HOST:PORT|replay:LOG --duration 60 --log run.npz``:
+  the loop with a live status line (time, phi, transverse error, torque, overruns); the rig is
+  opened by :func:`~butterfly_edu.rig.backends.open_rig`, whose registry lists the schemes;
 - ``rig emulate --port N [--preset P]``: the emulator in the foreground
   (prints ``listening on HOST:PORT``; Ctrl-C or SIGTERM end it);
 - ``rig check SOLUTION [--rig-preset ntnu2021 | --rig-params lab.json]``:
@@ -40,7 +41,7 @@ import math
 import signal
 import sys
 
-__all__ = ["main", "check_solution", "rig_parameters", "parameter_mismatch", "recompute_plan"]
+__all__ = ["main", "check_solution", "rig_parameters", "parameter_mismatch", "recompute_plan", "status_line"]
 
 #: Planned margins (recomputed on the rig's model) below which check refuses.
 MIN_NORMAL_FORCE_RATIO = 0.0
@@ -53,11 +54,13 @@ PARAMETER_TOLERANCE = 1e-9
 
 
 def _parser():
+    from .backends import describe_backends
+
     parser = argparse.ArgumentParser(prog="butterfly-edu rig", description="Run solutions on the butterfly rig.")
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="run a solution on the twin or the rig")
     run.add_argument("solution")
-    run.add_argument("--rig", default="sim", help="sim, sim-realtime or udp://HOST:PORT")
+    run.add_argument("--rig", default="sim", help=f"the rig: {describe_backends()}")
     run.add_argument("--duration", type=float, default=60.0)
     run.add_argument("--rate", type=float, default=1000.0)
     run.add_argument("--log", default=None)
@@ -370,26 +373,46 @@ def _check(args):
     return 0 if ok else 1
 
 
+def status_line(info):
+    """The live line of ``rig run`` from the loop's status dict; ``--`` where nothing is known yet.
+
+    Examples
+    --------
+    >>> status_line({"t": 0.1, "phi": 0.25, "transverse": (0.012, 0.0, 0.0), "torque": 0.01, "overruns": 0})
+    't    0.10 s  phi    0.250  xi  +0.012  u +0.0100 N m  overruns 0'
+    >>> status_line({"t": 0.1, "phi": float("nan"), "transverse": None, "torque": 0.0, "overruns": 0})
+    't    0.10 s  phi       --  xi      --  u +0.0000 N m  overruns 0'
+    """
+    phi = info["phi"]
+    xi = info["transverse"][0] if info["transverse"] is not None else math.nan
+    phi_text = f"{phi:8.3f}" if math.isfinite(phi) else f"{'--':>8}"
+    xi_text = f"{xi:+7.3f}" if math.isfinite(xi) else f"{'--':>7}"
+    return (f"t {info['t']:7.2f} s  phi {phi_text}  xi {xi_text}  u {info['torque']:+.4f} N m  "
+            f"overruns {info['overruns']}")
+
+
 def _run(args):
-    from .loop import orbit_start_state, run_loop
-    from .sim import SimRig
-    from .protocol import load_key
-    from .udp import UdpRig, parse_rig_url
+    from .backends import find_backend, open_rig
+    from .loop import run_loop
     from ..solution import load_solution
 
+    from .base import RigError
+
+    try:
+        entry, _ = find_backend(args.rig)  # a bad --rig is named before the solution is read
+    except RigError as error:
+        print(f"butterfly-edu rig run: error: --rig: {error}", file=sys.stderr)
+        return 2
     solution = load_solution(args.solution)
-    start = orbit_start_state(solution)
-    if args.rig in ("sim", "sim-realtime"):
-        rig = SimRig(solution.robot, start, seed=args.seed, realtime=args.rig == "sim-realtime")
-    else:
-        host, port = parse_rig_url(args.rig)
-        rig = UdpRig(host, port, preset=solution.robot.params.name if solution.robot.params.name in ("icra2015", "ntnu2021") else "icra2015",
-                     initial_state=start, key=load_key(args.key_file) or b"")
+    options = {}
+    if entry.scheme == "udp":
+        from .protocol import load_key
+
+        options["key"] = load_key(args.key_file) or b""
+    rig = open_rig(args.rig, solution, seed=args.seed, **options)
 
     def status(info):
-        xi = info["transverse"][0] if info["transverse"] else math.nan
-        sys.stdout.write(f"\rt {info['t']:7.2f} s  phi {info['phi']:8.3f}  xi {xi:+7.3f}  "
-                         f"u {info['torque']:+.4f} N m  overruns {info['overruns']}   ")
+        sys.stdout.write(f"\r{status_line(info)}   ")
         sys.stdout.flush()
 
     report = run_loop(rig, args.solution, args.duration, rate=args.rate, log_path=args.log, deadline=args.deadline,

@@ -36,7 +36,8 @@ Two rolling models are compared (:class:`RollingModel`):
 
   with ``M11' = 2 m (rho . tau) s_p`` and
   ``M12' = -m kappa (rho . tau) s_p^2 + m (rho x tau) s_pp - J_b k'``; for
-  ``"centre"`` these are exactly :func:`butterfly_edu.robot.rolling_terms`.
+  ``"centre"`` these are exactly the defaults of :func:`butterfly_edu.terms.rolling_terms`, and both
+  variants are computed by it (``spin=k, spin_x=k'``).
 
 :func:`unactuated_residual` checks row 2 (``M12 theta_dd + M22 p_dd + c2 + G2 = 0``,
 written per unit arc length of the ball centre, in N) on the recorded data
@@ -70,6 +71,7 @@ import numpy as np
 
 from ..geometry import BallCurve, edge_geometry
 from ..parameters import RobotParameters, preset
+from ..terms import rolling_terms, solve_2x2
 from .base import RigError
 from .replay import parse_text_log
 
@@ -327,33 +329,21 @@ class RollingModel:
                     kappa=e.curvature / stretch, s_p=s_p, s_pp=s_pp, k=k, k_p=k_p, stretch=stretch)
 
     def terms(self, theta, p, theta_d, p_d):
-        """``(M11, M12, M22, c1, c2, G1, G2, geometry)`` of ``M q_dd + c + G = (u, 0)`` in ``(theta, p)``."""
-        pr = self.params
-        m, J_b, g = pr.mass, self.ball_inertia, pr.gravity
+        """``(M11, M12, M22, c1, c2, G1, G2, geometry)`` of ``M q_dd + c + G = (u, 0)`` in ``(theta, p)``.
+
+        The package's :func:`~butterfly_edu.terms.rolling_terms` with the variant's spin ratio
+        ``k(p)``, ``k'(p)`` and this model's :attr:`ball_inertia`.
+        """
         geo = self.geometry(p)
-        rx, ry, tx, ty = geo["rho_x"], geo["rho_y"], geo["tau_x"], geo["tau_y"]
-        s_p, s_pp, k, k_p = geo["s_p"], geo["s_pp"], geo["k"], geo["k_p"]
-        rdt = rx * tx + ry * ty
-        rct = rx * ty - ry * tx
-        M11 = m * (rx * rx + ry * ry) + J_b + pr.frame_inertia
-        M12 = m * rct * s_p - J_b * k
-        M22 = m * s_p * s_p + J_b * k * k
-        dM11 = 2 * m * rdt * s_p
-        dM12 = -m * geo["kappa"] * rdt * s_p * s_p + m * rct * s_pp - J_b * k_p
-        dM22 = 2 * m * s_p * s_pp + 2 * J_b * k * k_p
-        c1 = dM11 * theta_d * p_d + dM12 * p_d * p_d
-        c2 = -0.5 * dM11 * theta_d * theta_d + 0.5 * dM22 * p_d * p_d
-        sin_t, cos_t = np.sin(theta), np.cos(theta)
-        G1 = m * g * (cos_t * rx - sin_t * ry)
-        G2 = m * g * s_p * (sin_t * tx + cos_t * ty)
-        return M11, M12, M22, c1, c2, G1, G2, geo
+        terms = rolling_terms(theta, theta_d, p_d, geo["rho_x"], geo["rho_y"], geo["tau_x"], geo["tau_y"],
+                              geo["kappa"], geo["s_p"], geo["s_pp"], self.params, spin=geo["k"], spin_x=geo["k_p"],
+                              ball_inertia=self.ball_inertia)
+        return (*terms, geo)
 
     def accelerations(self, theta, p, theta_d, p_d, net_torque):
         """``(theta_dd, p_dd)`` under the net torque on the frame (motor minus axle friction)."""
         M11, M12, M22, c1, c2, G1, G2, _ = self.terms(theta, p, theta_d, p_d)
-        b1, b2 = net_torque - c1 - G1, -c2 - G2
-        det = M11 * M22 - M12 * M12
-        return (M22 * b1 - M12 * b2) / det, (M11 * b2 - M12 * b1) / det
+        return solve_2x2(M11, M12, M22, net_torque - c1 - G1, -c2 - G2)
 
     def friction(self, theta_d, smoothing=0.01):
         """Axle friction torque of the parameters (Coulomb ramped below ``smoothing`` rad/s, as in SimRig)."""

@@ -204,7 +204,10 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     Parameters
     ----------
     rig : Rig
-        Opened here if it is not open yet (and then closed at the end).
+        Opened here if it is not open yet (and then closed at the end). Its
+        declared capabilities (:class:`~butterfly_edu.rig.base.Rig`) are used
+        as they are: ``robot`` for the estimator, ``state`` logged when
+        ``has_true_state``, ``fall_reason`` kept in the report.
     solution_or_controller : path, Solution, controller or callable
         See :func:`resolve_controller`; called with the estimated
         ``(theta, phi, theta_d, phi_d)``.
@@ -221,7 +224,9 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     estimator : StateEstimator, optional
     status_callback : callable(dict), optional
         Called every ``status_interval`` s of rig time with
-        ``t, phi, transverse, torque, overruns``.
+        ``t, phi, transverse, torque, overruns``; the first call waits for
+        the estimator's first phi (at most one interval), so ``phi`` is NaN
+        and ``transverse`` None only while no camera frame has shown the ball.
     handle_signals : bool
         Turn SIGINT/SIGTERM into a safe stop (main thread only).
     initial_phi_d : float, optional
@@ -240,7 +245,7 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     cycles = int(round(duration * rate))
     realtime = spec.realtime
     if estimator is None:
-        robot = getattr(rig, "robot", None) or (solution.robot if solution is not None else None)
+        robot = rig.robot if rig.robot is not None else (solution.robot if solution is not None else None)
         prior = initial_phi_d if initial_phi_d is not None else (solution.mean_speed if solution is not None else 0.0)
         accuracy = 1e-4
         if robot is not None:
@@ -255,7 +260,7 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     limits = limits or SafetyLimits(torque_limit=spec.torque_limit)
     supervisor = SafetySupervisor(limits, 1.0 / spec.camera_rate)
     guard = ControllerGuard(period if deadline is None else deadline)
-    truth = getattr(rig, "state", None) is not None and hasattr(type(rig), "state")
+    truth = rig.has_true_state
 
     log = {name: np.full(cycles, np.nan) for name in LOG_FIELDS if name not in ("true_state", "transverse")}
     for name in ("seq", "encoder", "camera_seq", "rig_faults"):
@@ -329,7 +334,9 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
                     if done - cycle_start > period:
                         overruns += 1
                     rig.advance(period)
-                if status_callback is not None and m.time >= next_status:
+                # The first status waits for the first ball position (at most one interval), so it shows a phi.
+                if status_callback is not None and m.time >= next_status and (
+                        math.isfinite(estimate.phi) or m.time >= status_interval):
                     next_status = m.time + status_interval
                     transverse = (controller.transverse_state(estimate.theta, estimate.phi, estimate.theta_d, estimate.phi_d)
                                   if hasattr(controller, "transverse_state") and math.isfinite(estimate.phi) else None)
@@ -369,7 +376,7 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
             saturation_share=supervisor.saturated_cycles / controller_cycles if controller_cycles else 0.0,
             log_path=str(log_path) if log_path is not None else None, solution_sha256=sha256,
             extra={"traceback": traceback_text, "rig": spec.name, "rate": rate,
-                   "fall_reason": getattr(rig, "fall_reason", None)},
+                   "fall_reason": rig.fall_reason},
         )
         if log_path is not None:
             _write_log(log_path, used, report, spec)
