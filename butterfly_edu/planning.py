@@ -421,6 +421,12 @@ class PlanRequirements:
         ``|alpha| >= ratio * max|alpha|`` (bounded away from 0).
     torque_limit : float or None
         Defaults to the preset's actuator limit.
+    ball_inertia_ratios : tuple of float
+        Values of ``J_b / (m R^2)`` other than the robot's at which the same
+        constraint must also meet every requirement (a ball whose inertia is
+        uncertain: the 2021 rig's logs put it near 1.24, its preset has 1.97).
+        The orbit on such a ball is the one its own reduced dynamics give at
+        the same mean speed. Empty by default.
     """
 
     mean_speed: float | None = 2.0
@@ -429,6 +435,7 @@ class PlanRequirements:
     max_friction_usage: float = 0.7
     min_alpha_ratio: float = 0.1
     torque_limit: float | None = None
+    ball_inertia_ratios: tuple = ()
 
     def target_speed(self):
         if self.period is not None:
@@ -546,10 +553,22 @@ class Plan:
 
 def _evaluate(robot, family, parameters, speed, requirements):
     try:
-        orbit = periodic_orbit(robot, FAMILIES[family](robot, parameters), mean_speed=speed)
+        vhc = FAMILIES[family](robot, parameters)
+        orbit = periodic_orbit(robot, vhc, mean_speed=speed)
     except (NoPeriodicOrbitError, ValueError) as error:
         return None, {"orbit": (-1.0, float("nan"))}, str(error)
     slacks = requirements.slacks(orbit, robot)
+    params = robot.params
+    for ratio in requirements.ball_inertia_ratios:
+        # The same constraint with another ball: the worst slack of each requirement counts.
+        other = type(robot)(params.replace(ball_inertia=float(ratio) * params.mass * params.rolling_radius**2))
+        try:
+            other_slacks = requirements.slacks(periodic_orbit(other, vhc, mean_speed=speed), other)
+        except (NoPeriodicOrbitError, ValueError) as error:
+            return None, {"orbit": (-1.0, float("nan"))}, f"with J_b/(m R^2) = {ratio:g}: {error}"
+        for name, (slack, where) in other_slacks.items():
+            if slack < slacks[name][0]:
+                slacks[name] = (slack, where)
     return orbit, slacks, None
 
 

@@ -16,15 +16,28 @@ Riccati equation is solved by backward sweeps to convergence, and the
 feedback is ``v = -K(phi) x``, ``u = u_pfl(v)``. ``R_ydd = M_21`` exactly; the
 other partials come from central differences of the model's residual.
 
+Disturbance rejection (the default design): the state is augmented with
+``z = int y dphi`` (``z_dot = phi_d y``), the periodic Riccati equation is
+solved for the 4-state system, and the identified axle friction is fed
+forward. Axle friction, a wrong frame inertia or a torque offset act on the
+actuated row like a (nearly) constant torque; without ``z`` the frame settles
+off the constraint, with it ``y`` has zero mean over a turn. The closed loop's
+monodromy matrix (:func:`monodromy`) has all its eigenvalues inside the unit
+circle; ``tests/test_stabilization.py`` checks that and the rejection of a
+constant torque on the model.
+
 Examples
 --------
->>> import butterfly_edu as be
+>>> import numpy as np, butterfly_edu as be
 >>> from butterfly_edu.planning import periodic_orbit, nearly_level_constraint
 >>> robot = be.ButterflyRobot()
 >>> orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.05), mean_speed=1.5)
 >>> controller = OrbitalStabilizer.design(robot, orbit, samples=200)
->>> controller.gains.shape
-(200, 3)
+>>> controller.gains.shape       # k_xi, k_y, k_yd and k_z of the integral state
+(200, 4)
+>>> multipliers = np.linalg.eigvals(monodromy(controller.linearization, controller.gains_tau))
+>>> bool(np.all(np.abs(multipliers) < 1))
+True
 """
 from __future__ import annotations
 
@@ -37,11 +50,19 @@ from scipy.interpolate import CubicSpline
 
 from .robot import rolling_terms
 
+#: Default bound of the integral state ``|z|`` (rad^2): ~10 turns of a 0.01 rad offset.
+DEFAULT_INTEGRAL_LIMIT = 0.5
+#: Frame speed (rad/s) below which the friction feedforward ramps linearly instead of switching sign.
+FRICTION_SMOOTHING = 0.05
+
 __all__ = [
     "TransverseLinearization",
     "transverse_linearization",
     "periodic_riccati",
     "periodic_lqr_gains",
+    "with_integral_of_y",
+    "monodromy",
+    "default_weights",
     "OrbitalStabilizer",
     "equilibrium_lqr",
     "EquilibriumController",
@@ -54,9 +75,15 @@ class TransverseLinearization:
 
     tau: np.ndarray
     phi: np.ndarray
-    A: np.ndarray  # (N, 3, 3)
-    B: np.ndarray  # (N, 3, 1)
+    A: np.ndarray  # (N, n, n): n = 3, or 4 with the integral of y
+    B: np.ndarray  # (N, n, 1)
     period: float
+    phi_d: np.ndarray | None = None  # the orbit's phi_d at the samples
+
+    @property
+    def states(self):
+        """Number of transverse states: 3 ``(xi, y, y_d)``, or 4 with ``z``, the integral of y over phi."""
+        return self.A.shape[1]
 
 
 def _residual_partials(robot, vhc, phi, phi_d, step=1e-6):
@@ -95,7 +122,106 @@ def transverse_linearization(robot, orbit, samples=400):
     B = np.zeros((samples, 3, 1))
     B[:, 0, 0] = -scale * R_ydd
     B[:, 2, 0] = 1.0
-    return TransverseLinearization(tau, phi, A, B, orbit.period)
+    return TransverseLinearization(tau, phi, A, B, orbit.period, phi_d)
+
+
+def with_integral_of_y(linearization):
+    """The linearization augmented with ``z = int y dphi``, so ``z_dot = phi_d y`` to first order.
+
+    Integrating over phi instead of time keeps the controller free of a clock: it
+    only needs the phi step between two calls. With ``v = -K (xi, y, y_d, z)`` a
+    periodic steady state has ``z`` periodic, i.e. ``y`` of zero mean over each
+    turn: a constant torque disturbance (axle friction, a wrong frame inertia's
+    mean effect) can no longer hold the frame off the constraint.
+
+    Parameters
+    ----------
+    linearization : TransverseLinearization
+        The 3-state one from :func:`transverse_linearization`.
+
+    Returns
+    -------
+    TransverseLinearization
+        4 states ``(xi, y, y_d, z)``.
+
+    Examples
+    --------
+    >>> import butterfly_edu as be
+    >>> from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+    >>> robot = be.ButterflyRobot()
+    >>> orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.05), mean_speed=1.5)
+    >>> augmented = with_integral_of_y(transverse_linearization(robot, orbit, samples=40))
+    >>> augmented.A.shape, augmented.states
+    ((40, 4, 4), 4)
+    """
+    if linearization.states != 3 or linearization.phi_d is None:
+        raise ValueError("with_integral_of_y needs the 3-state linearization of transverse_linearization()")
+    samples = linearization.tau.size
+    A = np.zeros((samples, 4, 4))
+    A[:, :3, :3] = linearization.A
+    A[:, 3, 1] = linearization.phi_d
+    B = np.zeros((samples, 4, 1))
+    B[:, :3] = linearization.B
+    return TransverseLinearization(linearization.tau, linearization.phi, A, B, linearization.period,
+                                   linearization.phi_d)
+
+
+def _periodic_splines(linearization):
+    closed_tau = np.append(linearization.tau, linearization.period)
+    A = CubicSpline(closed_tau, np.concatenate([linearization.A, linearization.A[:1]]), bc_type="periodic")
+    B = CubicSpline(closed_tau, np.concatenate([linearization.B, linearization.B[:1]]), bc_type="periodic")
+    return A, B
+
+
+def default_weights(states):
+    """``Q`` of the design: ``diag(1, 10, 1)``, and ``q_z = 1e4`` on the integral state.
+
+    A small ``q_z`` leaves the integral mode nearly undamped (Floquet multiplier
+    0.96-0.98 per period with ``q_z`` = 0.1-10 on the ntnu2021 reference orbit:
+    the integral takes tens of seconds to act, and the Riccati sweeps converge as
+    slowly); ``q_z = 1e4`` brings it to about 0.5 per period and leaves the other
+    three multipliers below 0.03.
+    """
+    return np.diag([1.0, 10.0, 1.0, 1e4][:states])
+
+
+def monodromy(linearization, gains):
+    """Monodromy matrix of the closed loop ``x_dot = (A - B K) x`` over one period.
+
+    Its eigenvalues (Floquet multipliers) lie inside the unit circle exactly
+    when the linear periodic closed loop is asymptotically stable.
+
+    Parameters
+    ----------
+    linearization : TransverseLinearization
+    gains : array_like, shape (N, n)
+        K at the samples of ``linearization`` (periodic spline in between).
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> lin = TransverseLinearization(np.linspace(0, 1, 8, endpoint=False), np.zeros(8),
+    ...                               np.tile(-np.eye(3), (8, 1, 1)), np.zeros((8, 3, 1)), 1.0)
+    >>> bool(np.allclose(monodromy(lin, np.zeros((8, 3))), np.exp(-1) * np.eye(3)))
+    True
+    """
+    n = linearization.states
+    gains = np.asarray(gains, dtype=float)
+    A, B = _periodic_splines(linearization)
+    closed_tau = np.append(linearization.tau, linearization.period)
+    K = CubicSpline(closed_tau, np.concatenate([gains, gains[:1]]), bc_type="periodic")
+
+    def rhs(t, flat):
+        closed = A(t) - B(t) @ K(t)[None, :]
+        return (closed @ flat.reshape(n, n)).ravel()
+
+    solution = solve_ivp(rhs, (0.0, linearization.period), np.eye(n).ravel(), method="DOP853", rtol=1e-10,
+                         atol=1e-12)
+    return solution.y[:, -1].reshape(n, n)
 
 
 def periodic_riccati(linearization, Q=None, R=10.0, tolerance=1e-8, max_sweeps=60):
@@ -107,27 +233,29 @@ def periodic_riccati(linearization, Q=None, R=10.0, tolerance=1e-8, max_sweeps=6
 
     Returns
     -------
-    P : ndarray, shape (N, 3, 3)
-        On the linearization's ``tau`` grid.
+    P : ndarray, shape (N, n, n)
+        On the linearization's ``tau`` grid (n = 3 or 4 states).
     sweeps : int
     """
-    Q = np.diag([1.0, 10.0, 1.0]) if Q is None else np.asarray(Q, dtype=float)
+    n = linearization.states
+    Q = default_weights(n) if Q is None else np.asarray(Q, dtype=float)
     R = float(R)
     tau = linearization.tau
     period = linearization.period
-    closed_tau = np.append(tau, period)
-    A = CubicSpline(closed_tau, np.concatenate([linearization.A, linearization.A[:1]]), bc_type="periodic")
-    B = CubicSpline(closed_tau, np.concatenate([linearization.B, linearization.B[:1]]), bc_type="periodic")
+    A, B = _periodic_splines(linearization)
     A_mean, B_mean = linearization.A.mean(axis=0), linearization.B.mean(axis=0)
     try:
         import control  # here: python-control loads matplotlib, which deploying a solution does not need
 
         _, P_end, _ = control.lqr(A_mean, B_mean, Q, R)
-    except Exception:  # the averaged system may be uncontrollable: start from Q
+        P_end = np.asarray(P_end, dtype=float)
+        if not (np.all(np.isfinite(P_end)) and np.linalg.eigvalsh(0.5 * (P_end + P_end.T)).min() > 0):
+            raise ValueError("the frozen-time Riccati solution is not positive definite")
+    except Exception:  # the averaged system may be (nearly) uncontrollable: start from Q
         P_end = Q.copy()
 
     def rhs(t, p):
-        P = p.reshape(3, 3)
+        P = p.reshape(n, n)
         At, Bt = A(t), B(t)
         dP = -(At.T @ P + P @ At + Q - P @ Bt @ Bt.T @ P / R)
         return dP.ravel()
@@ -135,12 +263,20 @@ def periodic_riccati(linearization, Q=None, R=10.0, tolerance=1e-8, max_sweeps=6
     for sweep in range(1, max_sweeps + 1):
         solution = solve_ivp(rhs, (period, 0.0), P_end.ravel(), method="DOP853", rtol=1e-10, atol=1e-12,
                              dense_output=True)
-        P_start = solution.y[:, -1].reshape(3, 3)
+        if (solution.status != 0 or not np.all(np.isfinite(solution.y[:, -1]))) and sweep == 1:
+            # A poor frozen-time start (weakly controllable integral state): start again from Q,
+            # from which the backward sweep cannot escape.
+            P_end = Q.copy()
+            solution = solve_ivp(rhs, (period, 0.0), P_end.ravel(), method="DOP853", rtol=1e-10, atol=1e-12,
+                                 dense_output=True)
+        if solution.status != 0 or not np.all(np.isfinite(solution.y[:, -1])):
+            raise ValueError(f"the periodic Riccati sweep {sweep} failed: {solution.message}")
+        P_start = solution.y[:, -1].reshape(n, n)
         change = np.max(np.abs(P_start - P_end)) / max(np.max(np.abs(P_start)), 1e-300)
         P_end = 0.5 * (P_start + P_start.T)
         if change < tolerance:
             break
-    P = solution.sol(tau).T.reshape(-1, 3, 3)
+    P = solution.sol(tau).T.reshape(-1, n, n)
     return 0.5 * (P + np.transpose(P, (0, 2, 1))), sweep
 
 
@@ -149,8 +285,8 @@ def periodic_lqr_gains(linearization, Q=None, R=10.0):
 
     Returns
     -------
-    gains : ndarray, shape (N, 3)
-    P : ndarray, shape (N, 3, 3)
+    gains : ndarray, shape (N, n)
+    P : ndarray, shape (N, n, n)
     sweeps : int
     """
     P, sweeps = periodic_riccati(linearization, Q, R)
@@ -158,58 +294,116 @@ def periodic_lqr_gains(linearization, Q=None, R=10.0):
 
 
 class OrbitalStabilizer:
-    """``u = u_pfl(v)``, ``v = -K(phi) (xi, y, y_d)``: the orbit's feedback law.
+    """``u = u_pfl(v) + u_friction``, ``v = -K(phi) (xi, y, y_d[, z])``: the orbit's feedback law.
 
     Build with :meth:`design`. Call as ``controller(t, x)`` with
     ``x = (theta, phi, theta_d, phi_d)``, or :meth:`torque` with the four
     measured values; both are plain-Python fast paths (tables in phi).
 
+    With four gain columns the law has integral action: ``z = int y dphi`` is
+    accumulated from one call to the next (trapezoid in the phi step, so the
+    law needs no clock), bounded by ``integral_limit`` (anti-windup), and reset
+    by :meth:`reset` or by a phi jump larger than :data:`MAX_INTEGRATION_STEP`
+    (a new run). ``friction_feedforward = (c, b)`` adds the identified axle
+    friction ``c sign(theta_d) + b theta_d`` to the torque.
+
     Attributes
     ----------
     phi : ndarray
         Uniform grid over one period in phi.
-    gains : ndarray, shape (N, 3)
+    gains : ndarray, shape (N, 3) or (N, 4)
         K on that grid.
     Theta, Theta_1, Theta_2, Y : ndarray
         The constraint and the orbit's ``phi_d^2`` on the grid.
     torque_limit : float or None
+    integral_limit : float or None
+        Bound of ``|z|`` (rad^2); None: unbounded.
+    friction_feedforward : tuple of float
+        ``(coulomb, viscous)`` in N m and N m s.
+    integral : float
+        The current ``z``.
     """
 
-    def __init__(self, robot, phi_period, phi, gains, Theta, Theta_1, Theta_2, Y, torque_limit=None):
+    #: Largest phi step (rad) between two calls that is integrated; a larger one restarts z.
+    MAX_INTEGRATION_STEP = 0.5
+
+    def __init__(self, robot, phi_period, phi, gains, Theta, Theta_1, Theta_2, Y, torque_limit=None,
+                 integral_limit=None, friction_feedforward=(0.0, 0.0)):
         self.robot = robot
         self.params = robot.params
         self.phi_period = float(phi_period)
         self.phi = np.asarray(phi, dtype=float)
         self.gains = np.asarray(gains, dtype=float)
+        if self.gains.ndim != 2 or self.gains.shape[1] not in (3, 4):
+            raise ValueError(f"gains must have 3 columns (k_xi, k_y, k_yd) or 4 (and k_z), got shape {self.gains.shape}")
         self.Theta = np.asarray(Theta, dtype=float)
         self.Theta_1 = np.asarray(Theta_1, dtype=float)
         self.Theta_2 = np.asarray(Theta_2, dtype=float)
         self.Y = np.asarray(Y, dtype=float)
         self.torque_limit = torque_limit
+        self.integral_limit = None if integral_limit is None else float(integral_limit)
+        coulomb, viscous = (float(v) for v in friction_feedforward)
+        self.friction_feedforward = (coulomb, viscous)
+        self.has_integral = self.gains.shape[1] == 4
         self._step = self.phi[1] - self.phi[0]
         n = self.phi.size
+        gains4 = self.gains if self.has_integral else np.column_stack([self.gains, np.zeros(n)])
         # Rows of floats for the plain-Python interpolation in torque().
         self._rows = [
             (float(self.Theta[i] - self.phi[i]), float(self.Theta_1[i]), float(self.Theta_2[i]), float(self.Y[i]),
-             *map(float, self.gains[i]))
+             *map(float, gains4[i]))
             for i in range(n)
         ]
         self._rows.append(self._rows[0])
+        self.reset()
+
+    def reset(self):
+        """Forget the integral state (start of a run)."""
+        self.integral = 0.0
+        self._last_phi = None
+        self._last_y = 0.0
 
     @classmethod
-    def design(cls, robot, orbit, Q=None, R=10.0, samples=400, torque_limit="preset"):
-        """Linearize, solve the periodic Riccati equation and tabulate K on a phi grid."""
+    def design(cls, robot, orbit, Q=None, R=10.0, samples=400, torque_limit="preset", integral=True,
+               friction_feedforward=True, integral_limit=DEFAULT_INTEGRAL_LIMIT):
+        """Linearize, solve the periodic Riccati equation and tabulate K on a phi grid.
+
+        Parameters
+        ----------
+        robot : ButterflyRobot
+        orbit : PeriodicOrbit
+        Q : array_like, optional
+            State weight, 3x3 or (with ``integral``) 4x4; default :func:`default_weights`.
+        R : float
+        samples : int
+        torque_limit : float, None or "preset"
+        integral : bool
+            Augment the transverse state with ``z = int y dphi`` (:func:`with_integral_of_y`)
+            and design the periodic LQR on the 4-state system.
+        friction_feedforward : bool
+            Add the robot's axle friction (its ``actuator.coulomb_friction`` and
+            ``viscous_friction``) to the torque.
+        integral_limit : float or None
+        """
         linearization = transverse_linearization(robot, orbit, samples)
+        if integral:
+            linearization = with_integral_of_y(linearization)
         gains_tau, P, sweeps = periodic_lqr_gains(linearization, Q, R)
-        controller = cls.from_gains(robot, orbit, linearization, gains_tau, torque_limit)
+        actuator = robot.params.actuator
+        friction = (actuator.coulomb_friction, actuator.viscous_friction) if friction_feedforward else (0.0, 0.0)
+        controller = cls.from_gains(robot, orbit, linearization, gains_tau, torque_limit,
+                                    integral_limit=integral_limit if integral else None,
+                                    friction_feedforward=friction)
         controller.riccati = P
         controller.sweeps = sweeps
-        controller.Q = np.diag([1.0, 10.0, 1.0]) if Q is None else np.asarray(Q, dtype=float)
+        controller.Q = default_weights(linearization.states) if Q is None else np.asarray(Q, dtype=float)
         controller.R = R
+        controller.gains_tau = gains_tau
         return controller
 
     @classmethod
-    def from_gains(cls, robot, orbit, linearization, gains, torque_limit="preset"):
+    def from_gains(cls, robot, orbit, linearization, gains, torque_limit="preset", integral_limit=None,
+                   friction_feedforward=(0.0, 0.0)):
         """The feedback law of gains ``K(tau)`` given at the samples of ``linearization``.
 
         Parameters
@@ -218,9 +412,13 @@ class OrbitalStabilizer:
         orbit : PeriodicOrbit
         linearization : TransverseLinearization
             Of ``orbit``; its ``tau``/``phi`` samples are where ``gains`` are given.
-        gains : array_like, shape (N, 3)
-            ``K`` in ``v = -K (xi, y, y_d)`` at each sample.
+        gains : array_like, shape (N, 3) or (N, 4)
+            ``K`` in ``v = -K (xi, y, y_d)`` (or ``(xi, y, y_d, z)``) at each sample.
         torque_limit : float, None or "preset"
+        integral_limit : float or None
+            Bound of ``|z|`` with four gain columns.
+        friction_feedforward : (float, float)
+            ``(coulomb, viscous)`` axle friction added to the torque.
 
         Returns
         -------
@@ -240,9 +438,9 @@ class OrbitalStabilizer:
         """
         gains_tau = np.asarray(gains, dtype=float)
         samples = linearization.phi.size
-        if gains_tau.shape != (samples, 3):
+        if gains_tau.ndim != 2 or gains_tau.shape[0] != samples or gains_tau.shape[1] not in (3, 4):
             raise ValueError(f"gains must have shape ({samples}, 3), one row (k_xi, k_y, k_yd) per sample of the "
-                             f"linearization, got {gains_tau.shape}")
+                             f"linearization (or ({samples}, 4) with k_z of the integral state), got {gains_tau.shape}")
         if not np.all(np.isfinite(gains_tau)):
             bad = int(np.flatnonzero(~np.all(np.isfinite(gains_tau), axis=1))[0])
             raise ValueError(f"gains must be finite; row {bad} (tau = {linearization.tau[bad]:.4f} s) is not")
@@ -255,7 +453,8 @@ class OrbitalStabilizer:
         Theta, Theta_1, Theta_2 = orbit.vhc.derivatives(phi)
         Y = orbit.Y_spline()(phi)
         limit = robot.params.actuator.torque_limit if torque_limit == "preset" else torque_limit
-        controller = cls(robot, orbit.phi_period, phi, gains, Theta, Theta_1, Theta_2, Y, limit)
+        controller = cls(robot, orbit.phi_period, phi, gains, Theta, Theta_1, Theta_2, Y, limit,
+                         integral_limit=integral_limit, friction_feedforward=friction_feedforward)
         controller.linearization = linearization
         return controller
 
@@ -275,13 +474,21 @@ class OrbitalStabilizer:
         Theta, Theta_1, _, Y, *_ = self._lookup(phi)
         return phi_d * phi_d - Y, theta - Theta, theta_d - Theta_1 * phi_d
 
-    def torque(self, theta, phi, theta_d, phi_d):
-        """Feedback torque (N m) from measured angles and estimated velocities."""
-        Theta, Theta_1, Theta_2, Y, k_xi, k_y, k_yd = self._lookup(phi)
+    def law(self, theta, phi, theta_d, phi_d, z=0.0):
+        """Torque (N m) of the feedback law at a state and a given integral ``z``; no state is kept.
+
+        Returns
+        -------
+        u : float
+            After the feedforward and the torque limit.
+        y : float
+            ``theta - Theta(phi)``, the integrand of ``z``.
+        """
+        Theta, Theta_1, Theta_2, Y, k_xi, k_y, k_yd, k_z = self._lookup(phi)
         xi = phi_d * phi_d - Y
         y = theta - Theta
         y_d = theta_d - Theta_1 * phi_d
-        v = -(k_xi * xi + k_y * y + k_yd * y_d)
+        v = -(k_xi * xi + k_y * y + k_yd * y_d + k_z * z)
         rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi = self.robot.curve.terms_at_phi_scalar(phi)
         M11, M12, M22, c1, c2, G1, G2 = rolling_terms(theta, theta_d, phi_d, rho_x, rho_y, tau_x, tau_y, kappa,
                                                       s_phi, s_phiphi, self.params, math.sin, math.cos)
@@ -290,9 +497,34 @@ class OrbitalStabilizer:
         b2 = -c2 - G2
         b1 = (det * (v + Theta_2 * phi_d * phi_d) + (M12 + Theta_1 * M11) * b2) / (M22 + Theta_1 * M12)
         u = b1 + c1 + G1
+        coulomb, viscous = self.friction_feedforward
+        if coulomb or viscous:
+            # The motor also has to overcome the axle friction (a smooth sign near rest).
+            ramp = theta_d / FRICTION_SMOOTHING
+            u += coulomb * (1.0 if ramp > 1.0 else (-1.0 if ramp < -1.0 else ramp)) + viscous * theta_d
         if self.torque_limit is not None:
             u = min(max(u, -self.torque_limit), self.torque_limit)
-        return u
+        return u, y
+
+    def torque(self, theta, phi, theta_d, phi_d):
+        """Feedback torque (N m) from measured angles and estimated velocities.
+
+        With integral action, ``z`` advances by the trapezoid ``(y + y_prev)/2 (phi - phi_prev)``
+        first (a phi jump beyond :attr:`MAX_INTEGRATION_STEP` restarts it from 0).
+        """
+        if not self.has_integral:
+            return self.law(theta, phi, theta_d, phi_d)[0]
+        y = theta - self._lookup(phi)[0]
+        if self._last_phi is not None:
+            step = phi - self._last_phi
+            if abs(step) > self.MAX_INTEGRATION_STEP or not math.isfinite(step):
+                self.integral = 0.0
+            else:
+                z = self.integral + 0.5 * (y + self._last_y) * step
+                limit = self.integral_limit
+                self.integral = z if limit is None else min(max(z, -limit), limit)
+        self._last_phi, self._last_y = phi, y
+        return self.law(theta, phi, theta_d, phi_d, self.integral)[0]
 
     def __call__(self, t, x):
         return self.torque(float(x[0]), float(x[1]), float(x[2]), float(x[3]))

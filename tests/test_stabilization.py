@@ -42,11 +42,15 @@ def test_riccati_solution_is_periodic_and_solves_the_equation(designed):
 
 
 def test_frozen_time_lqr_and_controllability(designed):
-    """Every frozen (A, B) is controllable (control.ctrb) and its LQR gain is of the periodic one's size."""
-    orbit, controller = designed
+    """Every frozen (A, B) is controllable (control.ctrb) and its LQR gain is of the periodic one's size.
+
+    On the 3-state design: the integral state's frozen-time pairs are only weakly controllable.
+    """
+    orbit, _ = designed
+    controller = OrbitalStabilizer.design(ROBOT, orbit, samples=200, integral=False)
     lin = controller.linearization
     for k in range(0, len(lin.tau), 50):
-        assert np.linalg.matrix_rank(control.ctrb(lin.A[k], lin.B[k])) == 3
+        assert np.linalg.matrix_rank(control.ctrb(lin.A[k], lin.B[k])) == lin.states
     K_frozen, _, _ = control.lqr(lin.A.mean(axis=0), lin.B.mean(axis=0), controller.Q, controller.R)
     K_mean = controller.gains.mean(axis=0)
     assert np.all(np.sign(K_frozen[0, 1:]) == np.sign(K_mean[1:]))
@@ -122,3 +126,124 @@ def test_lqr_at_a_side_equilibrium():
     assert np.allclose(ROBOT.forward_dynamics(state[:2], state[2:], controller.torque_eq), 0, atol=1e-9)
     held = be.simulate(ROBOT, controller, state + np.array([0.01, 0.02, 0, 0]), 5.0)
     assert held.status == "completed" and abs(held.phi[-1] - 0.6) < 1e-3
+
+
+# -- disturbance rejection: integral of y on the transverse dynamics, friction feedforward -----------
+NTNU = be.ButterflyRobot.preset("ntnu2021")
+
+
+@pytest.fixture(scope="module")
+def ntnu_orbit():
+    from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+
+    return periodic_orbit(NTNU, nearly_level_constraint(NTNU, 0.06), mean_speed=2.0)
+
+
+@pytest.fixture(scope="module")
+def ntnu_controllers(ntnu_orbit):
+    """The new design (integral of y, 4 states) and the old one (3 states), same orbit and weights."""
+    new = OrbitalStabilizer.design(NTNU, ntnu_orbit, samples=200, friction_feedforward=False)
+    old = OrbitalStabilizer.design(NTNU, ntnu_orbit, samples=200, integral=False, friction_feedforward=False)
+    return new, old
+
+
+def test_augmented_periodic_system_is_stable(ntnu_controllers):
+    """Floquet multipliers of the closed loop x_dot = (A - B K) x, 4 states: all inside the unit circle.
+
+    Independent of the Riccati sweep: the monodromy matrix is integrated from the identity. The
+    open loop is not asymptotically stable, and the Riccati solution solves its equation
+    (finite differences).
+    """
+    from butterfly_edu.stabilization import monodromy
+
+    new, old = ntnu_controllers
+    lin = new.linearization
+    assert lin.states == 4 and new.gains.shape == (200, 4)
+    closed = np.abs(np.linalg.eigvals(monodromy(lin, new.gains_tau)))
+    assert closed.max() < 0.999, closed
+    open_loop = np.abs(np.linalg.eigvals(monodromy(lin, np.zeros((lin.tau.size, 4)))))
+    assert open_loop.max() > 1.0 + 1e-3 or np.isclose(open_loop, 1.0, atol=1e-3).sum() >= 2
+    P, dt = new.riccati, lin.tau[1] - lin.tau[0]
+    for k in (20, 100, 170):
+        P_dot = (P[k + 1] - P[k - 1]) / (2 * dt)
+        A, B = lin.A[k], lin.B[k]
+        residual = P_dot + A.T @ P[k] + P[k] @ A + new.Q - P[k] @ B @ B.T @ P[k] / new.R
+        assert np.max(np.abs(residual)) < 5e-3 * np.max(np.abs(P[k] @ A))
+
+
+def closed_loop_with_disturbance(controller, orbit, disturbance, duration, theta_error=0.0):
+    """The rolling model under ``controller.law`` plus a constant torque, z integrated as a state.
+
+    States ``(theta, phi, theta_d, phi_d, z)`` with ``z_dot = phi_d y``: the continuous-time
+    law that the controller's per-call trapezoid approximates. Stops at a slip or lift-off.
+    """
+    from scipy.integrate import solve_ivp
+    from butterfly_edu.robot import contact_force_terms
+
+    mu = NTNU.params.effective_friction
+
+    def rhs(t, x):
+        theta, phi, theta_d, phi_d, z = x
+        u, y = controller.law(theta, phi, theta_d, phi_d, z if controller.has_integral else 0.0)
+        accel = NTNU.forward_dynamics(x[:2], x[2:4], u + disturbance)
+        return [theta_d, phi_d, accel[0], accel[1], phi_d * y]
+
+    x0 = [orbit.theta_t[0] + theta_error, orbit.phi_t[0], orbit.theta_d_t[0], orbit.phi_d_t[0], 0.0]
+    t = np.linspace(0.0, duration, int(duration * 200) + 1)
+    result = solve_ivp(rhs, (0.0, duration), x0, t_eval=t, rtol=1e-7, atol=1e-9)
+    return result
+
+
+def test_constant_torque_disturbance_is_rejected(ntnu_orbit, ntnu_controllers):
+    """A constant 0.5 mN m torque on the model: the old law settles off the constraint, the new one does not.
+
+    Over the last two turns of 12 s, the phi-average of y = theta - Theta(phi) (what z integrates)
+    under the old law is a steady offset; with the integral of y it is at least 5x smaller. Both
+    keep rolling one way. (At 2 mN m, the 2021 rig's Coulomb friction, both laws lose the ball on
+    the model within a second: that is why the friction is also fed forward.)
+    """
+    new, old = ntnu_controllers
+    offsets = {}
+    for name, controller in (("new", new), ("old", old)):
+        result = closed_loop_with_disturbance(controller, ntnu_orbit, 0.0005, 12.0)
+        assert result.status == 0, (name, result.message)
+        assert result.y[3].min() > 0.5, name  # rolls one way
+        phi = result.y[1]
+        y = np.array([controller.transverse_state(*x[:4])[1] for x in result.y.T])
+        last = phi > phi[-1] - 2 * ntnu_orbit.phi_period
+        offsets[name] = np.trapezoid(y[last], phi[last]) / (phi[last][-1] - phi[last][0])
+    assert abs(offsets["old"]) > 5e-4, offsets  # a steady offset of the frame (rad)
+    assert abs(offsets["new"]) < abs(offsets["old"]) / 5, offsets
+
+
+def test_integral_state_is_reset_and_bounded(ntnu_controllers):
+    """z accumulates y dphi between calls, saturates at the anti-windup limit, restarts on a jump or reset()."""
+    new, _ = ntnu_controllers
+    new.reset()
+    theta_offset = 0.01
+    phi = np.linspace(0.0, 1.0, 101)
+    for p in phi:
+        Theta, Theta_1, _, Y, *_ = new._lookup(p)
+        new.torque(Theta + theta_offset, p, Theta_1 * np.sqrt(Y), np.sqrt(Y))
+    assert new.integral == pytest.approx(theta_offset * 1.0, rel=1e-6)  # int y dphi = 0.01 * 1 rad
+    Theta, Theta_1, _, Y, *_ = new._lookup(5.0)
+    new.torque(Theta, 5.0, Theta_1 * np.sqrt(Y), np.sqrt(Y))  # a jump of 4 rad: a new run
+    assert new.integral == 0.0
+    new.reset()
+    for p in np.linspace(0.0, 400.0, 4001):
+        Theta, Theta_1, _, Y, *_ = new._lookup(p)
+        new.torque(Theta + 0.05, p, Theta_1 * np.sqrt(Y), np.sqrt(Y))
+    assert new.integral == new.integral_limit
+    new.reset()
+    assert new.integral == 0.0
+
+
+def test_friction_feedforward_adds_the_identified_friction(ntnu_orbit):
+    """With feedforward the torque on the orbit is the nominal one plus c sign(theta_d) + b theta_d."""
+    with_ff = OrbitalStabilizer.design(NTNU, ntnu_orbit, samples=120, integral=False)
+    without = OrbitalStabilizer.design(NTNU, ntnu_orbit, samples=120, integral=False, friction_feedforward=False)
+    actuator = NTNU.params.actuator
+    assert with_ff.friction_feedforward == (actuator.coulomb_friction, actuator.viscous_friction)
+    state = (0.1, 0.3, 1.5, 2.0)
+    assert with_ff.torque(*state) - without.torque(*state) == pytest.approx(
+        actuator.coulomb_friction + actuator.viscous_friction * 1.5, rel=1e-9)
