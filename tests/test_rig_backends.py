@@ -231,3 +231,15 @@ def test_centre_variant_accelerations_are_the_robot_models():
         s_dd = s_p * p_dd + s_pp * p_d * p_d
         phi_dd = (s_dd - float(point.s_phiphi) * phi_d * phi_d) / s_phi
         assert math.isclose(phi_dd, float(reference[1]), rel_tol=1e-6, abs_tol=1e-8)
+
+
+def test_orbit_start_state_is_on_the_planned_orbit(solution):
+    """Against the solution's own constraint and orbit table, not the controller's tables."""
+    for phi in (0.0, 0.37, 2.0, 7.5):
+        theta, phi_out, theta_d, phi_d = orbit_start_state(solution, phi)
+        Theta, Theta_1 = (float(np.ravel(v)[0]) for v in solution.vhc.derivatives(np.array([phi]))[:2])
+        Y = np.interp(np.mod(phi, solution.phi_period), solution.orbit_phi, solution.orbit_Y)
+        assert phi_out == phi and math.isclose(phi_d, math.sqrt(Y), rel_tol=1e-3)
+        # the controller's table is linear between its 200 rows: h^2/8 |Theta''| ~ 1e-4 rad
+        assert math.isclose(theta, Theta, abs_tol=5e-4) and math.isclose(theta_d, Theta_1 * phi_d, abs_tol=5e-3)
+        assert np.allclose(solution.controller.transverse_state(theta, phi, theta_d, phi_d), 0.0, atol=1e-12)

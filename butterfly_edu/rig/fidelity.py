@@ -78,7 +78,7 @@ from .replay import parse_text_log
 __all__ = [
     "TORQUE_DELAY", "HORIZONS", "Recording", "load_recording", "split_runs", "local_polynomial",
     "compensation_latency", "check_logged_velocities", "RollingModel", "replay_fidelity", "compare_variants",
-    "FidelityResult", "unactuated_residual", "format_fidelity_table", "load_contour",
+    "FidelityResult", "unactuated_residual", "format_fidelity_table", "load_contour", "camera_state",
 ]
 
 #: Best delay from a torque command to the frame's motion on the 2021 rig (conventions), s.
@@ -422,8 +422,26 @@ def _held_torque(recording, delay):
     return torque
 
 
-def _camera_state(recording, curve, t_eval, half_window, degree=2):
-    """p, p_d, p_dd at t_eval from a local fit of the camera's p samples."""
+def camera_state(recording, curve, t_eval, half_window, degree=2):
+    """The edge angle p and its rates at ``t_eval`` from a local polynomial fit of the camera's p samples.
+
+    Parameters
+    ----------
+    recording : Recording
+    curve : BallCurve
+        Maps the camera's ball angle phi to the edge angle p.
+    t_eval : array
+        Times (s) to evaluate at.
+    half_window : float
+        Half width of the fitting window (s).
+    degree : int
+        Degree of the local polynomial (2 for p, p_d; 3 also for a usable p_dd).
+
+    Returns
+    -------
+    (p, p_d, p_dd) : arrays
+        As :func:`local_polynomial`, NaN where the window has too few frames.
+    """
     p_frames = curve.p_from_phi(recording.phi_frames())
     return local_polynomial(recording.capture_time, p_frames, t_eval, half_window, degree)
 
@@ -482,7 +500,7 @@ def replay_fidelity(recording, params="ntnu2021", variant="centre", horizons=HOR
         raise RigError(f"{recording.name}: too short for a {max(horizons)} s horizon")
     starts = np.arange(first, last, spacing)
     theta0, theta_d0, _ = local_polynomial(recording.t, recording.theta, starts, theta_window)
-    p0, p_d0, _ = _camera_state(recording, curve, starts, camera_window)
+    p0, p_d0, _ = camera_state(recording, curve, starts, camera_window)
     ok = np.isfinite(theta0) & np.isfinite(theta_d0) & np.isfinite(p0) & np.isfinite(p_d0)
     starts, theta0, theta_d0, p0, p_d0 = (a[ok] for a in (starts, theta0, theta_d0, p0, p_d0))
     if recording.frame_still:
@@ -531,7 +549,7 @@ def unactuated_residual(recording, params="ntnu2021", variant="centre", theta_wi
     tc = recording.capture_time
     times = np.arange(max(tc[0], recording.t[0]) + camera_window, min(tc[-1], recording.t[-1]) - camera_window, spacing)
     theta, theta_d, theta_dd = local_polynomial(recording.t, recording.theta, times, theta_window, 3)
-    p, p_d, p_dd = _camera_state(recording, model.curve, times, camera_window, 3)
+    p, p_d, p_dd = camera_state(recording, model.curve, times, camera_window, 3)
     ok = np.isfinite(theta) & np.isfinite(p) & np.isfinite(theta_dd) & np.isfinite(p_dd)
     theta, theta_d, theta_dd, p, p_d, p_dd = (a[ok] for a in (theta, theta_d, theta_dd, p, p_d, p_dd))
     if recording.frame_still:

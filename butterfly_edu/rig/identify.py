@@ -63,7 +63,7 @@ from ..parameters import NTNU2021_WAIST_FIT, RobotParameters, preset
 from ..solution import SolutionFileError, _parameters_from, _Reader
 from ..untrusted import MiB, UntrustedFileError, find_non_finite, read_bounded
 from .base import RigError
-from .fidelity import RollingModel, _camera_state, load_contour, load_recording, local_polynomial, split_runs
+from .fidelity import RollingModel, camera_state, load_contour, load_recording, local_polynomial, split_runs
 
 __all__ = [
     "PRESET_SCHEMA", "FrameIdentification", "identify_frame", "fit_rolling_radius", "BallIdentification",
@@ -429,7 +429,7 @@ def identify_ball_inertia(recording, params, variant="centre", spacing=0.005, wi
     model = RollingModel(params, variant)
     tc = recording.capture_time
     times = np.arange(tc[0] + window, tc[-1] - window, spacing)
-    p, p_d, p_dd = _camera_state(recording, model.curve, times, window, 3)
+    p, p_d, p_dd = camera_state(recording, model.curve, times, window, 3)
     ok = np.isfinite(p) & np.isfinite(p_dd)
     times, p, p_d, p_dd = times[ok], p[ok], p_d[ok], p_dd[ok]
     theta = np.full_like(p, float(np.median(recording.theta)))

@@ -163,11 +163,20 @@ def resolve_controller(solution_or_controller):
 
 
 def orbit_start_state(solution, phi=0.0):
-    """``(theta, phi, theta_d, phi_d)`` on the planned orbit at ``phi`` of a Solution or an OrbitalStabilizer."""
-    c = getattr(solution, "controller", solution)
-    Theta, Theta_1, _, Y, *_ = c._lookup(float(phi))
+    """``(theta, phi, theta_d, phi_d)`` on the planned orbit at ``phi`` of a Solution or an OrbitalStabilizer.
+
+    Read through the controller's public ``transverse_state``: its coordinates
+    ``(phi_d^2 - Y(phi), theta - Theta(phi), theta_d - Theta'(phi) phi_d)``
+    give ``Y`` and ``Theta`` at rest and ``Theta'`` at ``phi_d = 1``; the
+    state's transverse coordinates are therefore zero.
+    """
+    controller = solution.controller if hasattr(solution, "controller") else solution
+    phi = float(phi)
+    minus_Y, minus_Theta, _ = controller.transverse_state(0.0, phi, 0.0, 0.0)
+    Y, Theta = -minus_Y, -minus_Theta
+    Theta_1 = -controller.transverse_state(0.0, phi, 0.0, 1.0)[2]
     phi_d = math.sqrt(max(Y, 0.0))
-    return (Theta, float(phi), Theta_1 * phi_d, phi_d)
+    return (Theta, phi, Theta_1 * phi_d, phi_d)
 
 
 def _percentile(values, q):
