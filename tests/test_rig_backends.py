@@ -243,3 +243,36 @@ def test_orbit_start_state_is_on_the_planned_orbit(solution):
         # the controller's table is linear between its 200 rows: h^2/8 |Theta''| ~ 1e-4 rad
         assert math.isclose(theta, Theta, abs_tol=5e-4) and math.isclose(theta_d, Theta_1 * phi_d, abs_tol=5e-3)
         assert np.allclose(solution.controller.transverse_state(theta, phi, theta_d, phi_d), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("parameters", [None, [], "icra2015"])
+def test_a_preset_file_without_a_parameters_object_is_one_line(tmp_path, parameters):
+    path = tmp_path / "lab.json"
+    body = {"schema": "butterfly-edu/preset", "version": 1}
+    if parameters is not None:
+        body["parameters"] = parameters
+    path.write_text(__import__("json").dumps(body))
+    result = butterfly_edu_command("rig", "fidelity", str(tmp_path / "no-log.txt"), "--params", str(path))
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert result.stderr.strip() == (f"butterfly-edu rig fidelity: error: {path}: field 'parameters' is missing or "
+                                     "not an object")
+
+
+def test_the_rig_package_imports_no_private_names_across_modules():
+    """``from X import _name`` between modules hides a seam; the rig package uses public names only."""
+    import ast
+    from pathlib import Path
+
+    import butterfly_edu.rig
+
+    found = []
+    for path in sorted(Path(butterfly_edu.rig.__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module != "__future__":
+                found += [f"{path.name}: {alias.name}" for alias in node.names
+                          if alias.name.startswith("_") and not alias.name.startswith("__")]
+    assert found == [] or set(found) <= KNOWN_PRIVATE_IMPORTS, sorted(set(found) - KNOWN_PRIVATE_IMPORTS)
+
+
+#: Left for their owners (the emulator builds its twin through the twin's private robot factory).
+KNOWN_PRIVATE_IMPORTS = {"emulator.py: _as_robot"}

@@ -58,9 +58,9 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
 
-from ..geometry import BallCurve, CosineSeries
-from ..parameters import NTNU2021_WAIST_FIT, RobotParameters, preset
-from ..solution import SolutionFileError, _parameters_from, _Reader
+from ..geometry import BallCurve, CosineSeries, GeometryError
+from ..parameters import NTNU2021_WAIST_FIT, ParameterError, RobotParameters, preset
+from ..solution import SolutionFileError
 from ..untrusted import MiB, UntrustedFileError, find_non_finite, read_bounded
 from .base import RigError
 from .fidelity import RollingModel, camera_state, load_contour, load_recording, local_polynomial, split_runs
@@ -115,10 +115,15 @@ def load_preset_file(path):
                                 f"{data.get('schema') if isinstance(data, dict) else None!r})")
     if data["schema"] == PRESET_SCHEMA and data.get("version") != PRESET_VERSION:
         raise SolutionFileError(f"{path}: preset version {data.get('version')!r}; this package reads {PRESET_VERSION}")
-    bad = find_non_finite(data.get("parameters"), "parameters")
+    if not isinstance(data.get("parameters"), dict):
+        raise SolutionFileError(f"{path}: field 'parameters' is missing or not an object")
+    bad = find_non_finite(data["parameters"], "parameters")
     if bad is not None:
         raise SolutionFileError(f"{path}: field '{bad}' must be a finite number, got NaN or infinity")
-    return _parameters_from(_Reader(path, data))
+    try:
+        return RobotParameters.from_dict(data.get("parameters"), "parameters")
+    except (ParameterError, GeometryError) as error:
+        raise SolutionFileError(f"{path}: invalid parameters: {error}") from None
 
 
 def with_rolling_radius(params, rolling_radius):
