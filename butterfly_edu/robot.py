@@ -237,10 +237,32 @@ class ButterflyRobot:
         return ReducedDynamics(self, vhc)
 
     # -- fast scalar path for the simulator (edge angle p as coordinate) -----
-    def _rhs_p(self, theta, p, theta_d, p_d, u):
+    def edge_angle_dynamics(self, theta: float, p: float, theta_d: float, p_d: float,
+                            u: float) -> tuple[float, float, tuple]:
+        """Accelerations in the edge angle p, floats only: the simulators' fast path.
+
+        The edge angle p (not the ball angle phi) is the coordinate, so no
+        phi-to-p inversion is needed per step.
+
+        Returns
+        -------
+        (theta_dd, p_dd, geometry)
+            ``geometry`` is ``(rho_x, rho_y, tau_x, tau_y, kappa, s_p)`` at p, for the contact forces.
+
+        Examples
+        --------
+        >>> robot = ButterflyRobot.preset("icra2015")
+        >>> point = robot.curve.at_phi(0.3)
+        >>> p, p_d = float(point.p), 1.0 * float(point.s_phi / point.s_p)
+        >>> theta_dd, p_dd, _ = robot.edge_angle_dynamics(0.1, p, 0.5, p_d, 0.01)
+        >>> bool(np.isclose(theta_dd, robot.forward_dynamics([0.1, 0.3], [0.5, 1.0], 0.01)[0]))
+        True
+        """
         rho_x, rho_y, tau_x, tau_y, kappa, s_p, s_pp = self.curve.terms_at_p_scalar(p)
         M11, M12, M22, c1, c2, G1, G2 = rolling_terms(
             theta, theta_d, p_d, rho_x, rho_y, tau_x, tau_y, kappa, s_p, s_pp, self.params, math.sin, math.cos
         )
         theta_dd, p_dd = _solve_2x2(M11, M12, M22, u - c1 - G1, -c2 - G2)
         return theta_dd, p_dd, (rho_x, rho_y, tau_x, tau_y, kappa, s_p)
+
+    _rhs_p = edge_angle_dynamics  # the former private name, for callers not yet moved

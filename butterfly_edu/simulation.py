@@ -133,7 +133,7 @@ class _RollingSystem:
         theta, p, theta_d, p_d = y
         geometry = self.robot.curve.terms_at_p_scalar(p)
         u = self.torque(t, y, geometry)
-        rhs = self.robot._rhs_p(theta, p, theta_d, p_d, u)
+        rhs = self.robot.edge_angle_dynamics(theta, p, theta_d, p_d, u)
         return rhs[0], rhs[1], u, geometry
 
     def __call__(self, t, y):
@@ -146,7 +146,7 @@ class _RollingSystem:
 
     def forces_with(self, t, y, u):
         """Exact forces at state y under a given (held) torque u."""
-        theta_dd, _, geometry = self.robot._rhs_p(y[0], y[1], y[2], y[3], u)
+        theta_dd, _, geometry = self.robot.edge_angle_dynamics(y[0], y[1], y[2], y[3], u)
         rho_x, rho_y, tau_x, tau_y, kappa, s_p = geometry[:6]
         return contact_force_terms(
             y[0], y[2], theta_dd, s_p * y[3], rho_x, rho_y, tau_x, tau_y, kappa, self.params, math.sin, math.cos
@@ -304,7 +304,7 @@ def simulate_sampled(robot: ButterflyRobot, controller: Callable | float | None,
     y = [float(state[0]), float(point.p), float(state[2]), float(state[3] * point.s_phi / point.s_p)]
     steps = int(round(duration / dt))
     h = dt / substeps
-    rhs = robot._rhs_p
+    rhs = robot.edge_angle_dynamics
     mu_eff = system.mu_eff
     times, states, torques = [], [], []
     status, message, event_time = "completed", f"ran to t = {steps * dt:g} s", None

@@ -55,7 +55,7 @@ ball's spin; on a circle ``1 + R kappa_e`` is constant:
 >>> centre, edge = RollingModel(params, "centre"), RollingModel(params, "edge")
 >>> robot = be.ButterflyRobot(params)
 >>> a = centre.accelerations(0.1, np.array([0.3]), 0.5, np.array([1.0]), 0.01)
->>> b = robot._rhs_p(0.1, 0.3, 0.5, 1.0, 0.01)[:2]
+>>> b = robot.edge_angle_dynamics(0.1, 0.3, 0.5, 1.0, 0.01)[:2]
 >>> bool(np.allclose([a[0][0], a[1][0]], b))
 True
 >>> bool(np.allclose(edge.accelerations(0.1, np.array([0.3]), 0.5, np.array([1.0]), 0.01), a))

@@ -203,7 +203,7 @@ class SimRig(Rig):
         T = actuator.current_loop_time_constant
         coulomb, viscous = actuator.coulomb_friction, actuator.viscous_friction
         J_f = self.robot.params.frame_inertia
-        rhs = self.robot._rhs_p
+        rhs = self.robot.edge_angle_dynamics
         ball_on = self.ball_on
 
         def motor(offset):
