@@ -2,7 +2,10 @@
 
 Modules, one concept each:
 
-- :mod:`~butterfly_edu.rig.base`: the :class:`Rig` interface, raw :class:`Measurement`, :class:`Fault` flags;
+- :mod:`~butterfly_edu.rig.base`: the :class:`Rig` interface (with its optional capabilities), raw
+  :class:`Measurement`, :class:`Fault` flags;
+- :mod:`~butterfly_edu.rig.backends`: :func:`open_rig`, a rig by name (``sim``, ``sim-realtime``,
+  ``udp://HOST:PORT``, ``replay:LOG``) from one registry of back ends;
 - :mod:`~butterfly_edu.rig.sensors` and :mod:`~butterfly_edu.rig.sim`: the digital twin :class:`SimRig`;
 - :mod:`~butterfly_edu.rig.estimation`: state estimation from encoder counts and camera frames;
 - :mod:`~butterfly_edu.rig.safety`: the supervisor and the controller deadline guard;
@@ -18,7 +21,10 @@ Examples
 >>> report = run_loop(SimRig("icra2015"), lambda theta, phi, theta_d, phi_d: 0.0, duration=0.05, deadline=0.05)
 >>> report.ok
 True
+>>> type(open_rig("udp://127.0.0.1:9000")).__name__
+'UdpRig'
 """
+from .backends import open_rig
 from .base import Fault, Measurement, Rig, RigError, RigSpec
 from .emulator import Emulator, Impairment
 from .estimation import StateEstimator
@@ -30,5 +36,5 @@ from .udp import UdpRig
 
 __all__ = [
     "Emulator", "Fault", "Impairment", "Measurement", "ReplayRig", "Rig", "RigError", "RigSpec", "RunReport",
-    "SafetyLimits", "SimRig", "StateEstimator", "UdpRig", "load_log", "orbit_start_state", "run_loop",
+    "SafetyLimits", "SimRig", "StateEstimator", "UdpRig", "load_log", "open_rig", "orbit_start_state", "run_loop",
 ]
