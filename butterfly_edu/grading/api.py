@@ -1156,7 +1156,7 @@ def feedback(course, assignment, students=None):
         student = path.parent.parent.name
         text = html_text(path.read_text(errors="replace"))
         own = notebook_lines(course.root / "submitted" / student / assignment / (path.stem + ".ipynb"))
-        leaks = [f"{path.name}: {secret[:80]}" for secret in sorted(secrets) if secret in text and secret not in own]
+        leaks = [f"{path.name}: {secret[:120]}" for secret in sorted(secrets) if secret in text and secret not in own]
         if "most recent call last" in text or "HIDDEN TESTS" in text:
             leaks.append(f"{path.name}: a traceback or a hidden-test marker")
         if leaks:
