@@ -397,6 +397,19 @@ def run(course, *args, timeout=900):
                           env=env, timeout=timeout, cwd=course.parent, stdin=subprocess.DEVNULL)
 
 
+def report(course, *args):
+    """``butterfly-edu grade report ARGS`` (its main, in this process: the report only reads): (exit code, output)."""
+    import contextlib
+    import io
+
+    from butterfly_edu.grading import cli
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = cli.main(["--course", str(course), "report", *args])
+    return code, out.getvalue()
+
+
 def sandbox_flags():
     from butterfly_edu.grading import sandbox
 
@@ -419,11 +432,12 @@ def graded(tmp_path_factory):
             folder = course / "submitted" / student / assignment
             folder.mkdir(parents=True)
             nbformat.write(submission(master, student_changes(assignment, student)), folder / f"{name}.ipynb")
-        autograde = run(course, "autograde", assignment, "--jobs", "2", "--no-progress", *flags)
+        # one job: four students do not repay a second worker's and re-check interpreter's start-up
+        autograde = run(course, "autograde", assignment, "--jobs", "1", "--no-progress", *flags)
         assert autograde.returncode in (0, 3), autograde.stdout[-3000:] + autograde.stderr[-3000:]
-        report = run(course, "report", assignment, "--json")
-        assert report.returncode in (0, 3), report.stderr[-3000:]
-        out[assignment] = ({row["student"]: row for row in json.loads(report.stdout)}, autograde)
+        code, text = report(course, assignment, "--json")
+        assert code in (0, 3), text[-3000:]
+        out[assignment] = ({row["student"]: row for row in json.loads(text)}, autograde)
     return out
 
 
@@ -491,10 +505,14 @@ def a5_course(tmp_path_factory):
         "__pycache__", "gradebook.db", "submitted", "autograded", "feedback", "grading", "downloaded", "release"))
     assert run(course, "release", A5).returncode == 0
     master = nbformat.read(course / "source" / A5 / f"{A5_NAME}.ipynb", as_version=4)
-    for student, changes in (("honest", {}), ("leaky", {"servo_choice": A5_LEAK})):
+    for student in ("honest", "leaky"):
+        notebook = submission(master, {})
+        if student == "leaky":  # its own choice, written otherwise, and a print of the reference line
+            cell = next(c for c in notebook.cells if c.metadata.get("nbgrader", {}).get("grade_id") == "servo_choice")
+            cell.source = 'servo_choice = dict(family="nearly_level", parameters=[0.03], mean_speed=1.5)\n' + A5_LEAK
         folder = course / "submitted" / student / A5
         folder.mkdir(parents=True)
-        nbformat.write(submission(master, changes), folder / f"{A5_NAME}.ipynb")
+        nbformat.write(notebook, folder / f"{A5_NAME}.ipynb")
     # what nbgrader collect leaves next to an exchange submission
     (course / "submitted" / "honest" / A5 / "timestamp.txt").write_text("2026-12-01 10:00:00.000000 UTC")
     (course / "submitted" / "honest" / A5 / "submission_secret.txt").write_text("c2VjcmV0")
@@ -511,19 +529,19 @@ def test_instructor_workflow_manual_grades_exit_codes_and_feedback(a5_course):
         return result
 
     first = grade("autograde", A5, "--jobs", "2", "--no-progress", *flags)
-    report = grade("report", A5)
+    code, text = report(course, A5)
     # the written answer is still to be graded: autograde and report agree (3), and say what to do
-    assert (first.returncode, report.returncode) == (3, 3), first.stdout + first.stderr
-    assert "to grade by hand in formgrader: gamma_zero" in first.stdout and "needs manual grading" in report.stdout
-    assert "timestamp.txt" not in first.stdout + report.stdout and "submission_secret" not in report.stdout
+    assert (first.returncode, code) == (3, 3), first.stdout + first.stderr
+    assert "to grade by hand in formgrader: gamma_zero" in first.stdout and "needs manual grading" in text
+    assert "timestamp.txt" not in first.stdout + text and "submission_secret" not in text
     for student in ("honest", "leaky"):
         formgrader_grades(course, student, 1.5, "well argued")
-    assert grade("report", A5).returncode == 0
+    assert report(course, A5)[0] == 0
     again = grade("autograde", A5, "--student", "honest", "--jobs", "1", "--no-progress", *flags)
     assert again.returncode == 0, again.stdout + again.stderr
     assert "kept 2 manual grades and comments from formgrader" in again.stdout
     assert formgrader_grades(course, "honest") == (1.5, "well argued")
-    assert grade("report", A5).returncode == 0
+    assert report(course, A5)[0] == 0
     reset = grade("autograde", A5, "--student", "honest", "--jobs", "1", "--no-progress", "--reset-manual", *flags)
     assert reset.returncode == 3 and "reset (--reset-manual)" in reset.stdout
     assert formgrader_grades(course, "honest") == (None, None)
@@ -531,7 +549,7 @@ def test_instructor_workflow_manual_grades_exit_codes_and_feedback(a5_course):
     # feedback: the honest student's own quoted reference line is no leak; the printed one blocks only leaky
     feedback = grade("feedback", A5)
     assert feedback.returncode == 3, feedback.stdout + feedback.stderr
-    assert "leaky: feedback blocked" in feedback.stdout and '"mean_speed": 1.5}' in feedback.stdout
+    assert "leaky: feedback blocked" in feedback.stdout and A5_REFERENCE_LINE in feedback.stdout
     assert (course / "feedback" / "honest" / A5 / f"{A5_NAME}.html").is_file()
     from butterfly_edu.grading.api import html_text
 
