@@ -285,45 +285,46 @@ def _browser_student(hub, user_name):
     from playwright.sync_api import sync_playwright
 
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-    with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
-        try:
-            page = browser.new_page(viewport={"width": 1400, "height": 1000})
-            started = time.monotonic()
-            page.goto(f"{hub['url']}/hub/login", timeout=60_000)
-            page.fill("#username_input", user_name)
-            page.fill("#password_input", hub["passwords"][user_name])
-            page.click("#login_submit")
-            page.wait_for_url(re.compile(rf".*/user/{user_name}/lab.*"), timeout=180_000)
-            page.locator(".jp-LauncherCard, .jp-Launcher").first.wait_for(timeout=120_000)
-            _timed(f"{user_name}: Chromium login and server start", started)
-            page.screenshot(path=str(SCREENSHOTS / "01_lab_after_login.png"))
+    playwright = sync_playwright().start()  # stopped by the caller, who goes on with the page
+    browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        started = time.monotonic()
+        page.goto(f"{hub['url']}/hub/login", timeout=60_000)
+        page.fill("#username_input", user_name)
+        page.fill("#password_input", hub["passwords"][user_name])
+        page.click("#login_submit")
+        page.wait_for_url(re.compile(rf".*/user/{user_name}/lab.*"), timeout=180_000)
+        page.locator(".jp-LauncherCard, .jp-Launcher").first.wait_for(timeout=120_000)
+        _timed(f"{user_name}: Chromium login and server start", started)
+        page.screenshot(path=str(SCREENSHOTS / "01_lab_after_login.png"))
 
-            # the nbgitpuller link printed by the set-up command
-            link = re.search(r"nbgitpuller link\): (\S+)", "".join(hub["lines"])).group(1)
-            started = time.monotonic()
-            page.goto(link, timeout=120_000)
-            page.wait_for_url(re.compile(rf".*/user/{user_name}/lab/tree/{COURSE_ID}/lectures.*"), timeout=180_000)
-            _timed(f"{user_name}: nbgitpuller link in Chromium", started)
-            page.screenshot(path=str(SCREENSHOTS / "02_after_nbgitpuller.png"))
+        # the nbgitpuller link printed by the set-up command
+        link = re.search(r"nbgitpuller link\): (\S+)", "".join(hub["lines"])).group(1)
+        started = time.monotonic()
+        page.goto(link, timeout=120_000)
+        page.wait_for_url(re.compile(rf".*/user/{user_name}/lab/tree/{COURSE_ID}/lectures.*"), timeout=180_000)
+        _timed(f"{user_name}: nbgitpuller link in Chromium", started)
+        page.screenshot(path=str(SCREENSHOTS / "02_after_nbgitpuller.png"))
 
-            # Nbgrader > Assignment List > Fetch, as a student does
-            started = time.monotonic()
-            page.locator(".lm-MenuBar-itemLabel", has_text="Nbgrader").first.click()
-            page.locator(".lm-Menu-itemLabel", has_text="Assignment List").first.wait_for(timeout=30_000)
-            menus = page.locator(".lm-Menu-itemLabel").all_inner_texts()  # the open Nbgrader menu
-            page.locator(".lm-Menu-itemLabel", has_text="Assignment List").first.click()
-            fetch = page.locator("#released_assignments_list button", has_text="Fetch").first
-            fetch.wait_for(timeout=120_000)
-            page.screenshot(path=str(SCREENSHOTS / "03_assignment_list.png"))
-            fetch.click()
-            page.locator("#fetched_assignments_list", has_text=A1).first.wait_for(timeout=120_000)
-            _timed(f"{user_name}: fetch in the Assignment List (Chromium)", started)
-            page.screenshot(path=str(SCREENSHOTS / "04_fetched.png"))
-            return page, browser, playwright, menus
-        except BaseException:
-            browser.close()
-            raise
+        # Nbgrader > Assignment List > Fetch, as a student does
+        started = time.monotonic()
+        page.locator(".lm-MenuBar-itemLabel", has_text="Nbgrader").first.click()
+        page.locator(".lm-Menu-itemLabel", has_text="Assignment List").first.wait_for(timeout=30_000)
+        menus = page.locator(".lm-Menu-itemLabel").all_inner_texts()  # the open Nbgrader menu
+        page.locator(".lm-Menu-itemLabel", has_text="Assignment List").first.click()
+        fetch = page.locator("#released_assignments_list button", has_text="Fetch").first
+        fetch.wait_for(timeout=120_000)
+        page.screenshot(path=str(SCREENSHOTS / "03_assignment_list.png"))
+        fetch.click()
+        page.locator("#fetched_assignments_list", has_text=A1).first.wait_for(timeout=120_000)
+        _timed(f"{user_name}: fetch in the Assignment List (Chromium)", started)
+        page.screenshot(path=str(SCREENSHOTS / "04_fetched.png"))
+        return page, browser, playwright, menus
+    except BaseException:
+        browser.close()
+        playwright.stop()
+        raise
 
 
 def test_a_class_on_the_hub(hub):
@@ -432,7 +433,7 @@ def test_a_class_on_the_hub(hub):
 
     assert [len(submissions(s)) for s in STUDENTS] == [2, 1, 1]
     for entry in inbound.iterdir():  # private modes, the instructors' group
-        assert oct(entry.stat().st_mode & 0o7777) == "0o2750", entry
+        assert oct(entry.stat().st_mode & 0o7777) == "0o750", entry
         assert grp.getgrgid(entry.stat().st_gid).gr_name == "butterfly-instructors"
         assert oct((entry / f"{NAME}.ipynb").stat().st_mode & 0o777) == "0o640"
 
@@ -544,17 +545,18 @@ def test_a_class_on_the_hub(hub):
 
     pull(ada)
     lectures = Path(pwd.getpwnam(ADA).pw_dir) / COURSE_ID / "lectures"
-    first = sorted(lectures.glob("[0-9][0-9]_*.ipynb"))[0]
-    edited = ada.get_notebook(f"{COURSE_ID}/lectures/{first.name}")
-    edited["cells"].insert(0, {"cell_type": "markdown", "metadata": {}, "source": "ada's own note"})
-    ada.put_notebook(f"{COURSE_ID}/lectures/{first.name}", edited)
+    first = sorted(p for p in lectures.glob("[0-9][0-9]_*") if p.suffix in (".md", ".ipynb"))[0]
+    contents = f"{ada.server}/api/contents/{COURSE_ID}/lectures/{first.name}"
+    text = ada.api.get(contents, params={"type": "file", "format": "text"}, timeout=60).json()["content"]
+    reply = ada.api.put(contents, json={"type": "file", "format": "text", "content": "ada's own note\n" + text},
+                        timeout=60)  # what saving in the editor does
+    assert reply.status_code == 200, reply.text[:500]
     # the course publishes a change to that same notebook and a new file
     work = Path(f"/tmp/bfehub-material-{os.getpid()}")
     git = ["git", "-c", "user.name=t", "-c", "user.email=t@localhost"]
     subprocess.run([*git, "clone", "--quiet", query["repo"], str(work)], check=True)
-    notebook = json.loads((work / "lectures" / first.name).read_text())
-    notebook["cells"].append({"cell_type": "markdown", "metadata": {}, "source": "an upstream correction"})
-    (work / "lectures" / first.name).write_text(json.dumps(notebook))
+    upstream = (work / "lectures" / first.name).read_text()
+    (work / "lectures" / first.name).write_text(upstream.replace("\n", "\nan upstream correction\n", 1))
     (work / "lectures" / "NEWS.md").write_text("new material\n")
     subprocess.run([*git, "-C", str(work), "commit", "--quiet", "-am", "x"], check=True)
     subprocess.run([*git, "-C", str(work), "add", "lectures/NEWS.md"], check=True)

@@ -17,9 +17,10 @@
 # EXCHANGE  the nbgrader exchange root (default /srv/nbgrader/exchange)
 #
 # Everything under PREFIX is world-readable, nothing is world-writable. Safe to run again: the
-# venv is rebuilt only when environment.txt, the interpreter or VENV_STEPS_VERSION changed (a
-# sha256 in PREFIX/venv/.build-stamp); the course package and the exchange module are reinstalled
-# when they changed (PREFIX/venv/.package-stamp); the settings are always rewritten.
+# venv is made anew only when the interpreter or VENV_STEPS_VERSION changed; a changed
+# environment.txt is pip-installed into the existing venv; the course package and the exchange
+# module are reinstalled when they changed (sha256 stamps in PREFIX/venv/.*-stamp); the settings
+# are always rewritten.
 set -euo pipefail
 
 die() { printf '[build-env] error: %s\n' "$*" >&2; exit 1; }
@@ -80,27 +81,39 @@ fi
 # What the venv is built from: a change in any of these rebuilds it.
 # Bump when the venv's build steps below change (edits elsewhere in this script do not rebuild it).
 VENV_STEPS_VERSION=1
-stamp="$( { "$PYTHON" -c 'import sys; print(sys.executable, sys.version)'; echo "steps $VENV_STEPS_VERSION";
-            sha256sum <"$SOURCE/environment.txt"; } | sha256sum | cut -d' ' -f1)"
+interpreter_stamp="$( { "$PYTHON" -c 'import sys; print(sys.executable, sys.version)'; echo "steps $VENV_STEPS_VERSION"; } \
+        | sha256sum | cut -d' ' -f1)"
+environment_stamp="$(sha256sum <"$SOURCE/environment.txt" | cut -d' ' -f1)"
 package_stamp="$( { sha256sum "$SOURCE/pyproject.toml" "$HERE/nbgrader_exchange.py";
           (cd "$SOURCE" && find butterfly_edu -name '*.py' -o -name '*.md' | LC_ALL=C sort | xargs sha256sum); } \
         | sha256sum | cut -d' ' -f1)"
+pip_opts=(--disable-pip-version-check --no-input --progress-bar off)
 
-if [[ -x "$VENV/bin/python" && -f "$VENV/.build-stamp" && "$(cat "$VENV/.build-stamp")" == "$stamp" ]]; then
-    say "the course environment in $VENV is up to date"
-else
-    say "building the course environment in $VENV"
-    "$PYTHON" -m venv --clear "$VENV" || die "'$PYTHON -m venv' failed (Debian: apt-get install python3-venv)"
-    pip_opts=(--disable-pip-version-check --no-input --progress-bar off)
+install_environment() {
     # environment.txt ends with "-e ." (the repository, editable): here the course package is
-    # installed as a copy, so the users never need to read SOURCE.
+    # installed as a copy (below), so the users never need to read SOURCE.
+    local requirements
     requirements="$(mktemp)"
     grep -v -x -e '-e \.' "$SOURCE/environment.txt" >"$requirements"
     "$VENV/bin/python" -m pip install "${pip_opts[@]}" -r "$requirements" || die "pip install -r environment.txt failed"
     rm -f "$requirements"
-        "$VENV/bin/python" -m ipykernel install --sys-prefix --name butterfly-edu \
+    printf '%s\n' "$environment_stamp" >"$VENV/.environment-stamp"
+}
+
+if [[ -x "$VENV/bin/python" && "$(cat "$VENV/.interpreter-stamp" 2>/dev/null)" == "$interpreter_stamp" ]]; then
+    if [[ "$(cat "$VENV/.environment-stamp" 2>/dev/null)" == "$environment_stamp" ]]; then
+        say "the course environment in $VENV is up to date"
+    else  # same interpreter: pip adds or changes only what environment.txt changed
+        say "updating the course environment in $VENV (environment.txt changed)"
+        install_environment
+    fi
+else
+    say "building the course environment in $VENV"
+    "$PYTHON" -m venv --clear "$VENV" || die "'$PYTHON -m venv' failed (Debian: apt-get install python3-venv)"
+    install_environment
+    "$VENV/bin/python" -m ipykernel install --sys-prefix --name butterfly-edu \
         --display-name "Python (butterfly-edu)" >/dev/null || die "installing the kernel spec failed"
-    printf '%s\n' "$stamp" >"$VENV/.build-stamp"
+    printf '%s\n' "$interpreter_stamp" >"$VENV/.interpreter-stamp"
     rm -f "$VENV/.package-stamp"
 fi
 
@@ -108,8 +121,13 @@ fi
 # (cheap: the rest of the venv stays).
 if [[ ! -f "$VENV/.package-stamp" || "$(cat "$VENV/.package-stamp")" != "$package_stamp" ]]; then
     say "installing the course package from $SOURCE"
+    # from a copy of the package's sources: pip builds in the source tree (build/), and SOURCE is
+    # someone's working tree
+    package_src="$(mktemp -d)"
+    cp -r "$SOURCE/pyproject.toml" "$SOURCE/README.md" "$SOURCE/butterfly_edu" "$package_src/"
     "$VENV/bin/python" -m pip install --disable-pip-version-check --no-input --progress-bar off --quiet \
-        --no-deps --force-reinstall "$SOURCE" || die "installing the course package failed"
+        --no-deps --force-reinstall "$package_src" || die "installing the course package failed"
+    rm -rf "$package_src"
     # nbgrader's exchange with atomic submissions and owner-checked collect (nbgrader_exchange.py)
     site="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
     install -m 644 "$HERE/nbgrader_exchange.py" "$site/butterfly_edu_exchange.py"

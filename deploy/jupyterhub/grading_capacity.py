@@ -7,13 +7,15 @@ Run from the repository root with the course venv::
 
 For each assignment, a temporary copy of ``grader/`` gets ``--submissions`` submissions (the
 master's own files, so each must score full marks), and the public command
-``butterfly-edu grade --course COPY autograde A --jobs J`` grades them. Measured: its wall time and
+``butterfly-edu grade --course COPY autograde A --jobs J`` grades them (an item that is graded by hand
+in formgrader, as in a5, is reported for every student and accepted). Measured: its wall time and
 the CPU time of it and all its descendants (nbgrader workers, sandboxed kernels, the re-check), from a
 cgroup of its own. Projected to
 ``--class-size`` students:
 
 - on this machine: wall time scaled by class-size / submissions (the per-student work dominates;
-  the fixed start-up is included, so this slightly overstates);
+  the fixed start-up is included, so this slightly overstates), and, for a machine like this one
+  but idle, CPU seconds per submission x class size / its cores;
 - on a grading server with ``--target-cores`` cores: CPU seconds per submission x class size /
   cores, i.e. ideal scaling with one job per core (the serial merge into the gradebook, a few ms per
   student, is ignored). On a loaded machine the wall time is inflated but the CPU time is not, which
@@ -102,7 +104,10 @@ def measure(assignment, submissions, jobs, workdir):
     done = subprocess.run(grade_command(course, "autograde", assignment, "--jobs", str(jobs), "--no-progress"),
                           capture_output=True, text=True, env=env, preexec_fn=METER.preexec)
     wall, cpu = time.perf_counter() - started, children_cpu() - cpu
-    full = done.returncode == 0 and _all_full_marks(course, assignment, submissions)
+    # an assignment with an item graded by hand (a5) exits with 3 and names it for every student
+    attention = [line for line in done.stdout.splitlines() if line.startswith("  ") and ": " in line]
+    by_hand = done.returncode == 3 and attention and all("to grade by hand" in line for line in attention)
+    full = (done.returncode == 0 and _all_full_marks(course, assignment, submissions)) or bool(by_hand)
     if not full:
         print(f"{assignment}: not every submission got full marks (exit {done.returncode}):\n"
               f"{done.stdout[-1500:]}\n{done.stderr[-1500:]}", file=sys.stderr)
@@ -131,20 +136,24 @@ def main(argv=None):
     n, size, cores = args.submissions, args.class_size, args.target_cores
     print(f"{n} submissions per assignment, --jobs {args.jobs}, on {os.cpu_count()} cores "
           f"(load average {os.getloadavg()[0]:.1f} at the start); CPU time by {METER.method}\n")
+    here_cores = os.cpu_count() or 1
     print(f"| assignment | wall, {n} subs | CPU s / sub | {size} subs here (wall x {size}/{n}) "
+          f"| {size} subs on {here_cores} idle cores (CPU/sub x {size}/{here_cores}) "
           f"| {size} subs on {cores} cores (CPU/sub x {size}/{cores}) |")
-    print("|---|---|---|---|---|")
-    ok, totals = True, [0.0, 0.0]
+    print("|---|---|---|---|---|---|")
+    ok, totals = True, [0.0, 0.0, 0.0]
     with tempfile.TemporaryDirectory(prefix="grading-capacity-") as workdir:
         for assignment in assignments:
             wall, cpu, full = measure(assignment, n, args.jobs, Path(workdir))
             ok &= full
-            here, there = wall * size / n, cpu / n * size / cores
+            here, idle, there = wall * size / n, cpu / n * size / here_cores, cpu / n * size / cores
             totals[0] += here
-            totals[1] += there
+            totals[1] += idle
+            totals[2] += there
             print(f"| {assignment}{'' if full else ' (NOT all full marks)'} | {wall:.0f} s | {cpu / n:.1f} "
-                  f"| {here / 60:.0f} min | {there / 60:.1f} min |", flush=True)
-    print(f"| all {len(assignments)} | | | {totals[0] / 60:.0f} min | {totals[1] / 60:.1f} min |")
+                  f"| {here / 60:.0f} min | {idle / 60:.0f} min | {there / 60:.1f} min |", flush=True)
+    print(f"| all {len(assignments)} | | | {totals[0] / 60:.0f} min | {totals[1] / 60:.0f} min "
+          f"| {totals[2] / 60:.1f} min |")
     print(f"(load average {os.getloadavg()[0]:.1f} at the end)")
     METER.close()
     return 0 if ok else 1

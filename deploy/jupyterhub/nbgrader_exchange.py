@@ -13,7 +13,7 @@ it) and follows symbolic links while copying.
   only then renamed to the final name: one ``rename(2)`` in the same folder, so the submission is
   either whole or absent;
 - only regular files and folders are copied (no symbolic links, FIFOs or devices);
-- files get mode 640 and folders 2750: the student and the group of ``inbound`` (the
+- files get mode 640 and folders 750: the student and the group of ``inbound`` (the
   instructors' group, which ``inbound``'s set-group-id bit gives to every submission) can read
   them, other students cannot, even knowing the name;
 - the submission is named after the unix user who runs it: nbgrader's ``--student`` option would
@@ -49,7 +49,7 @@ from nbgrader.utils import check_mode
 #: Prefix of a submission that is still being written.
 PARTIAL_PREFIX = ".partial-"
 FILE_MODE = 0o640
-DIR_MODE = 0o2750
+DIR_MODE = 0o750  # a student outside the group cannot keep set-group-id; the group is set already
 
 
 def _copy_regular(src, dest, ignore):
