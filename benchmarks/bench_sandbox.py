@@ -132,7 +132,7 @@ def run(submissions, rounds, jobs):
 
 
 def report(result, kernel_times):
-    """The two tables and the verdict; returns True if the target holds (best round of each kind)."""
+    """The two tables and the verdict; returns True if the target holds (median ratio of the rounds)."""
     n = result["submissions"]
     lines = [f"{n} submissions of a1, {result['jobs']} jobs, {result['rounds']} round(s) each, alternating; "
              f"sandbox kinds seen: {', '.join(result['kinds'])}",
@@ -141,10 +141,14 @@ def report(result, kernel_times):
     for sandboxed, label in ((True, "bwrap"), (False, "unsandboxed")):
         walls = [w / n for w in result["measured"][sandboxed]]
         best[sandboxed] = min(walls)
-        lines.append(f"{label:<12} {min(walls):>24.2f} {sum(walls) / len(walls):>8.2f}")
-    ratio = best[True] / best[False]
+        lines.append(f"{label:<12} {min(walls):>24.2f} {sum(walls) / len(walls):>8.2f}   rounds: "
+                     + " ".join(f"{w:.2f}" for w in walls))
+    # each round grades both kinds back to back: its ratio sees the same machine load on both sides
+    paired = sorted(a / b for a, b in zip(result["measured"][True], result["measured"][False]))
+    ratio = paired[len(paired) // 2] if len(paired) % 2 else (paired[len(paired) // 2 - 1] + paired[len(paired) // 2]) / 2
     ok = ratio <= 1 + TARGET_OVERHEAD
-    lines.append(f"sandbox / unsandboxed per submission (best): {ratio:.3f}; target <= {1 + TARGET_OVERHEAD:.2f}: "
+    lines.append(f"sandbox / unsandboxed per submission, median of the rounds' ratios "
+                 f"({', '.join(f'{p:.3f}' for p in paired)}): {ratio:.3f}; target <= {1 + TARGET_OVERHEAD:.2f}: "
                  f"{'PASS' if ok else 'FAIL'}")
     lines.append("")
     lines.append(f"one grading kernel, {len(kernel_times[True])} starts of each kind: median seconds")
