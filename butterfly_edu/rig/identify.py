@@ -63,7 +63,7 @@ from ..parameters import NTNU2021_WAIST_FIT, ParameterError, RobotParameters, pr
 from ..solution import SolutionFileError
 from ..untrusted import MiB, UntrustedFileError, find_non_finite, read_bounded
 from .base import RigError
-from .fidelity import RollingModel, camera_state, load_contour, load_recording, local_polynomial, split_runs
+from .fidelity import RollingModel, camera_state, load_contour, load_recording, split_runs
 
 __all__ = [
     "PRESET_SCHEMA", "FrameIdentification", "identify_frame", "fit_rolling_radius", "BallIdentification",
