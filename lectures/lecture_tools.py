@@ -27,7 +27,7 @@ from PIL import Image as PILImage
 
 import butterfly_edu as be
 from butterfly_edu.geometry import BallCurve, Butterfly, GeometryError, edge_geometry
-from butterfly_edu.planning import PlanRequirements
+from butterfly_edu.planning import FAMILIES, PlanRequirements, family_named
 
 __all__ = [
     "start_lecture",
@@ -41,6 +41,7 @@ __all__ = [
     "checks",
     "CurveExplorer",
     "ServoExplorer",
+    "single_edge_robot",
     "draw_two_edge_contact",
 ]
 
@@ -449,58 +450,101 @@ class CurveExplorer(_BlitFigure):
 
 
 def _family(robot, family, c):
-    from butterfly_edu.planning import nearly_level_constraint, sinusoidal_constraint
+    """The servo constraint of ``family`` (a key or display name of ``planning.FAMILIES``) at c."""
+    return family_named(family)(robot, (c,))
 
-    if family == "nearly level":
-        return nearly_level_constraint(robot, c)
-    if family == "sinusoidal":
-        return sinusoidal_constraint(c)
-    raise ValueError(f"unknown family {family!r}; choose 'nearly level' or 'sinusoidal'")
+
+def single_edge_robot(robot):
+    """The same ball on a single edge: ``r_f = 0``, so ``R = R_b``, with the hollow ball's ``J_b`` kept.
+
+    Examples
+    --------
+    >>> import butterfly_edu as be
+    >>> rig = be.ButterflyRobot()
+    >>> edge = single_edge_robot(rig)
+    >>> edge.params.rolling_radius == rig.params.ball_radius, edge.params.ball_inertia == rig.params.ball_inertia
+    (True, True)
+    """
+    return be.ButterflyRobot(robot.params.replace(rail_half_gap=0.0))
 
 
 class ServoExplorer(_BlitFigure):
-    """Servo constraint explorer: alpha and gamma, the phase plane and the periodic orbit's margins.
+    """Servo constraint explorer: coefficients, phase plane, margins, Theta(phi) and the frame's motion.
 
-    For a family (``"nearly level"``: the 2015 constraint whose contact tangent is inclined
-    ``atan(c sin 2 phi)`` in the world; ``"sinusoidal"``: ``Theta = phi + c sin 2 phi``) with
-    parameter c and a target mean speed, the figure shows
+    For a family of :data:`butterfly_edu.planning.FAMILIES` (the registry: ``"nearly_level"``, the
+    2015 constraint whose contact tangent is inclined ``atan(c sin 2 phi)`` in the world;
+    ``"sinusoidal"``: ``Theta = phi + c sin 2 phi``; ...) with parameter c and a target mean speed,
+    the figure shows
 
-    * ``alpha(phi)`` and ``gamma(phi)`` (normalised; the zeros of alpha are marked),
     * the phase plane ``(phi, phi_d)``: level sets of the integral of motion, the regions where
       the contact is lost (``F_n <= 0``) or the ball slips (``|F_t| >= mu_eff F_n``), and the
       periodic one-directional orbit of :func:`butterfly_edu.planning.periodic_orbit`,
-    * the orbit's margins against the requirements.
+    * ``alpha(phi)`` and ``gamma(phi)`` (normalised; the zeros of alpha are marked),
+    * the orbit's margins against assignment a5's requirements,
+    * the servo constraint ``Theta(phi)`` and the frame drawn at four instants of the orbit.
+
+    ``single_edge=True`` puts the same ball on a single edge (``R = R_b``, the hollow ball's
+    ``J_b``; :func:`single_edge_robot`): there the ``gamma = 0`` design (nearly level, ``c = 0``)
+    has zeros of alpha, which the rig's two plates do not.
 
     Everything is computed by the library (``ReducedDynamics`` and ``planning``); this class only
     draws. The phase plane shows ``phi_d >= 0``: the reduced dynamics are time-reversible, so the
     lower half is the mirror image.
+
+    Examples
+    --------
+    >>> explorer = ServoExplorer()                                  # doctest: +SKIP
+    >>> png = explorer.update("nearly_level", 0.0, 2.0, single_edge=True)   # doctest: +SKIP
+    >>> explorer.last_alpha_zeros.size                               # doctest: +SKIP
+    4
     """
 
-    FAMILIES = {"nearly level": (-0.12, 0.12, 0.005, 0.05), "sinusoidal": (-0.4, 0.4, 0.01, -0.2)}
     #: The graded requirements of assignment a5 (the planner's defaults), shown and judged here.
     REQUIREMENTS = PlanRequirements()
     SPEED_RANGE = (0.5, 4.0, 0.1, 2.0)
     PHI_D_MAX = 8.0
+    #: Instants of the frame drawing, as fractions of the orbit's period (a half turn of the ball).
+    INSTANTS = (0.0, 0.25, 0.5, 0.75)
+    INSTANT_COLOURS = ("black", "orange", "green", "purple")
+    DEFAULT_FAMILY = "nearly_level"
 
     def __init__(self, robot=None, n=100, levels=14, dpi=96):
-        super().__init__((10.5, 5.4), dpi)
+        super().__init__((14.0, 5.6), dpi)
         self.robot = robot or be.ButterflyRobot()
+        self._robots = {False: self.robot}
         self.n = n
         self.levels = levels
         self.phi = np.linspace(0.0, np.pi, n)
         self.phi_d = np.linspace(0.0, self.PHI_D_MAX, n)
         self.phi_fine = np.linspace(0.0, np.pi, 181)
-        grid = self.figure.add_gridspec(2, 2, width_ratios=(1.3, 1.0), hspace=0.55, wspace=0.42,
-                                        left=0.065, right=0.98, top=0.84, bottom=0.1)
+        grid = self.figure.add_gridspec(2, 3, width_ratios=(1.25, 1.0, 0.8), hspace=0.62, wspace=0.46,
+                                        left=0.05, right=0.99, top=0.82, bottom=0.1)
         self.ax_phase = self.figure.add_subplot(grid[:, 0])
         self.ax_coef = self.figure.add_subplot(grid[0, 1])
         self.ax_margin = self.figure.add_subplot(grid[1, 1])
+        self.ax_theta = self.figure.add_subplot(grid[0, 2])
+        self.ax_frame = self.figure.add_subplot(grid[1, 2])
         self._setup_phase()
         self._setup_coefficients()
         self._setup_margins()
+        self._setup_constraint()
+        self._setup_frame()
         self.freeze()
         self.last_orbit = None
         self.last_error = None
+        self.last_alpha_zeros = np.array([])
+
+    @staticmethod
+    def family_options():
+        """``(display name, key)`` of every family of :data:`butterfly_edu.planning.FAMILIES`, for a dropdown."""
+        return [(family.display_name, family.name) for family in FAMILIES.values()]
+
+    def robot_for(self, single_edge=False):
+        """The rig's robot, or the same ball on a single edge (made once)."""
+        single_edge = bool(single_edge)
+        if single_edge not in self._robots:
+            self._robots[single_edge] = single_edge_robot(self.robot)
+        return self._robots[single_edge]
 
     # -- static parts --------------------------------------------------------------------------
     def _setup_phase(self):
@@ -528,9 +572,10 @@ class ServoExplorer(_BlitFigure):
             ax.plot([], [], color=OKABE_ITO["blue"], linewidth=3, label="periodic orbit")[0],
             ax.plot([], [], color=OKABE_ITO["purple"], linestyle="--", label=r"$\alpha = 0$")[0],
         ]
+        ax.set_title("phase plane of the motion generator", fontsize="medium", pad=40)
         # Above the axes, so that it is static and never hides the regions.
         ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.01), fontsize="small", ncols=3,
-                  borderaxespad=0.0, title="phase plane of the motion generator", title_fontsize="medium")
+                  borderaxespad=0.0)
         self.phase_warning = self.dynamic(_warning_text(ax, 0.5, 0.45))
 
     def _setup_coefficients(self):
@@ -550,9 +595,13 @@ class ServoExplorer(_BlitFigure):
                                            label=r"$\alpha = 0$")
         for artist in (self.alpha_line, self.gamma_line, self.alpha_zero_marks):
             self.dynamic(artist)
-        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), fontsize="small", ncols=3, borderaxespad=0.0,
-                  title=r"coefficients of $\alpha\ddot{\phi} + \beta\dot{\phi}^2 + \gamma = 0$",
-                  title_fontsize="medium")
+        # {}^2: mathtext sets a superscript on an accented letter (\dot\phi^2) above the dot, oddly
+        ax.set_title(r"coefficients of $\alpha\,\ddot{\phi} + \beta\,\dot{\phi}{}^2 + \gamma = 0$",
+                     fontsize="medium", pad=26)
+        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), fontsize="small", ncols=3, borderaxespad=0.0)
+        self.coef_info = self.dynamic(ax.text(0.99, 0.04, "", transform=ax.transAxes, ha="right", va="bottom",
+                                              fontsize="small", color=OKABE_ITO["vermillion"], zorder=9,
+                                              bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "none"}))
 
     MARGINS = (
         (r"min $F_n/(m g)$", "min_normal_force_ratio", ">="),
@@ -580,24 +629,66 @@ class ServoExplorer(_BlitFigure):
         ax.axvline(0.0, color="0.3", linewidth=0.8)
         for yi, limit in zip(y, self.limits()):   # each bar's own requirement
             ax.plot([limit, limit], [yi - 0.42, yi + 0.42], color=OKABE_ITO["vermillion"], linewidth=2)
-        ax.set_xlabel("ratio [-]; red mark: the requirement of assignment a5")
-        ax.set_title("margins of the periodic orbit against a5's requirements", fontsize="medium")
+        ax.set_xlabel("ratio [-]; red mark: a5's requirement")
+        ax.set_title("margins of the orbit (assignment a5)", fontsize="medium")
         ax.grid(False)
         self.bar_texts = [self.dynamic(ax.text(0.0, yi, "", va="center", ha="left", fontsize="small",
                                                family="monospace")) for yi in y]
         self.margin_warning = self.dynamic(ax.text(0.5, 0.5, "", transform=ax.transAxes, ha="center", va="center",
                                                    color=OKABE_ITO["vermillion"], fontweight="bold", visible=False))
 
+    def _setup_constraint(self):
+        ax = self.ax_theta
+        ax.set_xlim(0.0, np.pi)
+        ax.set_ylim(-0.7, np.pi + 0.7)
+        ticks = np.linspace(0, np.pi, 5)
+        names = ["0", r"$\pi/4$", r"$\pi/2$", r"$3\pi/4$", r"$\pi$"]
+        ax.set_xticks(ticks, names)
+        ax.set_yticks(ticks, names)
+        ax.set_xlabel(r"ball angle $\phi$ [rad]")
+        ax.set_ylabel(r"frame angle $\theta$ [rad]")
+        ax.plot([0.0, np.pi], [0.0, np.pi], color="0.5", linestyle=":", linewidth=1, label=r"$\theta = \phi$")
+        (self.theta_line,) = ax.plot(self.phi_fine, np.zeros_like(self.phi_fine), color=OKABE_ITO["blue"],
+                                     linewidth=2, label=r"$\Theta(\phi)$; dots: instants below")
+        self.dynamic(self.theta_line)
+        self.theta_marks = [self.dynamic(ax.plot([], [], linestyle="none", marker="o", markersize=7,
+                                                 color=OKABE_ITO[colour], zorder=5)[0])
+                            for colour in self.INSTANT_COLOURS]
+        ax.set_title(r"servo constraint $\theta = \Theta(\phi)$", fontsize="medium")
+        ax.legend(loc="upper left", fontsize="small")
+
+    def _setup_frame(self):
+        ax = self.ax_frame
+        edge = np.asarray(self.robot.params.shape.edge_point(np.linspace(0.0, 2 * np.pi, 241)))
+        reach = 1.12 * float(np.max(np.hypot(*edge)) + self.robot.params.ball_radius) * 1e3
+        ax.set_xlim(-reach, reach)
+        ax.set_ylim(-reach, reach)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [mm]")
+        ax.set_ylabel("y [mm]")
+        ax.plot([0.0], [0.0], marker="o", markersize=4, color="k", zorder=6)
+        self.frame_lines, self.ball_patches = [], []
+        for colour in self.INSTANT_COLOURS:
+            (line,) = ax.plot([], [], color=OKABE_ITO[colour], linewidth=1.4, zorder=2)
+            self.frame_lines.append(self.dynamic(line))
+            ball = Circle((0.0, 0.0), self.robot.params.ball_radius * 1e3, facecolor=to_rgba(OKABE_ITO[colour], 0.55),
+                          edgecolor=OKABE_ITO[colour], zorder=3)
+            ax.add_patch(ball)
+            self.ball_patches.append(self.dynamic(ball))
+        ax.set_title("frame and ball at t = 0, T/4, T/2, 3T/4\n(T: the orbit's half-turn time)", fontsize="medium")
+        self.frame_info = self.dynamic(ax.text(0.5, 0.5, "", transform=ax.transAxes, ha="center", va="center",
+                                               fontsize="small", color=OKABE_ITO["vermillion"], visible=False))
+
     # -- computations (library), cached by parameters ------------------------------------------
     @lru_cache(maxsize=64)
-    def _plane(self, family, c):
-        vhc = _family(self.robot, family, c)
-        reduced = self.robot.reduced_dynamics(vhc)
+    def _plane(self, family, c, single_edge=False):
+        robot = self.robot_for(single_edge)
+        vhc = _family(robot, family, c)
+        reduced = robot.reduced_dynamics(vhc)
         alpha, beta, gamma = reduced.coefficients(self.phi_fine)
         with np.errstate(all="ignore"):
             regions = reduced.forbidden_regions(self.phi[:, None], self.phi_d[None, :])
-        signs = np.sign(alpha)
-        zeros = self.phi_fine[:-1][signs[:-1] * signs[1:] <= 0]
+        zeros = reduced.alpha_zeros(0.0, np.pi, samples=1024)
         portrait = None
         if zeros.size == 0:
             with np.errstate(all="ignore"):
@@ -605,23 +696,31 @@ class ServoExplorer(_BlitFigure):
         return vhc, alpha, gamma, regions["contact_lost"], regions["slip"], zeros, portrait
 
     @lru_cache(maxsize=256)
-    def _orbit(self, family, c, speed):
+    def _orbit(self, family, c, speed, single_edge=False):
         from butterfly_edu.planning import periodic_orbit
 
-        vhc = self._plane(family, c)[0]
+        vhc = self._plane(family, c, single_edge)[0]
         try:
-            return periodic_orbit(self.robot, vhc, mean_speed=speed, samples=801, time_samples=201), None
+            return periodic_orbit(self.robot_for(single_edge), vhc, mean_speed=speed, samples=801,
+                                  time_samples=201), None
         except ValueError as error:  # NoPeriodicOrbitError is a ValueError
             return None, error
 
     # -- update --------------------------------------------------------------------------------
-    def update(self, family="nearly level", c=0.03, speed=2.0):
-        """Redraw for a constraint family, its parameter c and a mean speed (rad/s); PNG bytes."""
-        c, speed = round(float(c), 6), round(float(speed), 6)
-        vhc, alpha, gamma, lost, slip, zeros, portrait = self._plane(family, c)
-        orbit, error = self._orbit(family, c, speed)
-        self.last_orbit, self.last_error = orbit, error
-        self.status = (f"{html.escape(vhc.name)}: <b style='color:{OKABE_ITO['vermillion']}'>no periodic orbit</b> "
+    def update(self, family=DEFAULT_FAMILY, c=None, speed=2.0, single_edge=False):
+        """Redraw for a family (key or display name), its parameter c, a mean speed (rad/s) and the
+        ball on the rig's two plates or on a single edge; PNG bytes."""
+        family = family_named(family).name
+        c = FAMILIES[family].slider[3] if c is None else c
+        c, speed, single_edge = round(float(c), 6), round(float(speed), 6), bool(single_edge)
+        vhc, alpha, gamma, lost, slip, zeros, portrait = self._plane(family, c, single_edge)
+        orbit, error = self._orbit(family, c, speed, single_edge)
+        robot = self.robot_for(single_edge)
+        self.last_orbit, self.last_error, self.last_alpha_zeros = orbit, error, zeros
+        where = ("single edge, R = R_b = {:.2f} mm".format(robot.params.rolling_radius * 1e3) if single_edge
+                 else "rig: two plates, R = {:.2f} mm".format(robot.params.rolling_radius * 1e3))
+        name = f"{html.escape(vhc.name)} ({where})"
+        self.status = (f"{name}: <b style='color:{OKABE_ITO['vermillion']}'>no periodic orbit</b> "
                        f"({html.escape(str(error))})")
         # coefficients
         alpha_scale = float(np.max(np.abs(alpha)))
@@ -629,6 +728,8 @@ class ServoExplorer(_BlitFigure):
         self.alpha_line.set_ydata(alpha / alpha_scale)
         self.gamma_line.set_ydata(gamma / gamma_scale if gamma_scale > 1e-12 else np.zeros_like(gamma))
         self.alpha_zero_marks.set_data(zeros, np.zeros_like(zeros))
+        self.coef_info.set_text(f"{zeros.size} zeros of $\\alpha$: singular" if zeros.size else "")
+        self.coef_info.set_visible(bool(zeros.size))
         # forbidden regions as one RGBA image (phi along x, phi_d along y)
         image = np.zeros((self.n, self.n, 4))
         image[lost.T] = to_rgba(OKABE_ITO["vermillion"], 0.6)
@@ -647,6 +748,8 @@ class ServoExplorer(_BlitFigure):
                                                                    levels=np.linspace(low, high, self.levels),
                                                                    colors="0.3", linewidths=0.8, zorder=2,
                                                                    negative_linestyles="solid"))
+        self.theta_line.set_ydata(vhc(self.phi_fine))
+        self._draw_instants(robot, orbit)
         # orbit and margins
         if orbit is None:
             self.orbit_line.set_visible(False)
@@ -682,10 +785,63 @@ class ServoExplorer(_BlitFigure):
                    if feasible else
                    "<b style='color:{}'>not feasible</b>: a requirement of a5 is violated (red bar)"
                    .format(OKABE_ITO["vermillion"]))
-        self.status = (f"{html.escape(vhc.name)}: max|&alpha;| = {alpha_scale:.3g} kg m&sup2;, "
+        self.status = (f"{name}: max|&alpha;| = {alpha_scale:.3g} kg m&sup2;, "
                        f"max|&gamma;| = {gamma_scale:.3g} N m; periodic orbit: {orbit.period:.3f} s per half turn, "
                        f"mean speed {orbit.mean_speed:.2f} rad/s; {verdict}")
         return self.png()
+
+    def _draw_instants(self, robot, orbit):
+        """The frame and the ball at the :data:`INSTANTS` of the orbit, and their dots on Theta(phi)."""
+        artists = (*self.frame_lines, *self.ball_patches, *self.theta_marks)
+        if orbit is None:
+            for artist in artists:
+                artist.set_visible(False)
+            self.frame_info.set_text("no orbit to draw")
+            self.frame_info.set_visible(True)
+            return
+        self.frame_info.set_visible(False)
+        edge = np.asarray(robot.params.shape.edge_point(np.linspace(0.0, 2 * np.pi, 241))) * 1e3
+        for fraction, line, ball, mark in zip(self.INSTANTS, self.frame_lines, self.ball_patches, self.theta_marks):
+            t = fraction * orbit.period
+            theta = float(np.interp(t, orbit.t, orbit.theta_t))
+            phi = float(np.interp(t, orbit.t, orbit.phi_t))
+            c, s = np.cos(theta), np.sin(theta)
+            line.set_data(c * edge[0] - s * edge[1], s * edge[0] + c * edge[1])
+            ball.set_center(tuple(robot.ball_position((theta, phi)) * 1e3))
+            mark.set_data([phi], [theta])
+            for artist in (line, ball, mark):
+                artist.set_visible(True)
+
+    def interactive(self):
+        """The explorer's controls and live figure, as one ipywidgets box (for a lecture cell).
+
+        The family dropdown lists :data:`butterfly_edu.planning.FAMILIES` by display name; choosing a
+        family sets the c slider to that family's ``slider = (min, max, step, default)``.
+        """
+        import ipywidgets as widgets
+
+        style, wide = {"description_width": "10em"}, widgets.Layout(width="34em")
+        low, high, step, start = FAMILIES[self.DEFAULT_FAMILY].slider
+        family = widgets.Dropdown(options=self.family_options(), value=self.DEFAULT_FAMILY,
+                                  description="servo constraint", style=style)
+        c_slider = widgets.FloatSlider(value=start, min=low, max=high, step=step, description="parameter c",
+                                       readout_format=".3f", style=style, layout=wide)
+        low_v, high_v, step_v, start_v = self.SPEED_RANGE
+        speed = widgets.FloatSlider(value=start_v, min=low_v, max=high_v, step=step_v,
+                                    description="mean speed [rad/s]", readout_format=".1f", style=style, layout=wide)
+        single_edge = widgets.Checkbox(value=False, description="single edge (R = R_b): the same ball on one edge",
+                                       style=style, layout=wide)
+
+        def new_family(change):
+            low, high, step, start = FAMILIES[change["new"]].slider
+            c_slider.min, c_slider.max = min(low, c_slider.min), max(high, c_slider.max)
+            c_slider.value = start
+            c_slider.min, c_slider.max, c_slider.step = low, high, step
+
+        family.observe(new_family, names="value")
+        self.controls = {"family": family, "c": c_slider, "speed": speed, "single_edge": single_edge}
+        figure = widgets.interactive_output(self.show, self.controls)
+        return widgets.VBox([family, c_slider, speed, single_edge, figure])
 
 
 # -- the ball between the two plates -----------------------------------------------------------

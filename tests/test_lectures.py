@@ -22,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 nbformat = pytest.importorskip("nbformat")
@@ -233,8 +234,7 @@ def test_servo_explorer_judges_by_the_graded_requirements(lecture_tools):
 
     required = PlanRequirements()            # what assignment a5 grades against
     explorer = lecture_tools.ServoExplorer()
-    low, high, step, start = explorer.FAMILIES["nearly level"]
-    png = explorer.update("nearly level", start, 2.0)     # the explorer's opening orbit meets them
+    png = explorer.update("nearly_level", 0.05, 2.0)     # the lecture's showcase orbit meets them
     assert png.startswith(b"\x89PNG") and explorer.last_error is None
     margins = explorer.last_orbit.margins
     assert margins["min_normal_force_ratio"] >= required.min_normal_force_ratio
@@ -242,14 +242,92 @@ def test_servo_explorer_judges_by_the_graded_requirements(lecture_tools):
     assert margins["min_abs_alpha_ratio"] >= required.min_alpha_ratio
     assert "not feasible" not in explorer.status and "feasible" in explorer.status
     # c = 0.03 keeps the contact (F_n > 0, friction use < 1) but uses more friction than a5 allows
-    explorer.update("nearly level", 0.03, 2.0)
+    explorer.update("nearly level", 0.03, 2.0)            # a display name works as well as the key
     margins = explorer.last_orbit.margins
     assert margins["min_normal_force_ratio"] > 0 and required.max_friction_usage < margins["max_friction_usage"] < 1
     assert "not feasible" in explorer.status
-    assert explorer.update("nearly level", -0.03, 2.0) != png
+    assert explorer.update("nearly_level", -0.03, 2.0) != png
     assert "not feasible" in explorer.status                 # this sign of c loses the contact
     explorer.update("sinusoidal", -0.2, 2.0)
     assert explorer.last_orbit is not None
+
+
+def test_servo_explorer_families_come_from_the_registry(lecture_tools):
+    """The dropdown lists planning.FAMILIES by display name; each family opens on its own slider."""
+    from butterfly_edu.planning import FAMILIES
+
+    assert not hasattr(lecture_tools.ServoExplorer, "FAMILIES"), "one registry: butterfly_edu.planning.FAMILIES"
+    explorer = lecture_tools.ServoExplorer()
+    box = explorer.interactive()
+    dropdown, c_slider = explorer.controls["family"], explorer.controls["c"]
+    assert dropdown in box.children
+    assert [label for label, _ in dropdown.options] == [f.display_name for f in FAMILIES.values()]
+    assert [key for _, key in dropdown.options] == list(FAMILIES)
+    for key, family in FAMILIES.items():
+        dropdown.value = key
+        assert (c_slider.min, c_slider.max, c_slider.step, c_slider.value) == pytest.approx(family.slider), key
+        explorer.update(key, c_slider.value, 2.0)
+        # the constraint drawn is the registry's, evaluated independently here
+        expected = family(explorer.robot, (c_slider.value,))(explorer.phi_fine)
+        assert np.allclose(explorer.theta_line.get_ydata(), expected), key
+
+
+def _kappa_criterion_zeros(robot, phi_max=np.pi):
+    """Zeros of alpha for the gamma = 0 design, from the curve alone: kappa = (m + J_b/R^2)/(m rho.n + J_b/R)."""
+    from scipy.optimize import brentq
+
+    p = robot.params
+    m, J_b, R = p.mass, p.ball_inertia, p.rolling_radius
+
+    def excess(phi):
+        point = robot.curve.at_phi(np.asarray(phi, dtype=float))
+        return point.curvature - (m + J_b / R**2) / (m * point.rho_dot_normal + J_b / R)
+
+    grid = np.linspace(0.0, phi_max, 2001)
+    values = excess(grid)
+    brackets = np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]
+    return np.array([brentq(lambda x: float(excess(x)), grid[i], grid[i + 1], xtol=1e-12) for i in brackets])
+
+
+def test_single_edge_toggle_shows_alpha_vanishing_for_gamma_zero(lecture_tools):
+    """Single edge (R = R_b, the hollow ball's J_b): alpha has zeros; on the rig's two plates none."""
+    import butterfly_edu as be
+
+    explorer = lecture_tools.ServoExplorer()
+    rig = explorer.robot
+    single = explorer.robot_for(single_edge=True)
+    assert single.params.rolling_radius == pytest.approx(rig.params.ball_radius)
+    assert single.params.ball_inertia == rig.params.ball_inertia
+    expected = _kappa_criterion_zeros(single)
+    assert expected.size >= 2, "the kappa criterion finds zeros on a single edge"
+    assert _kappa_criterion_zeros(rig).size == 0
+
+    explorer.update("nearly_level", 0.0, 2.0, single_edge=True)   # c = 0: the gamma = 0 design
+    assert np.allclose(explorer.last_alpha_zeros, expected, atol=1e-6)
+    assert np.allclose(explorer.alpha_zero_marks.get_xdata(), expected, atol=1e-6)
+    assert explorer.last_orbit is None and "single edge" in explorer.status
+    assert explorer.coef_info.get_visible()
+    # the gamma = 0 design really is gamma = 0 on that robot (so the zeros belong to it)
+    gamma = single.reduced_dynamics(be.planning.nearly_level_constraint(single, 0.0)).coefficients(explorer.phi_fine)[2]
+    assert np.abs(gamma).max() < 1e-12
+
+    explorer.update("nearly_level", 0.0, 2.0, single_edge=False)
+    assert explorer.last_alpha_zeros.size == 0 and explorer.last_orbit is not None
+    assert not explorer.coef_info.get_visible() and "two plates" in explorer.status
+
+
+def test_servo_explorer_draws_the_frame_along_the_orbit(lecture_tools):
+    explorer = lecture_tools.ServoExplorer()
+    explorer.update("sinusoidal", -0.2, 2.0)
+    orbit = explorer.last_orbit
+    for fraction, ball, mark in zip(explorer.INSTANTS, explorer.ball_patches, explorer.theta_marks):
+        t = fraction * orbit.period
+        phi = float(np.interp(t, orbit.t, orbit.phi_t))
+        theta = -0.2 * np.sin(2 * phi) + phi          # the sinusoidal constraint, written out
+        assert mark.get_ydata()[0] == pytest.approx(theta, abs=1e-6)
+        assert np.allclose(ball.center, explorer.robot.ball_position((theta, phi)) * 1e3, atol=1e-3)
+    explorer.update("nearly_level", 0.0, 2.0, single_edge=True)     # no orbit: nothing drawn, a note
+    assert not any(ball.get_visible() for ball in explorer.ball_patches) and explorer.frame_info.get_visible()
 
 
 def test_curve_explorer_reaches_the_cusp_with_the_default_shape(lecture_tools):
