@@ -464,21 +464,21 @@ def _plot(args):
         for shift in range(0, int(round(2 * np.pi / solution.phi_period))):
             phase.plot(solution.orbit_phi + shift * solution.phi_period, np.sqrt(np.maximum(solution.orbit_Y, 0)),
                        "k-", lw=1, label="planned orbit" if shift == 0 else None)
-    phase.set(xlabel="phi mod 2 pi (rad)", ylabel="phi_d (rad/s)", title="phase plane")
+    phase.set(xlabel="phi mod 2 pi [rad]", ylabel="phi_d [rad/s]", title="phase plane")
     phase.legend(loc="best")
     for j, name in enumerate(("xi", "y", "y_d")):
         axes[0, 1].plot(a["t"], a["transverse"][:, j], label=name)
-    axes[0, 1].set(xlabel="t (s)", title="transverse errors")
+    axes[0, 1].set(xlabel="t [s]", title="transverse errors")
     axes[0, 1].legend()
     axes[1, 0].plot(a["t"], a["command"], label="command")
     axes[1, 0].plot(a["t"], a["demand"], lw=0.5, label="demand")
     for sign in (1, -1):
         axes[1, 0].axhline(sign * meta["torque_limit"], color="r", ls="--")
-    axes[1, 0].set(xlabel="t (s)", ylabel="N m", title="torque vs limit")
+    axes[1, 0].set(xlabel="t [s]", ylabel="torque [N m]", title="torque vs limit")
     axes[1, 0].legend()
     axes[1, 1].plot(a["t"], a["lateness"] * 1e6, label="wake-up lateness")
     axes[1, 1].plot(a["t"], a["compute_time"] * 1e6, label="measurement to command")
-    axes[1, 1].set(xlabel="t (s)", ylabel="us", title=f"loop timing ({meta['overruns']} overruns)")
+    axes[1, 1].set(xlabel="t [s]", ylabel="time [us]", title=f"loop timing ({meta['overruns']} overruns)")
     axes[1, 1].legend()
     figure.suptitle(f"{meta['rig']}: {meta['status']} ({meta['reason']})")
     figure.tight_layout()
