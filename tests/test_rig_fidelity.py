@@ -120,7 +120,7 @@ def test_centre_variant_is_the_package_model():
     theta, p, theta_d, p_d, u = rng.uniform(-1, 1, (5, 20))
     a_theta, a_p = model.accelerations(theta, p, theta_d, p_d, 0.05 * u)
     for k in range(20):
-        expected = robot._rhs_p(theta[k], p[k], theta_d[k], p_d[k], 0.05 * u[k])[:2]
+        expected = robot.edge_angle_dynamics(theta[k], p[k], theta_d[k], p_d[k], 0.05 * u[k])[:2]
         assert np.allclose([a_theta[k], a_p[k]], expected, rtol=1e-9, atol=1e-9)
 
 
