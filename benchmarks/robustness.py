@@ -1,99 +1,109 @@
-"""Robustness of the orbital stabilizer on the digital twin, with each preset's own sensors.
+"""Monte Carlo robustness of the orbital stabilizer on the ntnu2021 twin: old controller and new side by side.
 
-Run: ``python benchmarks/robustness.py [--duration 20]``. For each preset it
-plans the reference orbit (2 rad/s), designs the controller on the nominal
-model, and runs it lock-step on :class:`~butterfly_edu.rig.SimRig` through the
-rig loop (encoder quantization, the preset's camera with its rate, noise,
-latency and dropped frames, velocities from the estimator, torque saturation,
-the motor's current loop and, for ``ntnu2021``, axle friction), with the
-twin's frame inertia or rolling radius perturbed. It prints one row per
-scenario: whether the ball kept rolling, why it stopped, the transverse
-error's RMS over the second half, the slowest phi_d (negative: the ball rolled
-back for a while), and the share of saturated commands.
+Run: ``python benchmarks/robustness.py [--seeds 50] [--duration 60] [--processes 2]``.
+
+It plans the lab's reference orbit (``butterfly-edu plan --preset ntnu2021 --speed 2.0``: the
+nearly-level family, c = 0.0096; ``--robust-plan``: feasible also for a ball inertia ratio of 1.2
+and 2.0, c = 0.094), designs
+
+* the old controller: periodic LQR on ``(xi, y, y_d)``, no friction feedforward;
+* the new one: periodic LQR on ``(xi, y, y_d, z)`` with ``z = int y dphi``, and the identified
+  axle friction fed forward (:meth:`~butterfly_edu.stabilization.OrbitalStabilizer.design`'s default),
+
+and runs :func:`~butterfly_edu.rig.preflight.preflight` on both: every case of
+:data:`~butterfly_edu.rig.preflight.DEFAULT_CASES` (J_f +-20 %, R +-5 %, Coulomb 0-2x, ball inertia
+ratio 1.2-2.0, and nominal), ``--seeds`` runs of ``--duration`` s each, lock-step on ``SimRig``
+with the 2021 camera (165 Hz, 4-7 % dropped frames, 8.7-18 ms latency) and estimated velocities.
+A run succeeds if the ball rolls one way for the whole run without slip or lift-off and the torque
+is clamped in at most 5 % of the cycles. It prints one row per case (success rate, 95 % Wilson
+interval, first failure) as a Markdown table, and PASS/FAIL against the goal (>= 95 % in every
+case for the new controller).
 """
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-import tempfile
+import time
 from pathlib import Path
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import butterfly_edu as be  # noqa: E402
-from butterfly_edu.parameters import SensorSpec  # noqa: E402
 from butterfly_edu.planning import PlanRequirements, plan_orbit  # noqa: E402
-from butterfly_edu.rig import SimRig, load_log, orbit_start_state, run_loop  # noqa: E402
+from butterfly_edu.rig.preflight import BALL_INERTIA_RATIO_RANGE, preflight  # noqa: E402
 from butterfly_edu.solution import Solution  # noqa: E402
+from butterfly_edu.stabilization import OrbitalStabilizer  # noqa: E402
 
 
-def twin(params, frame_inertia=1.0, rolling_radius=1.0, sensors=None):
-    """The twin's parameters with the frame inertia and the rolling radius scaled."""
-    radius = params.rolling_radius * rolling_radius
-    changes = dict(frame_inertia=params.frame_inertia * frame_inertia,
-                   rail_half_gap=math.sqrt(params.ball_radius**2 - radius**2))
-    if sensors is not None:
-        changes["sensors"] = sensors
-    return params.replace(**changes)
+def reference_solutions(speed=2.0, samples=300, constraint=None, robust_plan=False):
+    """``(plan, old, new)``: the ntnu2021 reference plan and its two controllers as Solutions.
+
+    ``constraint`` (the nearly-level family's c) skips the planner, e.g. to repeat a run with the
+    c it printed; ``robust_plan`` plans for the ball inertia ratios 1.2-2.0 as well (c = 0.094).
+    """
+    robot = be.ButterflyRobot.preset("ntnu2021")
+    if constraint is None:
+        ratios = BALL_INERTIA_RATIO_RANGE if robust_plan else ()
+        plan = plan_orbit(robot, "nearly_level", PlanRequirements(mean_speed=speed, ball_inertia_ratios=ratios))
+    else:
+        from types import SimpleNamespace
+
+        from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+
+        orbit = periodic_orbit(robot, nearly_level_constraint(robot, constraint), mean_speed=speed)
+        plan = SimpleNamespace(family="nearly_level", parameters=(float(constraint),), orbit=orbit)
+    old = OrbitalStabilizer.design(robot, plan.orbit, samples=samples, integral=False, friction_feedforward=False)
+    new = OrbitalStabilizer.design(robot, plan.orbit, samples=samples)
+    as_solution = lambda c: Solution.from_orbit(robot, plan.family, plan.parameters, plan.orbit, c)  # noqa: E731
+    return plan, as_solution(old), as_solution(new)
 
 
-SCENARIOS = [
-    ("nominal twin", {}),
-    ("J_f +20 %", {"frame_inertia": 1.2}),
-    ("J_f -20 %", {"frame_inertia": 0.8}),
-    ("R +5 %", {"rolling_radius": 1.05}),
-    ("R -5 %", {"rolling_radius": 0.95}),
-    ("lecture camera instead", {"sensors": SensorSpec()}),
-]
-
-
-def run(duration=20.0, seed=3, speed=2.0, presets=("icra2015", "ntnu2021"), max_friction_usage=0.7):
-    rows = []
-    folder = Path(tempfile.mkdtemp())
-    for preset in presets:
-        robot = be.ButterflyRobot.preset(preset)
-        plan = plan_orbit(robot, "nearly_level", PlanRequirements(mean_speed=speed,
-                                                                  max_friction_usage=max_friction_usage))
-        solution = Solution.from_plan(robot, plan, samples=300)
-        start = np.array(orbit_start_state(solution)) + np.array([0.02, 0.0, 0.0, 0.1])
-        for label, change in SCENARIOS:
-            if preset == "icra2015" and "sensors" in change:
-                continue  # icra2015 has the lecture camera already
-            rig = SimRig(be.ButterflyRobot(twin(robot.params, **change)), start, seed=seed)
-            log_path = folder / f"{preset}-{len(rows)}.npz"
-            # lock-step: a generous wall-clock deadline, so a busy machine cannot stop the run
-            report = run_loop(rig, solution, duration, log_path=log_path, deadline=1.0, handle_signals=False)
-            arrays, _ = load_log(log_path)
-            truth = arrays["true_state"]
-            half = truth[len(truth) // 2:]
-            half = half[np.all(np.isfinite(half), axis=1)]
-            transverse = np.array([solution.controller.transverse_state(*x) for x in half]) if len(half) else None
-            rms = np.sqrt(np.mean(transverse**2, axis=0)) if transverse is not None else [np.nan] * 3
-            finite = truth[np.all(np.isfinite(truth), axis=1)]
-            rows.append((preset, label, report.status == "completed", report.reason, float(arrays["t"][-1]),
-                         rms, report.saturation_share, float(finite[:, 3].min()) if len(finite) else np.nan))
+def table(old, new):
+    """Markdown rows: case, old rate [interval], new rate [interval], new first failure."""
+    rows = ["| case | old controller: rate [95 % interval] | new controller: rate [95 % interval] | "
+            "new: first failure |", "|---|---|---|---|"]
+    for a, b in zip(old.cases, new.cases):
+        rows.append(f"| {a.name} | {a.rate * 100:.0f} % [{a.low * 100:.0f}, {a.high * 100:.0f}] ({a.successes}/{a.runs}) "
+                    f"| {b.rate * 100:.0f} % [{b.low * 100:.0f}, {b.high * 100:.0f}] ({b.successes}/{b.runs}) "
+                    f"| {b.first_failure or '-'} |")
     return rows
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=20.0)
-    parser.add_argument("--speed", type=float, default=2.0, help="mean phi_d of the planned orbit (rad/s)")
-    parser.add_argument("--preset", action="append", help="icra2015 and/or ntnu2021 (default both)")
-    parser.add_argument("--max-friction", type=float, default=0.7, help="planner's friction-use bound")
+    parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--processes", type=int, default=2)
+    parser.add_argument("--speed", type=float, default=2.0)
+    parser.add_argument("--only", choices=["old", "new"], default=None, help="run one controller only")
+    parser.add_argument("--constraint", type=float, default=None,
+                        help="nearly-level c of the plan (skips the planner, which takes 1-3 min)")
+    parser.add_argument("--robust-plan", action="store_true", help="plan for ball inertia ratios 1.2-2.0 too")
     args = parser.parse_args(argv)
-    print(f"{'preset':9s} {'scenario':24s} {'survives':8s} {'ran [s]':>7s} {'min phi_d':>9s} {'rms xi':>8s} "
-          f"{'rms y':>8s} {'rms y_d':>8s} {'sat':>5s}  stop reason")
-    presets = tuple(args.preset or ("icra2015", "ntnu2021"))
-    for preset, label, survived, reason, ran, rms, saturation, slowest in run(args.duration, speed=args.speed,
-                                                                     presets=presets,
-                                                                     max_friction_usage=args.max_friction):
-        print(f"{preset:9s} {label:24s} {'yes' if survived else 'NO':8s} {ran:7.2f} {slowest:9.2f} {rms[0]:8.3f} "
-              f"{rms[1]:8.4f} {rms[2]:8.3f} {saturation:5.3f}  {reason}")
+    started = time.perf_counter()
+    plan, old, new = reference_solutions(args.speed, constraint=args.constraint, robust_plan=args.robust_plan)
+    print(f"reference plan: {plan.family} {plan.parameters}, mean speed {args.speed} rad/s "
+          f"(planned and designed in {time.perf_counter() - started:.0f} s)", flush=True)
+    results = {}
+    for name, solution in (("old", old), ("new", new)):
+        if args.only and name != args.only:
+            continue
+        result = preflight(solution, "ntnu2021", seeds=args.seeds, duration=args.duration, processes=args.processes)
+        results[name] = result
+        print(f"{name} controller: {args.seeds} seeds x {args.duration:g} s per case, {result.wall_time:.0f} s wall",
+              flush=True)
+        for line in result.lines():
+            print("  " + line, flush=True)
+    if len(results) == 2:
+        print()
+        print("\n".join(table(results["old"], results["new"])))
+    if "new" in results:
+        worst = results["new"].worst
+        verdict = "PASS" if results["new"].ok(0.95) else "FAIL"
+        print(f"\n{verdict}: goal >= 95 % in every case; the new controller's worst case is {worst.name} "
+              f"at {worst.rate * 100:.0f} % [{worst.low * 100:.0f}, {worst.high * 100:.0f}]")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

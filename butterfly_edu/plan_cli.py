@@ -156,13 +156,9 @@ def plan_main(argv=None):
         return 2
 
     robot = ButterflyRobot.preset(args.preset)
-    # The 2021 rig's ball inertia is uncertain (its logs: ~1.24, the preset: 1.97): plan for the range.
-    from .rig.preflight import BALL_INERTIA_RATIO_RANGE
-
     requirements = PlanRequirements(mean_speed=None if args.period else args.speed, period=args.period,
                                     min_normal_force_ratio=args.min_normal_force,
-                                    max_friction_usage=args.max_friction,
-                                    ball_inertia_ratios=BALL_INERTIA_RATIO_RANGE if args.preset == "ntnu2021" else ())
+                                    max_friction_usage=args.max_friction)
     progress = _Progress(f"planning: {FAMILIES[args.family].display_name} constraints tried", not args.quiet)
     try:
         plan = plan_orbit(robot, args.family, requirements, progress=progress)
