@@ -483,15 +483,28 @@ def test_a_class_on_the_hub(hub):
     bob.stop_server()  # the hub notices the dead server; a fresh one for the feedback later
     bob.start_server()
 
-    # -- 4. the instructor grades, as their own unix user --
+    # -- 4. the instructor grades: collect, feedback and release_feedback as their own unix user; autograde
+    # as root, as the grading README says (the sandboxed kernels then get unprivileged uids of their own;
+    # as a plain user, grade autograde's merge currently fails writing its read-only copies), then the
+    # course is given back to the instructor --
     grade = ("butterfly-edu", "grade", "--course", str(course))
-    for label, command in (("collect", (*grade, "collect", A1, "--exchange", str(EXCHANGE))),
-                           ("autograde", (*grade, "autograde", A1, "--jobs", "2", "--no-progress")),
-                           ("feedback", (*grade, "feedback", A1)),
-                           ("release_feedback", ("nbgrader", "release_feedback", A1))):
+    owner = pwd.getpwnam(INSTRUCTOR)
+    for label, user, command in (
+            ("collect", INSTRUCTOR, (*grade, "collect", A1, "--exchange", str(EXCHANGE))),
+            ("autograde", "root", (*grade, "autograde", A1, "--jobs", "2", "--no-progress")),
+            ("feedback", INSTRUCTOR, (*grade, "feedback", A1)),
+            ("release_feedback", INSTRUCTOR, ("nbgrader", "release_feedback", A1))):
         started = time.monotonic()
-        done = _as_user(INSTRUCTOR, *command, cwd=str(course))
+        if user == "root":
+            env = {"HOME": "/root", "PATH": f"{PREFIX / 'venv' / 'bin'}:/usr/bin:/bin", "LANG": "C.UTF-8"}
+            done = subprocess.run(list(command), capture_output=True, text=True, cwd=str(course), env=env)
+            subprocess.run(["chown", "-R", f"{owner.pw_uid}:{owner.pw_gid}", str(course)], check=True)
+        else:
+            done = _as_user(user, *command, cwd=str(course))
         _timed(f"instructor: {label}", started)
+        if done.returncode != 0:
+            SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+            (SCREENSHOTS / f"{label}.log").write_text(done.stdout + "\n" + done.stderr)
         assert done.returncode == 0, (label, done.stdout[-3000:], done.stderr[-3000:])
 
     # one graded submission per student, the later one, the right scores

@@ -248,7 +248,9 @@ def copy_course(owner):
             shutil.copytree(SOURCE / folder, target, ignore=shutil.ignore_patterns(*NOT_COPIED))
             say(f"copied {folder}/ to {target}")
     run(["chown", "-R", f"{entry.pw_uid}:{entry.pw_gid}", str(course)])
-    run(["chmod", "-R", "go-rwx", str(course)])
+    # private by its folder (and the home's 700); the files inside keep their modes, so that the
+    # grading sandbox's unprivileged kernels can read the course files bound into it
+    os.chmod(course, 0o700)
     return course
 
 
