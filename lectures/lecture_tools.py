@@ -493,10 +493,13 @@ class ServoExplorer(_BlitFigure):
 
     Examples
     --------
-    >>> explorer = ServoExplorer()                                  # doctest: +SKIP
-    >>> png = explorer.update("nearly_level", 0.0, 2.0, single_edge=True)   # doctest: +SKIP
-    >>> explorer.last_alpha_zeros.size                               # doctest: +SKIP
-    4
+    >>> explorer = ServoExplorer()
+    >>> png = explorer.update("nearly_level", 0.0, 2.0, single_edge=True)   # the gamma = 0 design
+    >>> explorer.last_alpha_zeros.round(3)              # alpha = 0 on a single edge, in [0, pi]
+    array([1.184, 1.957])
+    >>> png = explorer.update("nearly_level", 0.0, 2.0)        # on the rig's two plates: none
+    >>> explorer.last_alpha_zeros.size, explorer.last_orbit is not None
+    (0, True)
     """
 
     #: The graded requirements of assignment a5 (the planner's defaults), shown and judged here.
@@ -659,8 +662,9 @@ class ServoExplorer(_BlitFigure):
 
     def _setup_frame(self):
         ax = self.ax_frame
-        edge = np.asarray(self.robot.params.shape.edge_point(np.linspace(0.0, 2 * np.pi, 241)))
-        reach = 1.12 * float(np.max(np.hypot(*edge)) + self.robot.params.ball_radius) * 1e3
+        # the frame's edge in mm (the single-edge robot has the same frame)
+        self._edge_mm = np.asarray(self.robot.params.shape.edge_point(np.linspace(0.0, 2 * np.pi, 241))) * 1e3
+        reach = 1.12 * (float(np.max(np.hypot(*self._edge_mm))) + self.robot.params.ball_radius * 1e3)
         ax.set_xlim(-reach, reach)
         ax.set_ylim(-reach, reach)
         ax.set_aspect("equal")
@@ -800,7 +804,7 @@ class ServoExplorer(_BlitFigure):
             self.frame_info.set_visible(True)
             return
         self.frame_info.set_visible(False)
-        edge = np.asarray(robot.params.shape.edge_point(np.linspace(0.0, 2 * np.pi, 241))) * 1e3
+        edge = self._edge_mm
         for fraction, line, ball, mark in zip(self.INSTANTS, self.frame_lines, self.ball_patches, self.theta_marks):
             t = fraction * orbit.period
             theta = float(np.interp(t, orbit.t, orbit.theta_t))

@@ -393,3 +393,11 @@ def test_navigation_names_every_lecture():
     for name in EXPECTED:
         text = (LECTURES / name).read_text(encoding="utf-8")
         assert ".ipynb`" not in text, f"{name} points to a notebook file that does not exist"
+
+
+def test_lecture_legends_are_readable():
+    """No legend set in x-small or smaller (issue 12: lecture 01's legends were tiny)."""
+    tiny = re.compile(r"legend\([^)]*fontsize=[\"'](?:xx?-small)[\"']")
+    for path in [*(LECTURES / name for name in EXPECTED), LECTURES / "lecture_tools.py"]:
+        found = tiny.findall(path.read_text(encoding="utf-8"))
+        assert not found, f"{path.name}: tiny legend {found[:2]}"
