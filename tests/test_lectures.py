@@ -401,3 +401,15 @@ def test_lecture_legends_are_readable():
     for path in [*(LECTURES / name for name in EXPECTED), LECTURES / "lecture_tools.py"]:
         found = tiny.findall(path.read_text(encoding="utf-8"))
         assert not found, f"{path.name}: tiny legend {found[:2]}"
+
+
+def test_units_are_written_in_brackets_in_every_figure():
+    """Axis labels write units as ``[rad]``, never ``(rad)``: the lectures, the library's and the CLI's plots."""
+    unit = r"\((?:rad|rad/s|rad/s\^?2|s|ms|us|m|mm|mrad|N|N m|mN m|Hz|deg|kg m\^?2|-)\)"
+    in_label = re.compile(r"(?:label|title)\s*(?:=|\()\s*r?f?[\"'][^\"'\n]*" + unit)
+    sources = [*(LECTURES / name for name in EXPECTED), LECTURES / "lecture_tools.py",
+               *sorted((ROOT / "butterfly_edu").rglob("*.py"))]
+    found = [f"{path.relative_to(ROOT)}:{number}" for path in sources
+             for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+             if in_label.search(re.sub(r"\$[^$]*\$", "", line))]      # rho(s) inside math is not a unit
+    assert not found, f"units in parentheses: {found[:5]}"
