@@ -512,7 +512,7 @@ FAMILIES = {
     for family in (
         ConstraintFamily(
             "nearly_level", "nearly level", lambda robot, p: nearly_level_constraint(robot, p[0]),
-            bounds=(-0.15, 0.15), slider=(-0.12, 0.12, 0.005, 0.03),
+            bounds=(-0.15, 0.15), slider=(-0.12, 0.12, 0.005, 0.05),
             formula="Theta = atan(c sin 2phi) - zeta(phi): the contact tangent tilted by atan(c sin 2phi) "
                     "(Surov et al. 2015)"),
         ConstraintFamily(
