@@ -36,6 +36,7 @@ import queue
 import re
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import tempfile
@@ -46,15 +47,15 @@ from pathlib import Path
 
 import nbformat
 
-# nbgrader's Gradebook.add_submission builds the submission through relationship backrefs, which
-# SQLAlchemy 2 reports on every new submission although nbgrader then adds it itself: noise, not a fault
-warnings.filterwarnings("ignore", message=r"Object of type <\w+> not in session, add operation along")
-
 from . import sandbox
 from .kernel import KERNEL_NAME, client_arguments, grading_environment, install_grading_kernel
 from .preprocessors import records_path
 from .verify import NO_RECORD
 from .worker import ChannelError, Worker
+
+# nbgrader's Gradebook.add_submission builds the submission through relationship backrefs, which
+# SQLAlchemy 2 reports on every new submission although nbgrader then adds it itself: noise, not a fault
+warnings.filterwarnings("ignore", message=r"Object of type <\w+> not in session, add operation along")
 
 __all__ = ['Options', 'GradingError', 'Course', 'release', 'collect', 'prescan', 'drop_extra_files', 'verify_batch', 'compare', 'submission_digest', 'grade_student', 'status_of', 'autograde', 'merge', 'verify', 'hidden_lines', 'notebook_lines', 'html_text', 'FeedbackResult', 'feedback', 'rows', 'export', 'format_report', 'STATUSES', 'SUSPICIOUS', 'STATE_DIRS', 'DEFAULT_ZIP_REGEXP']
 
@@ -996,7 +997,13 @@ def _write_trusted_messages(folder, trusted):
             cell["outputs"] = [o for o in cell.get("outputs", []) if not o.get("metadata", {}).get("butterfly_edu")]
             cell["outputs"].append(nbformat.v4.new_output("display_data", data={"text/plain": text},
                                                           metadata={"butterfly_edu": {"trusted": True}}))
-        nbformat.write(nb, path)
+        # nbgrader leaves autograded notebooks read-only (0444); only root could write them as they are.
+        mode = path.stat().st_mode
+        path.chmod(mode | stat.S_IWUSR)
+        try:
+            nbformat.write(nb, path)
+        finally:
+            path.chmod(mode)
 
 
 def _note_resubmission(result, previous):
