@@ -42,12 +42,13 @@ import sys
 import tempfile
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import nbformat
 
 from . import sandbox
+from .options import DEFAULT_ZIP_REGEXP, Options
 from .kernel import KERNEL_NAME, client_arguments, grading_environment, install_grading_kernel
 from .preprocessors import records_path
 from .verify import NO_RECORD
@@ -74,33 +75,6 @@ SUSPICIOUS = {
     "resource limits": r"\bresource\.|setrlimit",
 }
 STATE_DIRS = ("submitted", "autograded", "feedback", "downloaded", "release", "grading", "exchange")
-
-
-@dataclass
-class Options:
-    """Limits of one autograde run (per-cell and whole-notebook wall time, kernel memory and CPU).
-
-    ``notebook_timeout`` bounds one student's whole nbgrader run (the worker's start-up
-    included, when a new one is needed); ``reuse_processes=False`` starts a new nbgrader
-    process per student instead of reusing ``jobs`` workers (slower, for comparison).
-    ``sandboxed=False`` runs student code without the bubblewrap sandbox (as the grader's
-    user, with every file it can read: only for machines without one; each result says so).
-    ``reset_manual=True`` drops the manual grades, extra credit and comments given in formgrader;
-    by default a re-run keeps them (see :func:`merge`).
-    """
-
-    jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
-    cell_timeout: int = 120
-    notebook_timeout: int = 600
-    memory_mb: int = 2000
-    cpu_seconds: int = 0  # 0: the notebook timeout
-    verify: bool = True
-    progress: bool = True
-    reuse_processes: bool = True
-    sandboxed: bool = True
-    processes: int = 256  # processes and threads of one sandbox
-    file_mb: int = 64  # largest file a kernel may write
-    reset_manual: bool = False  # drop formgrader's manual grades and comments (kept by default)
 
 
 class GradingError(RuntimeError):
@@ -177,7 +151,6 @@ def release(course, assignments=None):
     return done
 
 
-DEFAULT_ZIP_REGEXP = r".*?(?P<student_id>[^/\\]+)[/\\](?P<file_id>[^/\\]+\.(?:ipynb|py))$"
 
 
 def collect(course, assignment, archive=None, regexp=DEFAULT_ZIP_REGEXP, exchange=None):

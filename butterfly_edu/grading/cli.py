@@ -27,7 +27,7 @@ import json
 import sys
 from pathlib import Path
 
-from . import api
+from .options import DEFAULT_ZIP_REGEXP, Options
 
 __all__ = ['build_parser', 'main']
 
@@ -49,12 +49,12 @@ def build_parser():
     p = sub.add_parser("collect", help="collect submissions from the exchange or a zip")
     p.add_argument("assignment")
     p.add_argument("--zip", type=Path, help="an LMS download instead of the exchange")
-    p.add_argument("--regexp", default=api.DEFAULT_ZIP_REGEXP, help="student_id/file_id of a path in the zip")
+    p.add_argument("--regexp", default=DEFAULT_ZIP_REGEXP, help="student_id/file_id of a path in the zip")
     p.add_argument("--exchange", type=Path, help="the nbgrader exchange root (default: nbgrader's Exchange.root)")
     p = sub.add_parser("autograde", help="autograde all students in parallel")
     p.add_argument("assignment")
     p.add_argument("--student", action="append")
-    defaults = api.Options()
+    defaults = Options()
     p.add_argument("--jobs", type=int, default=defaults.jobs)
     p.add_argument("--cell-timeout", type=int, default=defaults.cell_timeout)
     p.add_argument("--notebook-timeout", type=int, default=defaults.notebook_timeout)
@@ -85,6 +85,8 @@ def build_parser():
 def main(argv=None) -> int:
     """Run ``butterfly-edu grade ARGS``; returns the exit code (3 when a submission needs attention)."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    from . import api  # after parsing: --help needs none of nbgrader (0.1 s instead of 2 s)
+
     course = args.course or _default_course()
     try:
         if args.command == "release":
