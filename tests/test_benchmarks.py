@@ -55,3 +55,11 @@ def test_physics_benchmarks_run_in_quick_mode_and_print_both_tables():
     for row in ("alpha_beta_gamma, 1e5 phi", "contact_forces, 500x500 grid", "contact_forces, 500x500 arbitrary states",
                 "rolling right-hand side", "10 s of rolling", "periodic Riccati", "controller step p99"):
         assert row in done.stdout, (row, done.stdout)
+
+
+def test_cli_help_benchmark_runs_in_quick_mode_and_every_help_answers():
+    """benchmarks/bench_cli.py runs (its numbers are in docs, not asserted) and lists every command."""
+    done = run_benchmark("bench_cli.py", "--quick")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "python -c pass" in done.stdout and "butterfly-edu grade autograde --help" in done.stdout
+    assert "commands answer --help within" in done.stdout
