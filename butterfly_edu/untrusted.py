@@ -163,7 +163,7 @@ def load_npz_bounded(path, max_bytes, max_unpacked_bytes, what="run log"):
     except (ValueError, OSError, EOFError, KeyError, RuntimeError, NotImplementedError) as error:
         # numpy refuses object arrays (pickles) and malformed headers with ValueError; zlib errors are OSError/zlib.error
         raise UntrustedFileError(f"{path}: a member of the {what} cannot be read ({_one_line(error)})") from None
-    except Exception as error:  # zlib.error and other decoder failures: still one line, naming the file
+    except Exception as error:  # noqa: BLE001 - zlib.error and other decoder failures: still one line, naming the file
         raise UntrustedFileError(f"{path}: the {what} cannot be read ({type(error).__name__}: {_one_line(error)})") from None
     finally:
         handle.close()

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import copy
-import json
-import os
 import shutil
 import subprocess
 import sys

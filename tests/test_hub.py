@@ -37,7 +37,6 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.parse
 from pathlib import Path
 
 import pytest
@@ -260,7 +259,7 @@ def _processes_of(users):
         try:
             if proc.info["username"] in users or str(PREFIX) in " ".join(proc.info["cmdline"] or ()):
                 found.append((proc.info["pid"], proc.info["username"], " ".join(proc.info["cmdline"] or ())[:120]))
-        except Exception:
+        except Exception:  # noqa: BLE001 - a process that exits while we look
             pass
     return found
 
@@ -457,7 +456,7 @@ def test_a_class_on_the_hub(hub):
             try:
                 bob.api.post(f"{bob.server}/assignments/submit", data={"course_id": COURSE_ID, "assignment_id": A1},
                              timeout=300)
-            except Exception:  # the server dies under it: expected
+            except Exception:  # noqa: BLE001 - the server dies under it: expected
                 pass
 
         submit = threading.Thread(target=post_submit)

@@ -465,12 +465,12 @@ def _integral_values(function, key, phi0, phi_d0, t_final):
     random_phi = phi0 + rng.uniform(0.1, 2.0, 3)
     random_phi_d = rng.uniform(0.5, 3.0, 3)
 
-    def I(phi, phi_d):
+    def integral(phi, phi_d):
         value = function(alpha, beta, gamma, phi0, float(phi), float(phi_d))
         return float(np.asarray(value, dtype=float).reshape(()))
 
-    along = np.array([I(a, b) for a, b in zip(*path.y)])
-    at_random = np.array([I(a, b) for a, b in zip(random_phi, random_phi_d)])
+    along = np.array([integral(a, b) for a, b in zip(*path.y)])
+    at_random = np.array([integral(a, b) for a, b in zip(random_phi, random_phi_d)])
     return along, at_random, reduced.integral_of_motion(random_phi, random_phi_d, phi0)
 
 
