@@ -22,8 +22,8 @@ Coulomb axle friction 0 to 2x the preset, ball inertia ratio
 
 Examples
 --------
->>> wilson_interval(19, 20)
-(0.7639..., 0.9911...)
+>>> tuple(round(bound, 4) for bound in wilson_interval(19, 20))
+(0.7639, 0.9911)
 >>> [case.name for case in DEFAULT_CASES][:3]
 ['nominal', 'J_f +20 %', 'J_f -20 %']
 """
@@ -70,7 +70,10 @@ def wilson_interval(successes, runs, z=1.959963984540054):
     denominator = 1 + z * z / runs
     centre = (p + z * z / (2 * runs)) / denominator
     half = z * math.sqrt(p * (1 - p) / runs + z * z / (4 * runs * runs)) / denominator
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # The bounds are exactly 0 and 1 at the ends (the formula leaves rounding there).
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == runs else min(1.0, centre + half)
+    return low, high
 
 
 @dataclass(frozen=True)
