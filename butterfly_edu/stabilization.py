@@ -251,7 +251,7 @@ def periodic_riccati(linearization, Q=None, R=10.0, tolerance=1e-8, max_sweeps=6
         P_end = np.asarray(P_end, dtype=float)
         if not (np.all(np.isfinite(P_end)) and np.linalg.eigvalsh(0.5 * (P_end + P_end.T)).min() > 0):
             raise ValueError("the frozen-time Riccati solution is not positive definite")
-    except Exception:  # the averaged system may be (nearly) uncontrollable: start from Q
+    except Exception:  # noqa: BLE001 - the averaged system may be (nearly) uncontrollable: start from Q
         P_end = Q.copy()
 
     def rhs(t, p):

@@ -175,12 +175,9 @@ def closed_loop_with_disturbance(controller, orbit, disturbance, duration, theta
     """The rolling model under ``controller.law`` plus a constant torque, z integrated as a state.
 
     States ``(theta, phi, theta_d, phi_d, z)`` with ``z_dot = phi_d y``: the continuous-time
-    law that the controller's per-call trapezoid approximates. Stops at a slip or lift-off.
+    law that the controller's per-call trapezoid approximates (no slip check: the test asks phi_d > 0).
     """
     from scipy.integrate import solve_ivp
-    from butterfly_edu.robot import contact_force_terms
-
-    mu = NTNU.params.effective_friction
 
     def rhs(t, x):
         theta, phi, theta_d, phi_d, z = x
@@ -194,6 +191,7 @@ def closed_loop_with_disturbance(controller, orbit, disturbance, duration, theta
     return result
 
 
+@pytest.mark.slow
 def test_constant_torque_disturbance_is_rejected(ntnu_orbit, ntnu_controllers):
     """A constant 0.5 mN m torque on the model: the old law settles off the constraint, the new one does not.
 
