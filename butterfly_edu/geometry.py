@@ -115,6 +115,9 @@ class CosineSeries(PolarProfile):
         self.coefficients = coefficients
         self._frequencies = 2.0 * np.arange(coefficients.size)
         self._terms = [(float(c), float(w)) for c, w in zip(coefficients, self._frequencies) if c != 0.0]
+        # (c_k, c_k w_k, c_k w_k^2, c_k w_k^3) for every k, zero terms included (the recurrence steps through them)
+        self._scalar_terms = [(float(c), float(c * w), float(c * w * w), float(c * w * w * w))
+                              for c, w in zip(coefficients, self._frequencies)]
 
     def radius(self, p: ArrayLike, order: int = 0) -> np.ndarray:
         p = np.asarray(p, dtype=float)
@@ -152,13 +155,17 @@ class CosineSeries(PolarProfile):
         return r, r1, r2, r3, sin_p, cos_p
 
     def derivatives_scalar(self, p: float) -> tuple[float, float, float, float]:
+        # The simulators' hot path: cos 2kp, sin 2kp by angle addition, as in derivatives_and_trig.
+        cos_2p, sin_2p = math.cos(2.0 * p), math.sin(2.0 * p)
         r = r1 = r2 = r3 = 0.0
-        for c, w in self._terms:
-            cosine, sine = math.cos(w * p), math.sin(w * p)
-            r += c * cosine
-            r1 -= c * w * sine
-            r2 -= c * w * w * cosine
-            r3 += c * w * w * w * sine
+        cosine, sine = 1.0, 0.0
+        for c, w, w2, w3 in self._scalar_terms:
+            if c:
+                r += c * cosine
+                r1 -= w * sine
+                r2 -= w2 * cosine
+                r3 += w3 * sine
+            cosine, sine = cosine * cos_2p - sine * sin_2p, sine * cos_2p + cosine * sin_2p
         return r, r1, r2, r3
 
     def __repr__(self):

@@ -634,3 +634,14 @@ def test_cosine_series_derivatives_by_recurrence_match_direct_trig():
               -(np.cos(phase) @ (coefficients * w**2)), np.sin(phase) @ (coefficients * w**3))
     for ours, expected in zip(series.derivatives(p), direct):
         assert np.allclose(ours, expected, rtol=0, atol=1e-12 * np.max(np.abs(expected)))
+
+
+def test_cosine_series_scalar_derivatives_match_the_vector_path():
+    """The simulators' float path (angle addition in pure Python) against the array path."""
+    coefficients = np.random.default_rng(6).normal(0, 1e-3, 17)
+    coefficients[0], coefficients[3] = 0.15, 0.0  # a zero term in the middle is stepped through
+    series = CosineSeries(coefficients)
+    for p in np.linspace(-12, 12, 97):
+        scalar = series.derivatives_scalar(float(p))
+        vector = [float(v) for v in series.derivatives(np.array(p))]
+        assert np.allclose(scalar, vector, rtol=0, atol=1e-13), p
