@@ -644,4 +644,4 @@ def test_cosine_series_scalar_derivatives_match_the_vector_path():
     for p in np.linspace(-12, 12, 97):
         scalar = series.derivatives_scalar(float(p))
         vector = [float(v) for v in series.derivatives(np.array(p))]
-        assert np.allclose(scalar, vector, rtol=0, atol=1e-13), p
+        assert np.allclose(scalar, vector, rtol=1e-13, atol=1e-15), p
