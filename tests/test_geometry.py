@@ -641,7 +641,10 @@ def test_cosine_series_scalar_derivatives_match_the_vector_path():
     coefficients = np.random.default_rng(6).normal(0, 1e-3, 17)
     coefficients[0], coefficients[3] = 0.15, 0.0  # a zero term in the middle is stepped through
     series = CosineSeries(coefficients)
+    w = 2.0 * np.arange(coefficients.size)
+    scale = [np.sum(np.abs(coefficients) * w**n) for n in range(4)]  # the size of the terms that cancel
     for p in np.linspace(-12, 12, 97):
         scalar = series.derivatives_scalar(float(p))
         vector = [float(v) for v in series.derivatives(np.array(p))]
-        assert np.allclose(scalar, vector, rtol=1e-13, atol=1e-15), p
+        for n in range(4):
+            assert abs(scalar[n] - vector[n]) <= 1e-14 * scale[n], (p, n)
