@@ -1,7 +1,7 @@
 """The benchmark scripts run: their options, and a two-submission run of the grading benchmark.
 
-No time is asserted (the machines are shared and loaded); the numbers are in README.md's
-Benchmarks section, from ``benchmarks/bench_grading.py`` run in full.
+No time is asserted (the machines are shared and loaded); the numbers are in docs/benchmarks.md
+(among them ``benchmarks/bench_grading.py`` run in full).
 """
 from __future__ import annotations
 

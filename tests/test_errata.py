@@ -3,7 +3,7 @@
 The exact values come from routes that do not use the slide formulas: the
 4-DOF model's Lagrange multipliers, finite differences of the ball's motion
 and of the potential energy. Each test shows the slide's form fails where the
-corrected one holds. The README lists the same errata.
+corrected one holds. docs/errata.md lists the same errata.
 """
 import numpy as np
 import pytest
