@@ -41,6 +41,8 @@ from export_slides import (HIDDEN_INPUT_TAGS, ExportError, copy_assets, executed
 
 #: The reveal.js frame (nbconvert's default width and height, in CSS pixels of the slide).
 FRAME_HEIGHT = 700
+#: A cell that calls ``checks(...)`` verifies the text (hidden like a ``verification`` cell, even untagged).
+VERIFICATION_CALL = re.compile(r"^checks\(", re.M)
 WIDGET_MIME = "application/vnd.jupyter.widget-view+json"
 WIDGET_NOTE = ("<p class=\"offline-widget\"><em>Interactive widget: it runs in JupyterLab "
                "(<code>./course lab</code>, or live slides with RISE), not in this offline copy.</em></p>")
@@ -235,8 +237,9 @@ def build(out, names, fast=False, slides=True, site=True, report=print):
             raise ExportError(f"{name}: execution failed: {type(exc).__name__}: {lines[-1] if lines else ''}") from None
         widgets = offline_outputs(notebook)
         for cell in notebook.cells:   # verification cells: outputs only, in the decks and on the site
-            if cell.cell_type == "code" and HIDDEN_INPUT_TAGS & set(cell.metadata.get("tags", [])):
-                cell.metadata["tags"] = sorted(set(cell.metadata["tags"]) | {"remove_input"})
+            if cell.cell_type == "code" and (HIDDEN_INPUT_TAGS & set(cell.metadata.get("tags", []))
+                                             or VERIFICATION_CALL.search(cell.source)):
+                cell.metadata["tags"] = sorted(set(cell.metadata.get("tags", [])) | {"remove_input"})
         title = lecture_title(notebook, stems[index])
         entries.append((stems[index], title))
         notes = 0

@@ -129,9 +129,14 @@ def test_deck_renders_offline_and_fits_the_frame(built, browser):
     page.wait_for_function(MATH_DONE, timeout=120_000)
     math = page.evaluate("() => document.querySelectorAll('.MathJax_CHTML').length")
     math_errors = page.evaluate("() => document.querySelectorAll('.MathJax_Error, merror').length")
-    text = page.evaluate("() => document.querySelector('.reveal .slides').innerText")
-    # the lesson's text: markdown cells (the checks' HTML tables are outputs, not prose)
-    prose = page.evaluate("() => [...document.querySelectorAll('.reveal .jp-MarkdownCell')].map(c => c.innerText).join('\\n')")
+    # every slide's text (textContent: innerText skips the slides reveal.js keeps hidden), without
+    # the notes and without MathJax's source scripts; prose: markdown cells only (the checks' HTML
+    # tables are outputs)
+    text, prose = page.evaluate("""() => {
+        const copy = document.querySelector('.reveal .slides').cloneNode(true);
+        copy.querySelectorAll('aside.notes, script').forEach(n => n.remove());
+        return [copy.textContent, [...copy.querySelectorAll('.jp-MarkdownCell')].map(c => c.textContent).join('\\n')];
+    }""")
     notes = page.evaluate("""() => [...document.querySelectorAll('.reveal aside.notes')].map(n =>
                                ({text: n.textContent.trim(), shown: n.offsetHeight > 0}))""")
     slides = page.evaluate(WALK)
