@@ -95,7 +95,10 @@ def main(argv=None):
     parser.add_argument("--repeat", type=int, default=2, help="runs of each variant; the best counts (default 2)")
     parser.add_argument("--assignments", nargs="+", default=list(build_sources.ASSIGNMENTS),
                         choices=list(build_sources.ASSIGNMENTS), metavar="ASSIGNMENT")
+    parser.add_argument("--quick", action="store_true", help="a smoke run: one run of assignment a2 only")
     arguments = parser.parse_args(argv)
+    if arguments.quick:
+        arguments.repeat, arguments.assignments = 1, [a for a in build_sources.ASSIGNMENTS if a.startswith("a2")]
     rows = run(arguments.assignments, arguments.repeat)
     print(f"| assignment | full autograde (s) | trivial tests (s) | ratio | target <= {TARGET} |")
     print("|---|---|---|---|---|")

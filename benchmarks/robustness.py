@@ -79,7 +79,10 @@ def main(argv=None):
     parser.add_argument("--constraint", type=float, default=None,
                         help="nearly-level c of the plan (skips the planner, which takes 1-3 min)")
     parser.add_argument("--robust-plan", action="store_true", help="plan for ball inertia ratios 1.2-2.0 too")
+    parser.add_argument("--quick", action="store_true", help="a smoke run: 1 seed x 2 s per case")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.seeds, args.duration = 1, 2.0
     started = time.perf_counter()
     plan, old, new = reference_solutions(args.speed, constraint=args.constraint, robust_plan=args.robust_plan)
     print(f"reference plan: {plan.family} {plan.parameters}, mean speed {args.speed} rad/s "

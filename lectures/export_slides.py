@@ -74,19 +74,36 @@ def copy_assets(modules, static):
     shutil.copy2(modules / "jquery" / "dist" / "jquery.min.js", static / "jquery" / "jquery.min.js")
 
 
+#: Seconds a lecture cell may take (each takes seconds; the slowest full-size ones about a minute).
+CELL_TIMEOUT = 240
+
+
 def executed_notebook(name, fast):
     """The lecture ``name`` (``NN_name.md``) read by jupytext and executed, outputs kept."""
     import jupytext
     from nbclient import NotebookClient
 
-    notebook = jupytext.read(HERE / name, fmt="md:myst")
+    from nbclient.exceptions import CellTimeoutError
+
     environment = {"BUTTERFLY_EDU_FAST": "1" if fast else "0",
                    "MPLBACKEND": "module://matplotlib_inline.backend_inline"}
     saved = {key: os.environ.get(key) for key in environment}
     os.environ.update(environment)
     try:
-        NotebookClient(notebook, timeout=600, kernel_name=KERNEL, allow_errors=False,
-                       resources={"metadata": {"path": str(HERE)}}).execute(cwd=str(HERE))
+        # A lecture cell takes seconds; now and then a reply from the kernel never arrives and the client
+        # would wait out the whole cell timeout (seen: 600 s, both sides idle). So a shorter limit, and
+        # one retry in a fresh kernel.
+        for attempt in (1, 2):
+            notebook = jupytext.read(HERE / name, fmt="md:myst")
+            try:
+                NotebookClient(notebook, timeout=CELL_TIMEOUT, kernel_name=KERNEL, allow_errors=False,
+                               resources={"metadata": {"path": str(HERE)}}).execute(cwd=str(HERE))
+                break
+            except CellTimeoutError:
+                if attempt == 2:
+                    raise
+                print(f"{name}: a cell got no reply within {CELL_TIMEOUT} s; executing again in a fresh kernel",
+                      file=sys.stderr)
     finally:
         for key, value in saved.items():
             if value is None:

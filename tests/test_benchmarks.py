@@ -63,3 +63,38 @@ def test_cli_help_benchmark_runs_in_quick_mode_and_every_help_answers():
     assert done.returncode == 0, done.stderr[-3000:]
     assert "python -c pass" in done.stdout and "butterfly-edu grade autograde --help" in done.stdout
     assert "commands answer --help within" in done.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script, expected", [
+    ("bench_widgets.py", "median"),
+    ("bench_rig.py", "UDP loop 1 kHz"),
+    ("robustness.py", "goal >= 95 % in every case"),
+])
+def test_benchmark_scripts_run_in_quick_mode(script, expected):
+    """Each benchmark script has a --quick smoke mode: it runs and prints its table (numbers not asserted)."""
+    done = run_benchmark(script, "--quick", timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert expected in done.stdout, done.stdout[-2000:]
+
+
+@pytest.mark.slow
+@pytest.mark.nbgrader
+@pytest.mark.parametrize("script, expected", [
+    ("bench_autograde.py", "| a2"),
+    ("bench_sandbox.py", "sandbox"),
+])
+def test_grading_benchmark_scripts_run_in_quick_mode(script, expected):
+    env = dict(os.environ)
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])  # nbgrader runs alembic
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), "--quick"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert expected in done.stdout, done.stdout[-2000:]
+
+
+@pytest.mark.realtime
+def test_udp_soak_benchmark_runs_in_quick_mode():
+    done = run_benchmark("bench_udp_soak.py", "--quick", timeout=300)
+    assert done.returncode in (0, 1), done.stderr[-3000:]  # 1: a target missed, which a smoke run may
+    assert "session" in done.stdout.lower(), done.stdout[-2000:]
