@@ -63,7 +63,13 @@ EXPRESSIONS = st.recursive(st.one_of(SYMBOLS, NUMBERS), _combine, max_leaves=8).
 @settings(max_examples=150, deadline=None)
 @given(EXPRESSIONS)
 def test_sympy_expressions_round_trip_exactly(expression):
-    again = round_trip(expression)
+    try:
+        encoded = encode(expression)
+    except RecordError as error:  # the format bounds exponents (products of huge floats): refused at once, whole
+        assert "cannot be recorded" in str(error)
+        assert any(abs(f._mpf_[2] + f._mpf_[3]) > 3e9 for f in expression.atoms(sp.Float)), error
+        return
+    again = decode(json.loads(json.dumps(encoded)))
     assert again == expression and type(again) is type(expression)
     assert {s: s.assumptions0 for s in again.free_symbols} == {s: s.assumptions0 for s in expression.free_symbols}
 

@@ -71,6 +71,8 @@ LIMITS = Limits()
 _IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,99}\Z")
 _INTEGER = re.compile(r"[-+]?[0-9]{1,4000}\Z")
 _DECIMAL = re.compile(r"[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]{1,9})?\Z")  # sympy: huge exponents
+#: Largest |binary exponent| of a recorded sympy Float: its decimal exponent then has at most 9 digits (_DECIMAL).
+_MAX_BINARY_EXPONENT = int(999_999_999 / 0.30103)
 _FLOAT_TEXT = re.compile(r"[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]{1,6})?\Z|[-+]?(?:nan|inf)\Z")
 _RESERVED = frozenset(keyword.kwlist) | frozenset(dir(builtins))
 _DTYPES = ("bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64", "float16", "float32",
@@ -185,6 +187,10 @@ class _Encoder:
                 raise RecordError("a non-finite sympy Float cannot be recorded")
             from mpmath.libmp import repr_dps, to_str
 
+            _, mantissa, exponent, bits = value._mpf_
+            if mantissa and abs(exponent + bits) > _MAX_BINARY_EXPONENT:
+                # the decimal form would need a 10-digit exponent (and mpmath takes minutes to print it)
+                raise RecordError(f"a sympy Float of about 1e{int((exponent + bits) * 0.30103)} cannot be recorded")
             # enough digits that the same precision reads back the same binary number
             return {"Float": to_str(value._mpf_, repr_dps(value._prec)), "prec": int(value._prec)}
         for name, constant in constants.items():
