@@ -74,8 +74,8 @@ def copy_assets(modules, static):
     shutil.copy2(modules / "jquery" / "dist" / "jquery.min.js", static / "jquery" / "jquery.min.js")
 
 
-#: Seconds a lecture cell may take (each takes seconds; the slowest full-size ones about a minute).
-CELL_TIMEOUT = 240
+#: Seconds a lecture cell may take: each takes seconds in fast mode, the slowest full-size ones about a minute.
+CELL_TIMEOUT = {True: 120, False: 300}
 
 
 def executed_notebook(name, fast):
@@ -96,13 +96,13 @@ def executed_notebook(name, fast):
         for attempt in (1, 2):
             notebook = jupytext.read(HERE / name, fmt="md:myst")
             try:
-                NotebookClient(notebook, timeout=CELL_TIMEOUT, kernel_name=KERNEL, allow_errors=False,
+                NotebookClient(notebook, timeout=CELL_TIMEOUT[bool(fast)], kernel_name=KERNEL, allow_errors=False,
                                resources={"metadata": {"path": str(HERE)}}).execute(cwd=str(HERE))
                 break
             except CellTimeoutError:
                 if attempt == 2:
                     raise
-                print(f"{name}: a cell got no reply within {CELL_TIMEOUT} s; executing again in a fresh kernel",
+                print(f"{name}: a cell got no reply within {CELL_TIMEOUT[bool(fast)]} s; executing again in a fresh kernel",
                       file=sys.stderr)
     finally:
         for key, value in saved.items():
