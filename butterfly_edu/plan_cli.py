@@ -37,10 +37,15 @@ class _ArgumentError(Exception):
     """A bad argument or path: one line on stderr, exit code 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """Raises :class:`_ArgumentError` instead of printing the usage and exiting."""
+
+    def error(self, message):
+        raise _ArgumentError(message)
+
+
 def _parser(prog, description):
-    parser = argparse.ArgumentParser(prog=prog, description=description)
-    parser.error = lambda message: (_ for _ in ()).throw(_ArgumentError(message))
-    return parser
+    return _Parser(prog=prog, description=description)
 
 
 def _parse(parser, argv):
@@ -182,17 +187,17 @@ def plan_main(argv=None):
 
 
 def _advice(speeds, family, preset):
-    """Which ``--speed`` values would work, from a coarse scan of the family."""
+    """Which ``--speed`` values would work, from :func:`~butterfly_edu.planning.feasible_speeds`'s scan."""
+    from .planning import SPEED_SCAN
+
     if not speeds:
-        return (f"no mean speed between 0.25 and 8 rad/s works with the {family} family on {preset} "
-                "(try another --family, or looser --min-normal-force / --max-friction)")
-    grid = np.geomspace(0.25, 8.0, 16)
-    index = [int(np.argmin(np.abs(grid - v))) for v in speeds]
-    ranges, low = [], index[0]
-    for previous, current in zip(index, index[1:] + [None]):
-        if current != previous + 1:
-            ranges.append((grid[low], grid[previous]))
-            low = current
+        return (f"no mean speed between {SPEED_SCAN[0]:g} and {SPEED_SCAN[-1]:g} rad/s works with the {family} "
+                f"family on {preset} (try another --family, or looser --min-normal-force / --max-friction)")
+    # contiguous runs of feasible speeds on the scan
+    index = np.searchsorted(SPEED_SCAN, speeds)
+    breaks = np.flatnonzero(np.diff(index) != 1)
+    starts, ends = np.r_[0, breaks + 1], np.r_[breaks, len(index) - 1]
+    ranges = [(speeds[a], speeds[b]) for a, b in zip(starts, ends)]
     return f"feasible mean speeds found for {family} on {preset}: {_speed_ranges(ranges)} (try --speed in that range)"
 
 

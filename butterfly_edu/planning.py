@@ -50,6 +50,7 @@ __all__ = [
     "ConstraintFamily",
     "family_named",
     "feasible_speeds",
+    "SPEED_SCAN",
 ]
 
 
@@ -589,6 +590,10 @@ def _violation(name, margins, requirements, robot):
             f"{margins['min_abs_alpha_ratio']:.3g} (at least {requirements.min_alpha_ratio:g} needed)")
 
 
+#: The mean speeds :func:`feasible_speeds` tries by default (rad/s): 16, geometrically spaced.
+SPEED_SCAN = np.geomspace(0.25, 8.0, 16)
+
+
 def feasible_speeds(robot, family="nearly_level", requirements=None, speeds=None, scan=13, progress=None):
     """The mean speeds at which some parameter of the family meets every requirement.
 
@@ -618,7 +623,7 @@ def feasible_speeds(robot, family="nearly_level", requirements=None, speeds=None
     requirements = requirements or PlanRequirements()
     family = family_named(family)
     first = "sinusoidal" if family.harmonics else family.name
-    speeds = np.geomspace(0.25, 8.0, 16) if speeds is None else np.sort(np.asarray(speeds, dtype=float))
+    speeds = SPEED_SCAN if speeds is None else np.sort(np.asarray(speeds, dtype=float))
     grid = np.linspace(family.bounds[0], family.bounds[1], scan)
     found = []
     for done, speed in enumerate(speeds, 1):

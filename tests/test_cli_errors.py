@@ -10,7 +10,6 @@ import json
 import os
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -23,15 +22,12 @@ COMMAND = str(Path(sys.executable).with_name("butterfly-edu"))
 def files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("bad-input")
     np.savez(folder / "run.npz", t=np.arange(3.0))  # a log, not a solution file
-    with zipfile.ZipFile(folder / "run.npz") as whole:
-        first = whole.namelist()[0]
     data = (folder / "run.npz").read_bytes()
     (folder / "trunc.npz").write_bytes(data[: len(data) // 2])  # a download cut short
     (folder / "plan.json").write_text(json.dumps({"format": "butterfly-edu-solution"}))
     (folder / "not-json.json").write_text("{ this is not json")
     (folder / "read-only").mkdir()
     os.chmod(folder / "read-only", 0o555)
-    assert first
     return folder
 
 
