@@ -455,7 +455,8 @@ class BallCurve:
         self._uniform_phi0 = phi0
         self._uniform_step = 2 * np.pi / _GRID
         phi = phi0 + self._uniform_step * np.arange(_GRID + 1)
-        p = self._newton_p_from_phi(phi, np.interp(phi, self._table_phi, self._table_p), 1e-15)
+        p = self._newton_p_from_phi(phi, np.interp(phi, self._table_phi, self._table_p), 1e-12)
+        p = self._newton_p_from_phi(phi, p, np.inf)  # one more step: quadratic convergence reaches rounding
         point = self.at_p(p, with_s=False)
         p_phi = point.s_phi / point.s_p  # dp/dphi = (ds/dphi) / (ds/dp)
         p_phiphi = point.s_phiphi / point.s_p - point.s_phi**2 * point.s_pp / point.s_p**3
@@ -465,10 +466,10 @@ class BallCurve:
         self._uniform_q2 = p_phiphi
         # The guess's worst error, measured against Newton at points inside every interval: where
         # it is below the tolerance asked for, p_from_phi needs no Newton step at all.
-        inside = phi[:-1, None] + self._uniform_step * np.array([0.125, 0.375, 0.5, 0.625, 0.875])
-        inside = inside.ravel()
+        inside = (phi[:-1, None] + self._uniform_step * np.array([0.25, 0.5, 0.75])).ravel()
         guess = self._first_guess_p(inside)
-        exact = self._newton_p_from_phi(inside, guess, 1e-16)
+        # Newton from the guess: two steps reach rounding (a 1e-16 tolerance would never stop early)
+        exact = self._newton_p_from_phi(inside, self._newton_p_from_phi(inside, guess, np.inf), np.inf)
         self._first_guess_error = float(np.max(np.abs(guess - exact)))
 
     def _first_guess_p(self, reduced):
