@@ -23,7 +23,7 @@ from butterfly_edu.grading.recorder import input_key, make_record, public_files
 from butterfly_edu.grading.records import Limits, RecordError, decode, encode
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import example, given, settings, strategies as st  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 GRADER = ROOT / "grader"
@@ -62,6 +62,7 @@ EXPRESSIONS = st.recursive(st.one_of(SYMBOLS, NUMBERS), _combine, max_leaves=8).
 
 @settings(max_examples=150, deadline=None)
 @given(EXPRESSIONS)
+@example(sp.sinh(sp.Float(1.24606592794178e308)))  # an exponent so large that a float of it overflows
 def test_sympy_expressions_round_trip_exactly(expression):
     try:
         encoded = encode(expression)

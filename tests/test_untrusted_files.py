@@ -2,7 +2,7 @@
 
 Every bad file goes through the command a lab TA runs (``butterfly-edu rig check``, ``rig plot``,
 ``rig fidelity``) as a subprocess: one line on stderr naming the culprit, exit code 1, no traceback,
-no hang (each run has a timeout), and the subprocess's peak memory (``os.wait4``) stays bounded.
+no hang (each run has a timeout), and the command's peak memory (``os.wait4``) stays bounded.
 """
 from __future__ import annotations
 
@@ -29,25 +29,42 @@ ROBOT = be.ButterflyRobot()
 CHECK = ["rig", "check", "--rig-preset", "icra2015"]
 
 
+#: Runs the command as its own child and reports that child's exit code and peak memory. Linux carries
+#: a process's peak resident memory over exec, so a command forked straight from this (large) pytest
+#: worker would report the worker's memory: it must be forked from a small process.
+_MEASURE = """
+import os, sys
+report, args = sys.argv[1], sys.argv[2:]
+pid = os.fork()
+if pid == 0:
+    os.execv(sys.executable, [sys.executable, "-m", "butterfly_edu.cli", *args])
+_, status, usage = os.wait4(pid, 0)
+with open(report, "w") as handle:
+    handle.write(f"{os.waitstatus_to_exitcode(status)} {usage.ru_maxrss}")
+"""
+
+
 def run_command(args, timeout=TIMEOUT):
     """``python -m butterfly_edu.cli ARGS`` as a subprocess: (exit code, stdout, stderr, peak RSS in MB)."""
-    out_path, err_path = (Path(os.environ.get("TMPDIR", "/tmp")) / f"untrusted-{os.getpid()}-{k}-{threading.get_ident()}"
-                          for k in ("out", "err"))
+    out_path, err_path, report_path = (
+        Path(os.environ.get("TMPDIR", "/tmp")) / f"untrusted-{os.getpid()}-{k}-{threading.get_ident()}"
+        for k in ("out", "err", "report"))
     with open(out_path, "wb") as out, open(err_path, "wb") as err:
-        process = subprocess.Popen([sys.executable, "-m", "butterfly_edu.cli", *map(str, args)], stdout=out,
-                                   stderr=err, stdin=subprocess.DEVNULL)
-        timer = threading.Timer(timeout, process.kill)
+        process = subprocess.Popen([sys.executable, "-c", _MEASURE, str(report_path), *map(str, args)],
+                                   stdout=out, stderr=err, stdin=subprocess.DEVNULL, start_new_session=True)
+        timer = threading.Timer(timeout, lambda: os.killpg(process.pid, 9))
         timer.start()
         try:
-            _, status, usage = os.wait4(process.pid, 0)
+            process.wait()
         finally:
             timer.cancel()
-    process.returncode = os.waitstatus_to_exitcode(status)
     stdout, stderr = out_path.read_text(errors="replace"), err_path.read_text(errors="replace")
     out_path.unlink()
     err_path.unlink()
-    assert process.returncode != -9, f"killed after {timeout} s (hung): {args}"
-    return process.returncode, stdout, stderr, usage.ru_maxrss / 1024
+    assert report_path.exists(), f"killed after {timeout} s (hung): {args}"
+    code, peak_kb = map(int, report_path.read_text().split())
+    report_path.unlink()
+    return code, stdout, stderr, peak_kb / 1024
 
 
 def assert_one_line_refusal(result, *culprits):

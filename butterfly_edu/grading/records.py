@@ -190,7 +190,7 @@ class _Encoder:
             _, mantissa, exponent, bits = value._mpf_
             if mantissa and abs(exponent + bits) > _MAX_BINARY_EXPONENT:
                 # the decimal form would need a 10-digit exponent (and mpmath takes minutes to print it)
-                raise RecordError(f"a sympy Float of about 1e{int((exponent + bits) * 0.30103)} cannot be recorded")
+                raise RecordError("a sympy Float whose decimal exponent needs more than 9 digits cannot be recorded")
             # enough digits that the same precision reads back the same binary number
             return {"Float": to_str(value._mpf_, repr_dps(value._prec)), "prec": int(value._prec)}
         for name, constant in constants.items():
