@@ -58,6 +58,8 @@ COURSE_FOLDERS = ("lectures", "exercises")
 TEXT_SUFFIXES = {".md", ".py", ".txt", ".toml", ".cfg", ".json5"}
 #: Never copied: caches, editor droppings and notebooks generated from the .md sources.
 _SKIP_NAMES = {"__pycache__", ".ipynb_checkpoints", ".pytest_cache", ".ruff_cache"}
+#: Instructors' build tools and lint settings beside the lectures: not course material for a student.
+INSTRUCTOR_FILES = {"lectures/build_site.py", "lectures/export_slides.py", "lectures/ruff.toml"}
 _BASE = ".course-base"
 _MAX_FILE = 50 * 2**20  # bytes: a course file larger than this is a mistake, not material
 
@@ -118,8 +120,9 @@ def _digest(path):
 def course_files(course_root):
     """The course files the workspace holds, as paths relative to ``course_root``.
 
-    Regular files only (no symbolic links), under :data:`COURSE_FOLDERS`, without caches and
-    without the ``.ipynb`` next to a lecture's ``.md`` source (a generated copy).
+    Regular files only (no symbolic links), under :data:`COURSE_FOLDERS`, without caches,
+    without the ``.ipynb`` next to a lecture's ``.md`` source (a generated copy) and without
+    the instructors' tools (:data:`INSTRUCTOR_FILES`).
 
     Parameters
     ----------
@@ -143,6 +146,8 @@ def course_files(course_root):
                 if name.startswith(".") or path.is_symlink() or not path.is_file():
                     continue
                 if folder == "lectures" and path.suffix == ".ipynb" and path.with_suffix(".md").exists():
+                    continue
+                if path.relative_to(root).as_posix() in INSTRUCTOR_FILES:
                     continue
                 if path.stat().st_size > _MAX_FILE:
                     raise WorkspaceError(f"{path}: {path.stat().st_size} bytes is too large for a course file")

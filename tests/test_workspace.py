@@ -142,7 +142,17 @@ def test_generated_notebooks_and_links_are_not_course_files(tmp_path):
     (tmp_path / "lectures" / "01_a.md").write_text("a\n")
     (tmp_path / "lectures" / "01_a.ipynb").write_text("{}")          # generated from the .md
     (tmp_path / "lectures" / "link.md").symlink_to("/etc/passwd")
-    assert workspace.course_files(tmp_path) == ["lectures/01_a.md"]
+    (tmp_path / "lectures" / "build_site.py").write_text("")         # an instructor's tool
+    (tmp_path / "lectures" / "lecture_tools.py").write_text("")      # the lectures import it
+    assert workspace.course_files(tmp_path) == ["lectures/01_a.md", "lectures/lecture_tools.py"]
+
+
+def test_the_real_course_gives_students_lectures_their_tools_and_exercises():
+    files = workspace.course_files(Path(__file__).resolve().parents[1])
+    lectures = [f for f in files if f.startswith("lectures/")]
+    assert lectures and all(f.endswith(".md") for f in lectures if f != "lectures/lecture_tools.py"), lectures
+    assert not workspace.INSTRUCTOR_FILES & set(files)
+    assert any(f.startswith("exercises/") and f.endswith(".ipynb") for f in files)
 
 
 @pytest.mark.parametrize("where", ["lectures", "lectures/sub", "."])
