@@ -46,8 +46,12 @@ __all__ = [
     "edge_geometry",
 ]
 
-#: Number of samples per turn used for validation, tables and the FFT.
+#: Number of samples per turn used for validation, tables and the FFT (a power of two: the
+#: tables' index wraps by a bit mask).
 _GRID = 4096
+#: Largest error of the phi tables of the edge (relative to each quantity's largest size over a
+#: turn) at which BallCurve.terms_at_phi uses them instead of the exact evaluation.
+_EDGE_TABLE_TOLERANCE = 1e-13
 
 
 class GeometryError(ValueError):
@@ -65,7 +69,9 @@ class PolarProfile:
     """Base class of a frame edge ``r(p)``, ``2 pi``-periodic in p.
 
     Subclasses implement :meth:`radius`, which returns the ``order``-th
-    derivative of r with respect to p for ``order`` in 0..3.
+    derivative of r with respect to p for ``order`` in 0..3. A profile that
+    also gives ``order = 4`` lets :class:`BallCurve` tabulate the edge on a
+    uniform phi grid (the fast path of :meth:`BallCurve.terms_at_phi`).
     """
 
     def radius(self, p: ArrayLike, order: int = 0) -> np.ndarray:  # pragma: no cover - interface
@@ -74,6 +80,10 @@ class PolarProfile:
     def derivatives(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return ``(r, r', r'', r''')`` at p."""
         return self.radius(p, 0), self.radius(p, 1), self.radius(p, 2), self.radius(p, 3)
+
+    def derivatives_up_to(self, p: ArrayLike, highest: int) -> list[np.ndarray]:
+        """``[r, r', ..., r^(highest)]`` at p (what :meth:`radius` gives, order by order)."""
+        return [np.asarray(self.radius(p, order), dtype=float) for order in range(highest + 1)]
 
     def derivatives_and_trig(self, p: ArrayLike) -> tuple[np.ndarray, ...]:
         """``(r, r', r'', r''', sin p, cos p)`` at p: the edge maps need both."""
@@ -121,8 +131,8 @@ class CosineSeries(PolarProfile):
 
     def radius(self, p: ArrayLike, order: int = 0) -> np.ndarray:
         p = np.asarray(p, dtype=float)
-        if order not in (0, 1, 2, 3):
-            raise ValueError(f"order must be 0..3, got {order}")
+        if not (isinstance(order, (int, np.integer)) and 0 <= order <= 8):
+            raise ValueError(f"order must be an integer 0..8, got {order!r}")
         phase = np.multiply.outer(p, self._frequencies) + order * np.pi / 2
         weights = self.coefficients * self._frequencies**order
         return np.cos(phase) @ weights
@@ -130,6 +140,16 @@ class CosineSeries(PolarProfile):
     def derivatives(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         r, r1, r2, r3, _, _ = self.derivatives_and_trig(p)
         return r, r1, r2, r3
+
+    def derivatives_up_to(self, p: ArrayLike, highest: int) -> list[np.ndarray]:
+        p = np.asarray(p, dtype=float)
+        if not (isinstance(highest, (int, np.integer)) and 0 <= highest <= 8):
+            raise ValueError(f"highest must be an integer 0..8, got {highest!r}")
+        phase = np.multiply.outer(p, self._frequencies)
+        cosine, sine = np.cos(phase), np.sin(phase)
+        # d^k/dp^k cos(w p) = w^k cos(w p + k pi/2): cos, -sin, -cos, sin, ...
+        signed = (cosine, -sine, -cosine, sine)
+        return [signed[order % 4] @ (self.coefficients * self._frequencies**order) for order in range(highest + 1)]
 
     def derivatives_and_trig(self, p: ArrayLike) -> tuple[np.ndarray, ...]:
         # The hot path of every map: cos 2kp and sin 2kp by angle addition from sin p and cos p,
@@ -247,6 +267,34 @@ class SampledContour(PolarProfile):
         from scipy import interpolate
 
         return np.asarray(interpolate.splev(np.mod(p, 2 * np.pi), self._tck, der=order))
+
+
+def _quintic_hermite_coefficients(values, first, second, step):
+    """Monomial coefficients, shape ``(6, n)``, of the quintic Hermite interpolant on each of the
+    n intervals of a uniform grid, in the fraction ``t in [0, 1)`` of the interval.
+
+    ``values``, ``first`` and ``second`` are the function and its two derivatives at the n + 1
+    nodes; the interpolant matches all three at both ends of every interval.
+    """
+    f0, f1 = values[:-1], values[1:]
+    d0, d1 = step * first[:-1], step * first[1:]
+    e0, e1 = 0.5 * step * step * second[:-1], 0.5 * step * step * second[1:]
+    return np.ascontiguousarray(np.stack([
+        f0, d0, e0,
+        10 * (f1 - f0) - 6 * d0 - 4 * d1 - 3 * e0 + e1,
+        15 * (f0 - f1) + 8 * d0 + 7 * d1 + 3 * e0 - 2 * e1,
+        6 * (f1 - f0) - 3 * (d0 + d1) - e0 + e1,
+    ]))
+
+
+def _horner(coefficients, index, fraction):
+    """The piecewise polynomial of :func:`_quintic_hermite_coefficients` at (interval, fraction)."""
+    value = coefficients[5].take(index) * fraction
+    for power in (4, 3, 2, 1):
+        value += coefficients[power].take(index)
+        value *= fraction
+    value += coefficients[0].take(index)
+    return value
 
 
 @dataclass(frozen=True)
@@ -460,10 +508,9 @@ class BallCurve:
         point = self.at_p(p, with_s=False)
         p_phi = point.s_phi / point.s_p  # dp/dphi = (ds/dphi) / (ds/dp)
         p_phiphi = point.s_phiphi / point.s_p - point.s_phi**2 * point.s_pp / point.s_p**3
-        # Tabulate the periodic part q = p - phi, so neighbouring turns share one table.
-        self._uniform_q = p - phi
-        self._uniform_q1 = p_phi - 1.0
-        self._uniform_q2 = p_phiphi
+        # Tabulate the periodic part q = p - phi, so every turn shares one table; the Hermite
+        # polynomials in monomial form, so a lookup is one gather per power and Horner's rule.
+        self._q_table = _quintic_hermite_coefficients(p - phi, p_phi - 1.0, p_phiphi, self._uniform_step)
         # The guess's worst error, measured against Newton at points inside every interval: where
         # it is below the tolerance asked for, p_from_phi needs no Newton step at all.
         inside = (phi[:-1, None] + self._uniform_step * np.array([0.25, 0.5, 0.75])).ravel()
@@ -471,25 +518,52 @@ class BallCurve:
         # Newton from the guess: two steps reach rounding (a 1e-16 tolerance would never stop early)
         exact = self._newton_p_from_phi(inside, self._newton_p_from_phi(inside, guess, np.inf), np.inf)
         self._first_guess_error = float(np.max(np.abs(guess - exact)))
+        self._tabulate_edge_of_phi(p, p_phi, p_phiphi, inside, exact)
 
-    def _first_guess_p(self, reduced):
-        """p at ``reduced`` phi (within one turn from the table's start) by quintic Hermite."""
+    def _tabulate_edge_of_phi(self, p, p_phi, p_phiphi, inside, exact):
+        # sin p, cos p, r, r' and r'' as functions of phi on the same grid (their phi derivatives
+        # by the chain rule, which needs the profile's fourth derivative): terms_at_phi then costs
+        # five table lookups instead of the inversion, two sines and the profile's series at every
+        # point. Used only where the tables agree with the exact evaluation to _EDGE_TABLE_TOLERANCE.
+        self._edge_tables = None
+        self.edge_table_error = np.inf
+        try:
+            r = self.profile.derivatives_up_to(p, 4)
+        except (ValueError, NotImplementedError):  # no fourth derivative: terms_at_phi stays exact
+            return
+        if not all(values.shape == p.shape and np.all(np.isfinite(values)) for values in r):
+            return
+        sin_p, cos_p = np.sin(p), np.cos(p)
         h = self._uniform_step
-        x = (reduced - self._uniform_phi0) / h
-        i = np.clip(np.floor(x).astype(np.intp), 0, _GRID - 1)
-        t = x - i
-        t2 = t * t
-        t3 = t2 * t
-        t4, t5 = t3 * t, t3 * t2
-        q, q1, q2 = self._uniform_q, self._uniform_q1, self._uniform_q2
-        j = i + 1
-        value = (
-            (1 - 10 * t3 + 15 * t4 - 6 * t5) * q[i]
-            + (10 * t3 - 15 * t4 + 6 * t5) * q[j]
-            + h * ((t - 6 * t3 + 8 * t4 - 3 * t5) * q1[i] + (-4 * t3 + 7 * t4 - 3 * t5) * q1[j])
-            + (0.5 * h * h) * ((t2 - 3 * t3 + 3 * t4 - t5) * q2[i] + (t3 - 2 * t4 + t5) * q2[j])
-        )
-        return value + reduced
+        p_phi_sq = p_phi * p_phi
+        tables = [
+            _quintic_hermite_coefficients(sin_p, cos_p * p_phi, -sin_p * p_phi_sq + cos_p * p_phiphi, h),
+            _quintic_hermite_coefficients(cos_p, -sin_p * p_phi, -cos_p * p_phi_sq - sin_p * p_phiphi, h),
+        ]
+        tables += [_quintic_hermite_coefficients(r[k], r[k + 1] * p_phi, r[k + 2] * p_phi_sq + r[k + 1] * p_phiphi, h)
+                   for k in range(3)]
+        index, fraction = self._table_index(inside)
+        looked_up = [_horner(table, index, fraction) for table in tables]
+        r0, r1, r2, _, sin_exact, cos_exact = self.profile.derivatives_and_trig(exact)
+        errors = [np.max(np.abs(looked_up[0] - sin_exact)), np.max(np.abs(looked_up[1] - cos_exact))]
+        errors += [np.max(np.abs(got - want)) / max(float(np.max(np.abs(want))), 1e-300)
+                   for got, want in zip(looked_up[2:], (r0, r1, r2))]
+        self.edge_table_error = float(max(errors))
+        if self.edge_table_error <= _EDGE_TABLE_TOLERANCE:
+            self._edge_tables = tables
+
+    def _table_index(self, phi):
+        """Interval index (within one turn) and fraction in [0, 1) of phi on the uniform phi grid."""
+        x = (phi - self._uniform_phi0) * (1.0 / self._uniform_step)
+        whole = np.floor(x)
+        index = whole.astype(np.intp)
+        index &= _GRID - 1  # _GRID is a power of two: a bit mask is the mod, also for negative turns
+        return index, x - whole
+
+    def _first_guess_p(self, phi):
+        """p at phi (any turn) from the quintic Hermite table of ``p - phi``, to ``_first_guess_error``."""
+        index, fraction = self._table_index(phi)
+        return _horner(self._q_table, index, fraction) + phi
 
     # -- maps between p, s and phi ----------------------------------------------
     def s_from_p(self, p: ArrayLike) -> np.ndarray:
@@ -536,13 +610,10 @@ class BallCurve:
         if np.ndim(phi) == 0:
             return self._p_from_phi_scalar(float(np.asarray(phi)), tolerance)
         phi = np.asarray(phi, dtype=float)
-        phi0 = self._table_phi[0]
-        turns = np.floor((phi - phi0) / (2 * np.pi))
-        reduced = phi - 2 * np.pi * turns
-        guess = self._first_guess_p(reduced)
+        guess = self._first_guess_p(phi)  # the table holds the periodic part p - phi: any turn works
         if 2 * self._first_guess_error > tolerance:  # a rough shape or a tight tolerance: refine
-            guess = self._newton_p_from_phi(reduced, guess, tolerance)
-        return guess + 2 * np.pi * turns
+            guess = self._newton_p_from_phi(phi, guess, tolerance)
+        return guess
 
     def _newton_p_from_phi(self, reduced, p, tolerance):
         R = self.rolling_radius
@@ -608,6 +679,49 @@ class BallCurve:
         return CurvePoint(
             p, phi, s, rho, edge.tangent, edge.normal, curvature, curvature_ds, s_p, s_pp, s_phi, s_phiphi
         )
+
+    def terms_at_phi(self, phi: ArrayLike) -> tuple[np.ndarray, ...]:
+        """``(rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi)`` at ball angles phi (arrays).
+
+        What the rolling model and the contact forces need, and nothing else: the fast path of
+        :class:`~butterfly_edu.robot.ButterflyRobot` on large grids of arbitrary states. The
+        edge's ``sin p, cos p, r, r', r''`` come from quintic Hermite tables on a uniform phi
+        grid where those agree with the exact evaluation to 1e-13 (``edge_table_error`` holds
+        the measured worst error, about 1e-15 on the presets), else from :meth:`p_from_phi` and
+        the profile. The rest is closed form in the polar basis: ``rho . tau = r r'/|delta'|``
+        and ``tau x rho = r^2/|delta'| + R``.
+
+        Examples
+        --------
+        >>> curve = BallCurve(Butterfly(), 0.01085)
+        >>> phi = np.array([0.3, 2.0])
+        >>> rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi = curve.terms_at_phi(phi)
+        >>> point = curve.at_phi(phi)
+        >>> bool(np.allclose(s_phi, point.s_phi, rtol=1e-13) and np.allclose(kappa, point.curvature, rtol=1e-13))
+        True
+        """
+        phi = np.asarray(phi, dtype=float)
+        if self._edge_tables is not None:
+            index, fraction = self._table_index(phi)
+            sin_p, cos_p, r, r1, r2 = (_horner(table, index, fraction) for table in self._edge_tables)
+        else:
+            r, r1, r2, _, sin_p, cos_p = self.profile.derivatives_and_trig(self.p_from_phi(phi))
+        R = self.rolling_radius
+        r_sq = r * r
+        r1_sq = r1 * r1
+        inverse_speed = 1.0 / np.sqrt(r_sq + r1_sq)  # 1 / |delta'|
+        t_x = (r1 * sin_p + r * cos_p) * inverse_speed
+        t_y = (r1 * cos_p - r * sin_p) * inverse_speed
+        kappa_edge = (r_sq + 2.0 * r1_sq - r * r2) * (inverse_speed * inverse_speed * inverse_speed)
+        kappa = kappa_edge / (1.0 + R * kappa_edge)
+        rho_x = r * sin_p - R * t_y
+        rho_y = r * cos_p + R * t_x
+        delta_dot_n = r_sq * inverse_speed
+        c = delta_dot_n + R  # tau x rho, which is also rho . n
+        rho_sq = r_sq + R * (2.0 * delta_dot_n + R)
+        s_phi = rho_sq / c
+        s_phiphi = rho_sq * (r * r1 * inverse_speed) * (2.0 * c - rho_sq * kappa) / (c * c * c)
+        return rho_x, rho_y, t_x, t_y, kappa, s_phi, s_phiphi
 
     def terms_at_phi_scalar(self, phi: float) -> tuple[float, float, float, float, float, float, float]:
         """``(rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi)`` at one float phi."""

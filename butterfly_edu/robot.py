@@ -48,6 +48,10 @@ if TYPE_CHECKING:  # names in annotations only: reduced imports robot's terms at
 __all__ = ["ButterflyRobot", "rolling_terms", "contact_force_terms"]  # the terms live in butterfly_edu.terms
 
 
+#: Points per pass of the force map's kernel: its temporaries (64 kB each) stay in the cache.
+_CHUNK = 8192
+
+
 def _pair(value, name, what):
     """Split a ``(2, ...)`` state into its two broadcast components, or say what is wrong."""
     if isinstance(value, (tuple, list)) and len(value) == 2:
@@ -102,12 +106,21 @@ class ButterflyRobot:
         theta, phi = _pair(q, "q", "(theta, phi)")
         theta_d, phi_d = (0.0, 0.0) if dq is None else _pair(dq, "dq", "(theta_d, phi_d)")
         theta, phi, theta_d, phi_d = np.broadcast_arrays(theta, phi, theta_d, phi_d)
-        point = self.curve.at_phi(phi)
-        terms = rolling_terms(
-            theta, theta_d, phi_d, point.rho[0], point.rho[1], point.tangent[0], point.tangent[1],
-            point.curvature, point.s_phi, point.s_phiphi, self.params,
-        )
-        return (theta, phi, theta_d, phi_d, point), terms
+        geometry = self.curve.terms_at_phi(phi)  # (rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi)
+        terms = rolling_terms(theta, theta_d, phi_d, *geometry, self.params)
+        return (theta, phi, theta_d, phi_d, geometry), terms
+
+    def _accelerations_and_forces(self, theta, phi, theta_d, phi_d, u):
+        """``(theta_dd, phi_dd, F_n, F_t)`` at broadcast states: the kernel of the force map."""
+        geometry = self.curve.terms_at_phi(phi)
+        rho_x, rho_y, tau_x, tau_y, kappa, s_phi, _ = geometry
+        trig = (np.sin(theta), np.cos(theta))  # once for both term functions
+        M11, M12, M22, c1, c2, G1, G2 = rolling_terms(theta, theta_d, phi_d, *geometry, self.params,
+                                                      sin_cos_theta=trig)
+        theta_dd, phi_dd = _solve_2x2(M11, M12, M22, u - c1 - G1, -c2 - G2)
+        F_n, F_t = contact_force_terms(theta, theta_d, theta_dd, s_phi * phi_d, rho_x, rho_y, tau_x, tau_y, kappa,
+                                       self.params, sin_cos_theta=trig)
+        return theta_dd, phi_dd, F_n, F_t
 
     # -- Lagrange equations ------------------------------------------------
     def M(self, q: ArrayLike) -> np.ndarray:
@@ -117,13 +130,15 @@ class ButterflyRobot:
 
     def C(self, q: ArrayLike, dq: ArrayLike) -> np.ndarray:
         """Coriolis/centrifugal matrix from the Christoffel symbols, ``C(q, dq) dq``-ready."""
-        (theta, phi, theta_d, phi_d, point), _ = self._terms(q, dq)
+        (theta, phi, theta_d, phi_d, geometry), _ = self._terms(q, dq)
+        rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi = geometry
+        rho_dot_tau = rho_x * tau_x + rho_y * tau_y
         p = self.params
-        a = p.mass * point.s_phi * point.rho_dot_tangent
-        h = p.mass * point.rho_cross_tangent - p.ball_inertia / p.rolling_radius
+        a = p.mass * s_phi * rho_dot_tau
+        h = p.mass * (rho_x * tau_y - rho_y * tau_x) - p.ball_inertia / p.rolling_radius
         m_e = p.mass + p.ball_inertia / p.rolling_radius**2
-        C12 = a * theta_d + (-p.mass * point.curvature * point.rho_dot_tangent * point.s_phi**2 + h * point.s_phiphi) * phi_d
-        return np.array([[a * phi_d, C12], [-a * theta_d, m_e * point.s_phi * point.s_phiphi * phi_d]])
+        C12 = a * theta_d + (-p.mass * kappa * rho_dot_tau * s_phi**2 + h * s_phiphi) * phi_d
+        return np.array([[a * phi_d, C12], [-a * theta_d, m_e * s_phi * s_phiphi * phi_d]])
 
     def G(self, q: ArrayLike) -> np.ndarray:
         """Gravity vector ``dU/dq``, shape ``(2, ...)``."""
@@ -132,8 +147,8 @@ class ButterflyRobot:
 
     def forward_dynamics(self, q: ArrayLike, dq: ArrayLike, u: ArrayLike) -> np.ndarray:
         """Accelerations ``(theta_dd, phi_dd)`` under the frame torque u (N m)."""
-        _, (M11, M12, M22, c1, c2, G1, G2) = self._terms(q, dq)
-        return np.array(_solve_2x2(M11, M12, M22, np.asarray(u, dtype=float) - c1 - G1, -c2 - G2))
+        theta_dd, phi_dd, _, _ = self._state_map(q, dq, u)
+        return np.array([theta_dd, phi_dd])
 
     def inverse_dynamics(self, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Torque u and residual of the unactuated row for given accelerations.
@@ -181,9 +196,30 @@ class ButterflyRobot:
         ``F_n > 0`` when the frame pushes the ball outwards; ``F_t`` is along
         increasing phi. Both come from the true ``theta_dd`` under torque u.
         """
-        (theta, phi, theta_d, phi_d, point), (M11, M12, M22, c1, c2, G1, G2) = self._terms(q, dq)
-        theta_dd, _ = _solve_2x2(M11, M12, M22, np.asarray(u, dtype=float) - c1 - G1, -c2 - G2)
-        return self._forces(theta, theta_d, theta_dd, phi_d, point)
+        _, _, F_n, F_t = self._state_map(q, dq, u)
+        return F_n, F_t
+
+    def _state_map(self, q, dq, u):
+        """:meth:`_accelerations_and_forces` over any broadcast shape, in cache-sized chunks.
+
+        A 500 x 500 grid runs through the kernel 8192 points at a time: its thirty-odd
+        temporaries then stay in the cache instead of streaming 2 MB arrays through memory.
+        """
+        theta, phi = _pair(q, "q", "(theta, phi)")
+        theta_d, phi_d = _pair(dq, "dq", "(theta_d, phi_d)")
+        inputs = (theta, phi, theta_d, phi_d, np.asarray(u, dtype=float))
+        shape = np.broadcast_shapes(*(value.shape for value in inputs))
+        size = math.prod(shape)
+        if size <= _CHUNK:
+            return self._accelerations_and_forces(*np.broadcast_arrays(*inputs))
+        flat = [value if value.ndim == 0 else np.broadcast_to(value, shape).ravel() for value in inputs]
+        outputs = [np.empty(size) for _ in range(4)]
+        for start in range(0, size, _CHUNK):
+            part = slice(start, start + _CHUNK)
+            results = self._accelerations_and_forces(*(value if value.ndim == 0 else value[part] for value in flat))
+            for output, result in zip(outputs, results):
+                output[part] = result
+        return tuple(output.reshape(shape) for output in outputs)
 
     def contact_forces_approx(self, q: ArrayLike, dq: ArrayLike, u: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """APPROXIMATION of the slides: ``theta_dd ~ u / J_f`` (heavy frame).
@@ -193,23 +229,20 @@ class ButterflyRobot:
         """
         theta, phi = _pair(q, "q", "(theta, phi)")
         theta_d, phi_d = _pair(dq, "dq", "(theta_d, phi_d)")
-        point = self.curve.at_phi(phi)
         theta_dd = np.asarray(u, dtype=float) / self.params.frame_inertia
-        return self._forces(theta, theta_d, theta_dd, phi_d, point)
+        return self._forces(theta, theta_d, theta_dd, phi_d, self.curve.terms_at_phi(phi))
 
     def contact_forces_from_acceleration(self, q: ArrayLike, dq: ArrayLike,
                                          theta_dd: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(F_n, F_t)`` for a known frame acceleration (e.g. along a servo constraint)."""
         theta, phi = _pair(q, "q", "(theta, phi)")
         theta_d, phi_d = _pair(dq, "dq", "(theta_d, phi_d)")
-        point = self.curve.at_phi(phi)
-        return self._forces(theta, theta_d, np.asarray(theta_dd, dtype=float), phi_d, point)
+        return self._forces(theta, theta_d, np.asarray(theta_dd, dtype=float), phi_d, self.curve.terms_at_phi(phi))
 
-    def _forces(self, theta, theta_d, theta_dd, phi_d, point):
-        return contact_force_terms(
-            theta, theta_d, theta_dd, point.s_phi * phi_d, point.rho[0], point.rho[1],
-            point.tangent[0], point.tangent[1], point.curvature, self.params,
-        )
+    def _forces(self, theta, theta_d, theta_dd, phi_d, geometry):
+        rho_x, rho_y, tau_x, tau_y, kappa, s_phi, _ = geometry
+        return contact_force_terms(theta, theta_d, theta_dd, s_phi * phi_d, rho_x, rho_y, tau_x, tau_y, kappa,
+                                   self.params)
 
     def friction_usage(self, F_n: ArrayLike, F_t: ArrayLike) -> np.ndarray:
         """``|F_t| / (mu_eff F_n)``: below 1 means no slip (inf where ``F_n <= 0``)."""

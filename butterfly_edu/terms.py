@@ -34,7 +34,7 @@ __all__ = ["rolling_terms", "contact_force_terms", "solve_2x2"]
 
 
 def rolling_terms(theta, theta_d, x_d, rho_x, rho_y, tau_x, tau_y, kappa, s_x, s_xx, params, sin=np.sin, cos=np.cos,
-                  spin=None, spin_x=None, ball_inertia=None):
+                  spin=None, spin_x=None, ball_inertia=None, sin_cos_theta=None):
     """Entries of M, C q_d and G of the rolling model in ``(theta, x)``.
 
     Parameters
@@ -54,6 +54,9 @@ def rolling_terms(theta, theta_d, x_d, rho_x, rho_y, tau_x, tau_y, kappa, s_x, s
         (rolling on the ball-centre arc) by default.
     ball_inertia : float or array, optional
         ``J_b`` (the parameters' by default; the fidelity study varies it).
+    sin_cos_theta : pair of float or array, optional
+        ``(sin theta, cos theta)`` when the caller has them already (the force map computes
+        them once for this function and :func:`contact_force_terms`); else from ``sin``, ``cos``.
 
     Returns
     -------
@@ -62,24 +65,32 @@ def rolling_terms(theta, theta_d, x_d, rho_x, rho_y, tau_x, tau_y, kappa, s_x, s
     """
     m = params.mass
     J_b = params.ball_inertia if ball_inertia is None else ball_inertia
-    g = params.gravity
-    if spin is None:
-        R = params.rolling_radius
-        spin, spin_x = s_x / R, s_xx / R
     rho_dot_tau = rho_x * tau_x + rho_y * tau_y
     rho_cross_tau = rho_x * tau_y - rho_y * tau_x
-    M11 = m * (rho_x * rho_x + rho_y * rho_y) + J_b + params.frame_inertia
-    M12 = m * rho_cross_tau * s_x - J_b * spin
-    M22 = m * s_x * s_x + J_b * spin * spin
+    s_x_sq = s_x * s_x
     # Christoffel symbols; M depends on x only: dM11/dx = 2 m rho.tau s_x, d(rho x tau)/dx = -kappa rho.tau s_x.
-    dM11 = 2 * m * s_x * rho_dot_tau
-    dM12 = -m * kappa * rho_dot_tau * s_x * s_x + m * rho_cross_tau * s_xx - J_b * spin_x
-    dM22 = 2 * (m * s_x * s_xx + J_b * spin * spin_x)
-    c1 = dM11 * theta_d * x_d + dM12 * x_d * x_d
-    c2 = 0.5 * (dM22 * x_d * x_d - dM11 * theta_d * theta_d)
-    sin_t, cos_t = sin(theta), cos(theta)
-    G1 = m * g * (cos_t * rho_x - sin_t * rho_y)
-    G2 = m * g * s_x * (sin_t * tau_x + cos_t * tau_y)
+    if spin is None:  # k = s_x / R: the spin folds into h = m rho x tau - J_b/R and m_e = m + J_b/R^2
+        R = params.rolling_radius
+        h = m * rho_cross_tau - J_b / R
+        m_e = m + J_b / (R * R)
+        M12 = h * s_x
+        M22 = m_e * s_x_sq
+        dM12_without_kappa = h * s_xx
+        half_dM22 = m_e * s_x * s_xx
+    else:
+        M12 = m * rho_cross_tau * s_x - J_b * spin
+        M22 = m * s_x_sq + J_b * spin * spin
+        dM12_without_kappa = m * rho_cross_tau * s_xx - J_b * spin_x
+        half_dM22 = m * s_x * s_xx + J_b * spin * spin_x
+    M11 = m * (rho_x * rho_x + rho_y * rho_y) + (J_b + params.frame_inertia)
+    half_dM11 = m * s_x * rho_dot_tau
+    dM12 = dM12_without_kappa - m * kappa * rho_dot_tau * s_x_sq
+    c1 = (2.0 * (half_dM11 * theta_d) + dM12 * x_d) * x_d  # dM11 theta_d x_d + dM12 x_d^2
+    c2 = half_dM22 * (x_d * x_d) - half_dM11 * (theta_d * theta_d)  # (dM22 x_d^2 - dM11 theta_d^2) / 2
+    sin_t, cos_t = (sin(theta), cos(theta)) if sin_cos_theta is None else sin_cos_theta
+    weight = m * params.gravity
+    G1 = weight * (cos_t * rho_x - sin_t * rho_y)
+    G2 = (weight * s_x) * (sin_t * tau_x + cos_t * tau_y)
     return M11, M12, M22, c1, c2, G1, G2
 
 
@@ -89,8 +100,12 @@ def solve_2x2(M11, M12, M22, b1, b2):
     return (M22 * b1 - M12 * b2) / det, (M11 * b2 - M12 * b1) / det
 
 
-def contact_force_terms(theta, theta_d, theta_dd, s_d, rho_x, rho_y, tau_x, tau_y, kappa, params, sin=np.sin, cos=np.cos):
+def contact_force_terms(theta, theta_d, theta_dd, s_d, rho_x, rho_y, tau_x, tau_y, kappa, params, sin=np.sin, cos=np.cos,
+                        sin_cos_theta=None):
     """Exact ``(F_n, F_t)`` from the frame's acceleration and the state.
+
+    The arguments are those of :func:`rolling_terms` (``s_d`` is the arc-length rate
+    ``ds/dt``), ``sin_cos_theta`` included.
 
     ``F_n = m (rho.tau theta_dd - rho.n theta_d^2 + 2 theta_d s_d - kappa s_d^2 + g y^T T n)``
     is the normal part of ``m r_dd - m g_vec``; ``F_t`` follows from the same
@@ -101,7 +116,7 @@ def contact_force_terms(theta, theta_d, theta_dd, s_d, rho_x, rho_y, tau_x, tau_
     J_b = params.ball_inertia
     R = params.rolling_radius
     g = params.gravity
-    sin_t, cos_t = sin(theta), cos(theta)
+    sin_t, cos_t = (sin(theta), cos(theta)) if sin_cos_theta is None else sin_cos_theta
     rho_dot_tau = rho_x * tau_x + rho_y * tau_y
     rho_cross_tau = rho_x * tau_y - rho_y * tau_x
     # n = J tau = (-tau_y, tau_x), so rho.n = -rho x tau.
