@@ -125,7 +125,13 @@ class _Finder(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if not _is_library_module(name):
             return None
-        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        spec = None
+        for finder in sys.meta_path:  # whichever finder would have found it (an editable install has its own)
+            if finder is self or isinstance(finder, _Finder) or not hasattr(finder, "find_spec"):
+                continue
+            spec = finder.find_spec(name, path, target)
+            if spec is not None:
+                break
         if spec is not None and spec.loader is not None and not isinstance(spec.loader, _Loader):
             spec.loader = _Loader(spec.loader, self._recorder)
         return spec
@@ -212,6 +218,7 @@ class CallRecorder:
         return [list(key) for key in list(self._seen)[since:]]
 
     def clear(self):
+        """Forget the calls recorded so far."""
         self._seen.clear()
         self.truncated = False
 
@@ -408,12 +415,15 @@ def load_ipython_extension(ipython):
 
 
 def unload_ipython_extension(ipython):
+    """``%unload_ext butterfly_grading.library_calls``: stop recording."""
     uninstall()
 
 
 # == 2. the forbidden set from the library's source ======================================
 def _library_root():
-    spec = importlib.machinery.PathFinder.find_spec(LIBRARY)
+    import importlib.util
+
+    spec = importlib.util.find_spec(LIBRARY)  # imports nothing of a top-level package
     if spec is None or not spec.submodule_search_locations:
         raise RuntimeError(f"{LIBRARY} is not importable from this interpreter")
     return Path(list(spec.submodule_search_locations)[0])
@@ -501,6 +511,7 @@ class _Graph:
         self.bases = {}  # class qualified name -> [class qualified names in the library]
         self.by_attribute = {}  # method or property name -> {node names}
         self.properties = set()  # node names that are properties (read, not called)
+        self.data = {}  # module -> {module-level variable: library callables its value names}
         self._parents = {}
         for module in self.modules.values():
             for function in module.functions.values():
@@ -510,6 +521,22 @@ class _Graph:
         for module in self.modules.values():
             for cls in module.classes.values():
                 self._add_bases(module, cls, f"{module.name}.{cls.name}")
+        # callables a module keeps in its data (PRESETS = {"icra2015": _icra2015}, FAMILIES' lambdas):
+        # reading the variable may call any of them
+        for module in self.modules.values():
+            table = self.data[module.name] = {}
+            for statement in module.tree.body:
+                if isinstance(statement, (ast.Assign, ast.AnnAssign)) and statement.value is not None:
+                    targets = statement.targets if isinstance(statement, ast.Assign) else [statement.target]
+                    refs = set()
+                    for child in ast.walk(statement.value):
+                        if isinstance(child, ast.Name) and isinstance(child.ctx, ast.Load):
+                            target = self.resolve_name(module, module.imports, child.id)
+                            if target and target[0] == "node":
+                                refs.add(target[1])
+                    for target in targets:
+                        for name in (n.id for n in ast.walk(target) if isinstance(n, ast.Name)):
+                            table[name] = refs
         self.subclasses = {}
         for cls, bases in self.bases.items():
             for base in bases:
@@ -591,7 +618,10 @@ class _Graph:
             if base[0] == "external":
                 return base
             if base[0] == "module":
-                return self.resolve_symbol(base[1], node.attr)
+                resolved = self.resolve_symbol(base[1], node.attr)
+                if resolved is None and node.attr in self.data.get(base[1], {}):
+                    return ("data", base[1], node.attr)
+                return resolved
             if base[0] == "node" and base[1] in self.methods:
                 member = self.method_in_hierarchy(base[1], node.attr, down=False)
                 return ("node", member[0]) if member else None
@@ -640,9 +670,29 @@ class _Graph:
                     found.add(target[1])
                     if target[1] in self.methods:
                         found |= self.constructor_edges(target[1])
+                elif target is None:
+                    found |= self.data_refs(module, scope, child.id)
+            elif (isinstance(child, ast.Call) and isinstance(child.func, ast.Name) and child.func.id == receiver
+                  and cls):  # cls(...) in a classmethod: this class or a subclass is constructed
+                found |= {n for c in [cls, *self.all_subclasses(cls)] for n in self.constructor_edges(c)}
             elif isinstance(child, ast.Attribute):
                 found |= self._attribute_edges(module, scope, cls, receiver, local, child)
         found.discard(name)
+        return found
+
+    def data_refs(self, module, scope, name):
+        """The library callables that module-level data ``name`` (here or imported) holds."""
+        if name in scope and scope[name][0] == "symbol" and _is_library_module(scope[name][1]):
+            return set(self.data.get(scope[name][1], {}).get(scope[name][2], ()))
+        return set(self.data.get(module.name, {}).get(name, ()))
+
+    def all_subclasses(self, cls):
+        found, stack = set(), [cls]
+        while stack:
+            for sub in self.subclasses.get(stack.pop(), ()):
+                if sub not in found:
+                    found.add(sub)
+                    stack.append(sub)
         return found
 
     def _external_locals(self, module, scope, function, local):
@@ -687,7 +737,11 @@ class _Graph:
         if attribute.startswith("__") and attribute not in CALLED_DUNDERS:
             return set()
         if isinstance(base, ast.Name) and base.id == receiver:  # self.x / cls.x
-            return set(self.method_in_hierarchy(cls, attribute))
+            found = set(self.method_in_hierarchy(cls, attribute))
+            if not found and isinstance(self._parents.get(id(node)), ast.Call) and self._parents[id(node)].func is node:
+                # self.build(...) calls a callable held as data: any the class's module stores
+                found = {n for refs in self.data.get(self.nodes[cls][0].name, {}).values() for n in refs}
+            return found
         if isinstance(base, ast.Call) and isinstance(base.func, ast.Name) and base.func.id == "super" and cls:
             return {n for b in self.bases.get(cls, ()) for n in self.method_in_hierarchy(b, attribute, down=False)}
         if isinstance(base, ast.Name) and base.id in self._external:
@@ -697,8 +751,12 @@ class _Graph:
             if target is not None:
                 if target[0] == "external":
                     return set()
+                if target[0] == "data":
+                    return set(self.data[target[1]][target[2]])
                 if target[0] == "module":
                     resolved = self.resolve_symbol(target[1], attribute)
+                    if resolved is None:
+                        return set(self.data.get(target[1], {}).get(attribute, ()))
                     if resolved and resolved[0] == "node":
                         return {resolved[1]} | (self.constructor_edges(resolved[1])
                                                 if resolved[1] in self.methods else set())
