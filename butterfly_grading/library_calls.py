@@ -112,7 +112,7 @@ class _Loader(importlib.abc.Loader):
         # known before its body runs: calls the body makes at import are the library's own
         self._recorder._library_globals.add(id(module.__dict__))
         self._loader.exec_module(module)
-        self._recorder.instrument(module)
+        self._recorder.instrument(module, again=True)  # importlib.reload runs this again: new functions
 
     def __getattr__(self, name):  # get_resource_reader, is_package, get_source ...
         return getattr(self._loader, name)
@@ -176,6 +176,7 @@ class CallRecorder:
         self._wrappers = {}  # id(original) -> wrapper
         self._originals = []  # keeps the originals alive, so their ids stay theirs
         self._instrumented = set()  # ids of classes and modules done
+        self._kept = []  # ... kept alive, so that no other object takes their id
         self._finder = None
         self._previous_profile = None
 
@@ -212,6 +213,7 @@ class CallRecorder:
         self._replaced.clear()
         self._wrappers.clear()
         self._instrumented.clear()
+        self._kept.clear()
 
     def calls(self, since=0):
         """The distinct calls recorded, in the order first seen: ``[[name, cell, line], ...]`` (JSON-ready)."""
@@ -306,6 +308,7 @@ class CallRecorder:
         if id(cls) in self._instrumented or issubclass(cls, BaseException):
             return
         self._instrumented.add(id(cls))
+        self._kept.append(cls)
         qualified = f"{prefix}.{cls.__qualname__}"
         for attribute, value in list(vars(cls).items()):
             if attribute.startswith("__") and attribute not in CALLED_DUNDERS:
@@ -320,12 +323,16 @@ class CallRecorder:
                 except (TypeError, AttributeError):  # a class that refuses new attributes keeps its own
                     pass
 
-    def instrument(self, module):
-        """Wrap the callables ``module`` defines (functions, classes' methods, properties) in place."""
+    def instrument(self, module, again=False):
+        """Wrap the callables ``module`` defines (functions, classes' methods, properties) in place.
+
+        ``again``: the module's body has just run (again), so its callables are new.
+        """
         self._library_globals.add(id(module.__dict__))
-        if self.method != "wrap" or id(module) in self._instrumented:
+        if self.method != "wrap" or (id(module) in self._instrumented and not again):
             return
         self._instrumented.add(id(module))
+        self._kept.append(module)
         namespace = vars(module)
         for attribute, value in list(namespace.items()):
             if attribute.startswith("__"):

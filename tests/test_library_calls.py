@@ -8,7 +8,7 @@ extension, as the grading kernel will (``--IPKernelApp.extensions=butterfly_grad
   of its own called ``alpha_beta_gamma``) and that calls nothing that computes a graded quantity;
 * a *copy* notebook with each way of calling the library's ``alpha_beta_gamma``: an alias import,
   ``be.X``, a method of an instance, ``getattr``, a helper defined in an earlier cell,
-  ``map``/``functools.partial``, plus a planning call whose thousands of library-internal calls
+  ``map``/``functools.partial``, a method handed to scipy's ``quad``, plus a planning call whose thousands of library-internal calls
   must not be recorded.
 
 The expected records (name, cell, line) are written here by hand from the cells' text. The
@@ -74,6 +74,11 @@ COPY = [
     "diagonal = [robot.M((0.0, p))[0, 0] for p in (0.1, 0.2)]\nlater = lambda: robot.G((0.0, 0.3))\nlater()",
     "from butterfly_edu.planning import nearly_level_constraint, periodic_orbit\n"
     "orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.03), mean_speed=1.5)",
+    # scipy's Python frames between the cell and the library
+    "from scipy.integrate import quad\nmotion = be.ReducedDynamics(robot, vhc)\n"
+    "area = quad(motion.phi_dd, 0.0, 1.0, args=(0.5,))[0]",
+    # a reloaded module has new functions: they are wrapped again
+    "import importlib\nimportlib.reload(be.reduced)\nvalues = be.reduced.alpha_beta_gamma(robot, vhc, 0.2)",
     DUMP,
 ]
 #: (name, cell, line), read off the cells above: cell = execution count (code cells run in order from 1)
@@ -92,6 +97,9 @@ COPY_CALLS = {
     ("butterfly_edu.robot.ButterflyRobot.G", 11, 2),
     ("butterfly_edu.planning.nearly_level_constraint", 12, 2),
     ("butterfly_edu.planning.periodic_orbit", 12, 2),
+    ("butterfly_edu.reduced.ReducedDynamics", 13, 2),
+    ("butterfly_edu.reduced.ReducedDynamics.phi_dd", 13, 3),
+    (ALPHA, 14, 3),
 }
 
 
@@ -183,6 +191,7 @@ def test_honest_code_has_no_finding_for_any_target(honest, graph):
     (7, ALPHA, 3),  # through a helper of another cell
     (10, ALPHA, 1),  # map / functools.partial
     (12, "butterfly_edu.planning.periodic_orbit", 2),  # a planning call that computes alpha inside
+    (13, "butterfly_edu.reduced.ReducedDynamics.phi_dd", 3),  # handed to scipy, which calls it
 ])
 def test_each_copy_form_is_a_finding_naming_the_call_and_its_place(copy, graph, cell, name, line):
     calls = [entry for entry in calls_from_record(copy[-1]["calls"]) if entry[1] == cell]
