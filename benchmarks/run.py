@@ -80,17 +80,40 @@ class LambdifyBaseline:
             self.G(theta, theta_d, phi_d, *frenet))
         return np.linalg.solve(M, rhs)
 
-    def contact_forces_at_state(self, theta, phi, theta_d, phi_d, u):
-        """Forces at one arbitrary state: lambdified dynamics, then the frame acceleration's forces."""
-        theta_dd, _ = self.forward_dynamics(theta, phi, theta_d, phi_d, u)
-        return self.robot.contact_forces_from_acceleration((theta, phi), (theta_d, phi_d), theta_dd)
+    def forces_by_newton(self, theta, phi, theta_d, phi_d, theta_dd, phi_dd):
+        """``(F_n, F_t) = m a - m g_vec`` along the ball centre's normal and tangent, from both
+        accelerations (the library uses theta_dd and the ball's spin balance instead)."""
+        p = self.robot.params
+        point = self.robot.curve.at_phi(float(phi))  # scalar Newton inversion phi -> p: no phi tables
+        rho, tau, normal = point.rho, point.tangent, point.normal
+        s_d = point.s_phi * phi_d
+        s_dd = point.s_phi * phi_dd + point.s_phiphi * phi_d**2
+        # a = T(theta) (theta_dd J rho - theta_d^2 rho + (2 theta_d s_d - kappa s_d^2) n + s_dd tau)
+        a = (theta_dd * np.array([-rho[1], rho[0]]) - theta_d**2 * rho
+             + (2 * theta_d * s_d - point.curvature * s_d**2) * normal + s_dd * tau)
+        up = np.array([np.sin(theta), np.cos(theta)])  # world y in frame coordinates
+        return (float(p.mass * (a @ normal + p.gravity * up @ normal)),
+                float(p.mass * (a @ tau + p.gravity * up @ tau)))
 
-    def contact_forces(self, phi, phi_d, vhc_robot):
+    def contact_forces_at_state(self, theta, phi, theta_d, phi_d, u):
+        """Forces at one arbitrary state: lambdified dynamics, then Newton's law for the ball."""
+        theta_dd, phi_dd = self.forward_dynamics(theta, phi, theta_d, phi_d, u)
+        return self.forces_by_newton(theta, phi, theta_d, phi_d, theta_dd, phi_dd)
+
+    def contact_forces(self, phi, phi_d):
         Theta, Theta_1, Theta_2 = self.Theta(phi)
         alpha, beta, gamma = self.alpha_beta_gamma(phi)
         phi_dd = -(beta * phi_d**2 + gamma) / alpha
         theta_dd = Theta_1 * phi_dd + Theta_2 * phi_d**2
-        return vhc_robot.contact_forces_from_acceleration((Theta, phi), (Theta_1 * phi_d, phi_d), theta_dd)
+        return self.forces_by_newton(Theta, phi, Theta_1 * phi_d, phi_d, theta_dd, phi_dd)
+
+
+def check_forces(case, ours, baseline):
+    """Our forces against the baseline's at the same points: 1e-10 of their size, or the script fails."""
+    ours, baseline = np.asarray(ours, dtype=float), np.asarray(baseline, dtype=float)
+    for column, label in enumerate(("F_n", "F_t")):
+        error = np.max(np.abs(ours[:, column] - baseline[:, column])) / np.max(np.abs(baseline[:, column]))
+        assert error < 1e-10, f"{case} {label}: {error:.2e} of its size away from the lambdify baseline"
 
 
 def run(quick=False):
@@ -114,24 +137,33 @@ def run(quick=False):
     grid_phi = np.linspace(-np.pi, np.pi, 500)
     grid_phi_d = np.linspace(-4, 4, 500)
     ours = best_time(lambda: reduced.contact_forces(grid_phi[:, None], grid_phi_d[None, :]))
-    points = [(grid_phi[i % 500], grid_phi_d[(7 * i) % 500]) for i in range(subset)]
-    base = best_time(lambda: [baseline.contact_forces(a, b, robot) for a, b in points], 1) * 250_000 / subset
+    points = [(i % 500, (7 * i) % 500) for i in range(subset)]
+    expected = []
+    base = best_time(lambda: expected.extend(baseline.contact_forces(grid_phi[i], grid_phi_d[j]) for i, j in points),
+                     1) * 250_000 / subset
+    F_n, F_t = reduced.contact_forces(grid_phi[:, None], grid_phi_d[None, :])
+    check_forces("servo constraint", [(F_n[i, j], F_t[i, j]) for i, j in points], expected)
     rows.append(("contact_forces, 500x500 grid", ours, base, 50e-3))
 
-    # 2b. contact forces on a 500 x 500 grid of arbitrary states (250,000 distinct phi, no constraint)
+    # 2b. contact forces on a 500 x 500 grid of arbitrary states (250,000 distinct phi, no constraint), both
+    # presets (ntnu2021's edge is a 16-term series). The baseline's points double as the accuracy check:
+    # its geometry comes from the scalar Newton inversion, not from the phi tables the fast path uses.
     rng = np.random.default_rng(7)
     states = (rng.uniform(-1, 1, (500, 500)), rng.uniform(-np.pi, np.pi, (500, 500)),
               rng.uniform(-2, 2, (500, 500)), rng.uniform(-4, 4, (500, 500)))
-    torque = 0.01
-    ours = best_time(lambda: robot.contact_forces(states[:2], states[2:], torque))
     flat = [s.ravel() for s in states]
-    base = best_time(lambda: [baseline.contact_forces_at_state(*(f[i] for f in flat), torque)
-                              for i in range(subset)], 1) * 250_000 / subset
-    F_n, F_t = robot.contact_forces(states[:2], states[2:], torque)
-    for i in (0, 4321, 249_999):
-        expected = baseline.contact_forces_at_state(*(f[i] for f in flat), torque)
-        assert np.allclose((F_n.ravel()[i], F_t.ravel()[i]), expected, rtol=1e-9, atol=1e-12), (i, expected)
-    rows.append(("contact_forces, 500x500 arbitrary states", ours, base, 50e-3))
+    torque = 0.01
+    checked = np.linspace(0, 249_999, subset).astype(int)
+    for name in ("icra2015", "ntnu2021"):
+        preset_robot = be.ButterflyRobot.preset(name)
+        preset_baseline = baseline if name == "icra2015" else LambdifyBaseline(preset_robot, expression)
+        ours = best_time(lambda: preset_robot.contact_forces(states[:2], states[2:], torque), 5)
+        expected = []
+        base = best_time(lambda: expected.extend(
+            preset_baseline.contact_forces_at_state(*(f[i] for f in flat), torque) for i in checked), 1) * 250_000 / subset
+        F_n, F_t = preset_robot.contact_forces(states[:2], states[2:], torque)
+        check_forces(name, list(zip(F_n.ravel()[checked], F_t.ravel()[checked])), expected)
+        rows.append((f"contact_forces, 500x500 arbitrary states, {name}", ours, base, 50e-3))
 
     # 3. one right-hand side of the rolling model
     system = _RollingSystem(robot, None, None)
@@ -221,13 +253,14 @@ def run_control(quick=False):
 
 
 def print_table(title, rows):
-    header = f"{title:40s} {'ours':>11s} {'baseline':>11s} {'speed-up':>9s} {'target':>11s}  met"
+    width = max(len(title), *(len(row[0]) for row in rows))
+    header = f"{title:{width}s} {'ours':>11s} {'baseline':>11s} {'speed-up':>9s} {'target':>11s}  met"
     print(header)
     print("-" * len(header))
     for name, ours, base, target in rows:
         met = "-" if target is None else ("yes" if ours <= target else "NO")
         target_text = "-" if target is None else format_time(target)
-        print(f"{name:40s} {format_time(ours):>11s} {format_time(base):>11s} {base / ours:8.1f}x {target_text:>11s}  {met}")
+        print(f"{name:{width}s} {format_time(ours):>11s} {format_time(base):>11s} {base / ours:8.1f}x {target_text:>11s}  {met}")
 
 
 def format_time(seconds):

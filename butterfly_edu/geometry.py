@@ -710,12 +710,13 @@ class BallCurve:
         r_sq = r * r
         r1_sq = r1 * r1
         inverse_speed = 1.0 / np.sqrt(r_sq + r1_sq)  # 1 / |delta'|
-        t_x = (r1 * sin_p + r * cos_p) * inverse_speed
-        t_y = (r1 * cos_p - r * sin_p) * inverse_speed
+        delta_x, delta_y = r * sin_p, r * cos_p
+        t_x = (r1 * sin_p + delta_y) * inverse_speed
+        t_y = (r1 * cos_p - delta_x) * inverse_speed
         kappa_edge = (r_sq + 2.0 * r1_sq - r * r2) * (inverse_speed * inverse_speed * inverse_speed)
         kappa = kappa_edge / (1.0 + R * kappa_edge)
-        rho_x = r * sin_p - R * t_y
-        rho_y = r * cos_p + R * t_x
+        rho_x = delta_x - R * t_y
+        rho_y = delta_y + R * t_x
         delta_dot_n = r_sq * inverse_speed
         c = delta_dot_n + R  # tau x rho, which is also rho . n
         rho_sq = r_sq + R * (2.0 * delta_dot_n + R)

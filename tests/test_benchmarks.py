@@ -52,7 +52,8 @@ def test_physics_benchmarks_run_in_quick_mode_and_print_both_tables():
     is asserted (shared machines); the script must run and print every row."""
     done = run_benchmark("run.py", "--quick")
     assert done.returncode == 0, done.stderr[-3000:]
-    for row in ("alpha_beta_gamma, 1e5 phi", "contact_forces, 500x500 grid", "contact_forces, 500x500 arbitrary states",
+    for row in ("alpha_beta_gamma, 1e5 phi", "contact_forces, 500x500 grid", "contact_forces, 500x500 arbitrary states, icra2015",
+                "contact_forces, 500x500 arbitrary states, ntnu2021",
                 "rolling right-hand side", "10 s of rolling", "periodic Riccati", "controller step p99"):
         assert row in done.stdout, (row, done.stdout)
 

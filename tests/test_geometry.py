@@ -408,6 +408,92 @@ def test_outward_normal_points_away_from_axis_on_butterfly(icra_curve):
 
 
 # --------------------------------------------------------------------------------------
+# terms_at_phi: the force map's geometry (phi tables where they are exact enough)
+# --------------------------------------------------------------------------------------
+TERM_NAMES = ("rho_x", "rho_y", "tau_x", "tau_y", "kappa", "s_phi", "s_phiphi")
+
+
+def _assert_terms_close(got, expected, rtol, where):
+    """Each of the seven terms to ``rtol`` of its largest size over the points."""
+    for name, value, reference in zip(TERM_NAMES, got, expected):
+        error = np.max(np.abs(np.asarray(value) - reference)) / np.max(np.abs(reference))
+        assert error < rtol, f"{name} {where}: {error:.2e} of its size"
+
+
+def test_terms_at_phi_match_the_symbolic_butterfly_over_several_turns(sym, icra_curve):
+    """The seven terms at phi of 4001 edge angles p in [-7, 7], against sympy's derivatives of
+    the explicit edge at the same p (phi from rho by atan2): no p(phi) inversion in the
+    reference. The butterfly's tables are in use (measured error below 1e-13)."""
+    assert icra_curve.edge_table_error < 1e-13
+    p = np.linspace(-7.0, 7.0, 4001)
+    rho = np.asarray(sym["rho"](p, A_ICRA, B_ICRA, R_ICRA), dtype=float).reshape(2, -1)
+    phi = p + np.remainder(np.arctan2(rho[0], rho[1]) - p + np.pi, 2 * np.pi) - np.pi  # phi - p is small
+    tau = np.asarray(sym["tau"](p, A_ICRA, B_ICRA, R_ICRA), dtype=float).reshape(2, -1)
+    expected = (rho[0], rho[1], tau[0], tau[1], _ref(sym, "kappa_rho", p), _ref(sym, "s_phi", p),
+                _ref(sym, "s_phiphi", p))
+    _assert_terms_close(icra_curve.terms_at_phi(phi), expected, 1e-12, "against sympy")
+
+
+def test_terms_at_phi_match_the_exact_path_on_the_ntnu2021_series():
+    """The 16-term ntnu2021 edge: the tables against at_phi of each phi alone (a scalar Newton
+    inversion from a linear guess and the closed-form maps), 2000 random phi over three turns."""
+    from butterfly_edu import preset
+
+    params = preset("ntnu2021")
+    curve = BallCurve(params.shape, params.rolling_radius)
+    assert curve.edge_table_error < 1e-13
+    phi = np.random.default_rng(5).uniform(-3 * np.pi, 3 * np.pi, 2000)
+    points = [curve.at_phi(float(x)) for x in phi]
+    expected = (np.array([pt.rho[0] for pt in points]), np.array([pt.rho[1] for pt in points]),
+                np.array([pt.tangent[0] for pt in points]), np.array([pt.tangent[1] for pt in points]),
+                np.array([pt.curvature for pt in points]), np.array([pt.s_phi for pt in points]),
+                np.array([pt.s_phiphi for pt in points]))
+    _assert_terms_close(curve.terms_at_phi(phi), expected, 1e-12, "against at_phi")
+
+
+@settings(max_examples=20, deadline=None)
+@given(r0=st.floats(0.02, 0.3), R=st.floats(0.0, 0.02))
+def test_terms_at_phi_on_a_circle_are_its_closed_forms(r0, R):
+    """Circle r0 with a ball of rolling radius R: rho = (r0 + R)(sin phi, cos phi),
+    tau = (cos phi, -sin phi), kappa = 1/(r0 + R), s_phi = r0 + R, s_phiphi = 0."""
+    curve = BallCurve(CosineSeries([r0]), R)
+    phi = np.linspace(-8.0, 8.0, 1001)
+    ell = r0 + R
+    got = curve.terms_at_phi(phi)
+    expected = (ell * np.sin(phi), ell * np.cos(phi), np.cos(phi), -np.sin(phi), np.full_like(phi, 1 / ell),
+                np.full_like(phi, ell))
+    _assert_terms_close(got[:6], expected, 1e-13, "on a circle")
+    assert np.max(np.abs(got[6])) < 1e-13 * ell
+
+
+def test_terms_at_phi_fall_back_to_the_exact_path_where_the_tables_are_not_exact_enough(sampled_icra):
+    """A quintic spline's fourth derivative jumps at its knots, so its phi tables miss the
+    1e-13 bar (a cubic spline has no fourth derivative at all): terms_at_phi then inverts
+    phi -> p and evaluates the spline, and still agrees with at_phi's closed forms."""
+    q = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    quintic = SampledContour(*_delta(q), smoothing=0.0)
+    from scipy import interpolate
+
+    cubic_tck = interpolate.splrep(np.append(q, 2 * np.pi), np.append(np.hypot(*_delta(q)), A_ICRA - B_ICRA),
+                                   k=3, s=0, per=1)
+    cubic = SampledContour.from_spline(cubic_tck[0], cubic_tck[1], 3)
+    phi = np.linspace(-4.0, 4.0, 777)
+    for profile in (quintic, cubic):
+        curve = BallCurve(profile, R_ICRA)
+        assert curve.edge_table_error > 1e-13  # the fallback is what this test exercises
+        point = curve.at_phi(phi)
+        expected = (point.rho[0], point.rho[1], point.tangent[0], point.tangent[1], point.curvature,
+                    point.s_phi, point.s_phiphi)
+        _assert_terms_close(curve.terms_at_phi(phi), expected, 1e-13, f"degree-{profile.spline()[2]} spline")
+
+
+def test_p_from_phi_inverts_phi_from_p_over_many_turns(icra_curve):
+    """The p table holds the periodic part of p(phi): far turns (|phi| up to 60) invert to 1e-13."""
+    p = np.linspace(-60.0, 60.0, 20001)
+    assert np.max(np.abs(icra_curve.p_from_phi(icra_curve.phi_from_p(p)) - p)) < 1e-13
+
+
+# --------------------------------------------------------------------------------------
 # Validation
 # --------------------------------------------------------------------------------------
 def test_rolling_radius_beyond_waist_curvature_is_rejected():

@@ -269,3 +269,67 @@ def test_centre_arc_length_against_edge_arc_length():
     period_ratio = np.sqrt(m_edge / m_centre)
     assert period_ratio == pytest.approx(1.17, abs=0.01)  # the edge variant is ~17 % slow in the waist
     assert point.s_phi > 0
+
+
+# -- the force map on grids of arbitrary states (chunked kernel, phi tables) -------------------------
+def _random_states(shape, seed):
+    rng = np.random.default_rng(seed)
+    return (rng.uniform(-1, 1, shape), rng.uniform(-7, 7, shape), rng.uniform(-2, 2, shape),
+            rng.uniform(-4, 4, shape))
+
+
+@pytest.mark.parametrize("robot", [ROBOT, NTNU], ids=["icra2015", "ntnu2021"])
+def test_force_map_on_a_grid_of_arbitrary_states_matches_the_lecture_model(robot):
+    """9000 states over two turns of phi (more than one pass of the chunked kernel, the last one
+    partial) and a torque per row: forces and accelerations at 40 points, among them both sides
+    of the chunk boundary, against the 4-DOF lecture model with multipliers, point by point."""
+    theta, phi, theta_d, phi_d = _random_states((90, 100), seed=11)
+    u = np.linspace(-0.05, 0.05, 90)[:, None]
+    F_n, F_t = robot.contact_forces((theta, phi), (theta_d, phi_d), u)
+    theta_dd, phi_dd = robot.forward_dynamics((theta, phi), (theta_d, phi_d), u)
+    assert F_n.shape == F_t.shape == theta_dd.shape == (90, 100)
+    R = robot.params.rolling_radius
+    model = LectureModel(robot)
+    flat = [np.ravel(x) for x in (theta, phi, theta_d, phi_d, np.broadcast_to(u, (90, 100)))]
+    picked = [0, 8191, 8192, 8999] + list(np.random.default_rng(3).integers(0, 9000, 36))
+    ours, reference = [], []
+    for i in picked:
+        th, ph, th_d, ph_d, torque = (x[i] for x in flat)
+        point = robot.curve.at_phi(float(ph))
+        s = float(robot.curve.s_from_phi(float(ph)))
+        s_d = float(point.s_phi) * ph_d
+        accelerations, forces = model.constrained_dynamics(np.array([th, s, 0.0, -s / R]),
+                                                           np.array([th_d, s_d, 0.0, -s_d / R]), torque)
+        reference.append((forces["F_n"], forces["F_t"], accelerations[0]))
+        ours.append((F_n.flat[i], F_t.flat[i], theta_dd.flat[i]))
+    ours, reference = np.array(ours), np.array(reference)
+    scale = np.max(np.abs(reference), axis=0)
+    assert np.all(np.max(np.abs(ours - reference), axis=0) < 1e-10 * scale), np.max(np.abs(ours - reference), axis=0) / scale
+
+
+def test_force_map_on_a_circle_is_newtons_law_in_closed_form():
+    """Circle of radius a: M is constant, so with ell = a + R and chi = phi - theta (the ball
+    centre's polar angle in the world) the Lagrangian gives the accelerations by one 2x2 solve,
+    and Newton's law for the ball centre the forces: F_n = m (g cos chi - ell chi_d^2),
+    F_t = m (ell chi_dd - g sin chi). 12000 arbitrary states, two passes of the kernel."""
+    params = be.preset("icra2015").replace(shape=be.CosineSeries([0.1]))
+    robot = be.ButterflyRobot(params)
+    m, J_b, J_f, R, g = params.mass, params.ball_inertia, params.frame_inertia, params.rolling_radius, params.gravity
+    ell = 0.1 + R
+    theta, phi, theta_d, phi_d = _random_states(12000, seed=4)
+    u = 0.02
+    F_n, F_t = robot.contact_forces((theta, phi), (theta_d, phi_d), u)
+    theta_dd, phi_dd = robot.forward_dynamics((theta, phi), (theta_d, phi_d), u)
+    # L = m ell^2 (phi_d - theta_d)^2 / 2 + J_b (theta_d - ell phi_d / R)^2 / 2 + J_f theta_d^2 / 2 - m g ell cos chi
+    M = np.array([[m * ell**2 + J_b + J_f, -m * ell**2 - J_b * ell / R],
+                  [-m * ell**2 - J_b * ell / R, m * ell**2 + J_b * ell**2 / R**2]])
+    chi = phi - theta
+    gravity = m * g * ell * np.sin(chi)  # dU/dtheta = -dU/dphi
+    expected_dd = np.linalg.solve(M, np.array([u - gravity, gravity]))
+    assert np.allclose(theta_dd, expected_dd[0], rtol=0, atol=1e-11 * np.max(np.abs(expected_dd[0])))
+    assert np.allclose(phi_dd, expected_dd[1], rtol=0, atol=1e-11 * np.max(np.abs(expected_dd[1])))
+    chi_d, chi_dd = phi_d - theta_d, expected_dd[1] - expected_dd[0]
+    expected_F_n = m * (g * np.cos(chi) - ell * chi_d**2)
+    expected_F_t = m * (ell * chi_dd - g * np.sin(chi))
+    assert np.max(np.abs(F_n - expected_F_n)) < 1e-11 * np.max(np.abs(expected_F_n))
+    assert np.max(np.abs(F_t - expected_F_t)) < 1e-11 * np.max(np.abs(expected_F_t))
