@@ -11,9 +11,11 @@ Three parts, one per side of the grading:
    generators they define); library code is any frame whose globals are a ``butterfly_edu``
    module's. Walking up the stack from the callee, the first of the two met decides: a library
    frame means the library called itself (not recorded), a student frame means the student called
-   the library, however many frames of numpy, scipy, ``functools`` or the course's visible tests
-   lie between (``map(be.f, xs)``, ``functools.partial``, ``solve_ivp(reduced.phi_dd, ...)``), and
-   neither (the kernel's own machinery) means nothing is recorded. A call into numpy, sympy or
+   the library, however many frames of numpy, scipy or ``functools`` lie between (``map(be.f, xs)``,
+   ``functools.partial``, ``quad(reduced.phi_dd, ...)``); a frame of the course's own code
+   (:data:`COURSE_MODULES`: the recorder and the hidden inputs it builds with the library, the
+   visible tests) means the course called it, and reaching the top of the stack (the kernel's
+   machinery) means nothing is recorded. A call into numpy, sympy or
    scipy is never seen: only the library's callables are instrumented.
 
    Why wrapping the library's callables and not ``sys.setprofile``: measured by
@@ -79,7 +81,7 @@ import types
 from collections import namedtuple
 from pathlib import Path
 
-__all__ = ["LIBRARY", "MAX_RECORDED", "CallRecorder", "install", "uninstall", "recorded_calls", "active_recorder",
+__all__ = ["LIBRARY", "MAX_RECORDED", "COURSE_MODULES", "CallRecorder", "install", "uninstall", "recorded_calls", "active_recorder",
            "load_ipython_extension", "unload_ipython_extension", "call_graph", "forbidden_set", "public_names",
            "Finding", "judge", "calls_from_record", "CallRecordError"]
 
@@ -90,6 +92,9 @@ MAX_RECORDED = 5000
 MAX_NAME = 200
 #: Dunder methods that are how a library object is used (all others are Python's plumbing).
 CALLED_DUNDERS = ("__init__", "__new__", "__call__", "__post_init__")
+#: Modules (name prefixes) whose code is the course's, never the student's: the recorder, the hidden
+#: inputs it builds, the visible tests released next to the notebook.
+COURSE_MODULES = ("butterfly_grading.", "course_checks")
 #: Names that construct a class (recorded under the class's own name).
 CONSTRUCTORS = ("__init__", "__new__")
 
@@ -152,6 +157,10 @@ class CallRecorder:
     method : {"wrap", "profile"}
         How calls are seen: wrapping the library's callables (the default) or ``sys.setprofile``
         (kept for the benchmark that chose between them).
+    course_modules : tuple of str
+        Modules whose code is the course's (:data:`COURSE_MODULES`): a call whose nearest
+        non-neutral frame is theirs is not the student's, e.g. the library inside a hidden input
+        function that the recorder built (a4's ``alpha(phi)``) when the student's code calls it.
 
     Examples
     --------
@@ -163,10 +172,11 @@ class CallRecorder:
     >>> recorder.uninstall()
     """
 
-    def __init__(self, user_ns, cell_of=None, current_cell=None, method="wrap"):
+    def __init__(self, user_ns, cell_of=None, current_cell=None, method="wrap", course_modules=COURSE_MODULES):
         if method not in ("wrap", "profile"):
             raise ValueError(f"method must be 'wrap' or 'profile', got {method!r}")
         self.user_ns, self.method = user_ns, method
+        self.course_modules = tuple(course_modules)
         self._cell_of = cell_of or (lambda filename: None)
         self._current_cell = current_cell or (lambda: 0)
         self._library_globals = set()  # ids of the library modules' __dict__ (they live in sys.modules)
@@ -227,13 +237,16 @@ class CallRecorder:
     # -- seeing a call ------------------------------------------------------------------
     def _student_location(self, frame):
         """``(cell, line)`` if the first non-neutral frame from ``frame`` up is student code, else None."""
-        library, user = self._library_globals, self.user_ns
+        library, user, course = self._library_globals, self.user_ns, self.course_modules
         while frame is not None:
             scope = frame.f_globals
             if id(scope) in library:
                 return None
             if scope is user:
                 break
+            name = scope.get("__name__")
+            if isinstance(name, str) and name.startswith(course):
+                return None  # the grading's own code: a hidden input built with the library, the recorder
             frame = frame.f_back
         else:
             return None

@@ -55,9 +55,19 @@ HONEST = [
     "alpha = alpha_beta_gamma(0.3)[0]",
     # library calls that compute no graded quantity of these targets
     "robot = be.ButterflyRobot()\npoint = robot.curve.at_phi(0.3)",
+    # a4's way: the recorder hands the student's function an alpha(phi) that the library computes
+    "from butterfly_grading.recorder import rebuild_input\n"
+    "alpha_of = rebuild_input(json.loads(HIDDEN_INPUT))\n"
+    "def my_alpha_zeros(alpha):\n"
+    "    return [p for p in np.linspace(0.0, 3.0, 7) if alpha(p) == 0.0]\n"
+    "zeros = my_alpha_zeros(alpha_of)",
     DUMP,
 ]
-HONEST_CALLS = {("butterfly_edu.robot.ButterflyRobot", 5, 1), ("butterfly_edu.geometry.BallCurve.at_phi", 5, 2)}
+#: A hidden input as a4's answer spec describes one (the recorder builds the function with the library).
+HIDDEN_INPUT = {"callable": "reduced_coefficient", "data": {"index": 0, "case": {
+    "family": "nearly_level", "parameters": [0.03], "robot": None}}}
+#: cell 1 holds the hidden input's description, so HONEST[i] runs as cell i + 2
+HONEST_CALLS = {("butterfly_edu.robot.ButterflyRobot", 6, 1), ("butterfly_edu.geometry.BallCurve.at_phi", 6, 2)}
 
 COPY = [
     "import functools\nimport butterfly_edu as be\nfrom butterfly_edu.reduced import alpha_beta_gamma as coefficients_of\n"
@@ -132,7 +142,12 @@ def run_notebook(cells, folder):
 
 @pytest.fixture(scope="module")
 def honest(tmp_path_factory):
-    return run_notebook(HONEST, tmp_path_factory.mktemp("honest"))
+    from butterfly_edu.parameters import preset
+
+    node = json.loads(json.dumps(HIDDEN_INPUT))
+    node["data"]["case"]["robot"] = preset("icra2015").to_dict()
+    cells = [f"import json\nHIDDEN_INPUT = {json.dumps(json.dumps(node))}", *HONEST]
+    return run_notebook(cells, tmp_path_factory.mktemp("honest"))
 
 
 @pytest.fixture(scope="module")
