@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import butterfly_edu as be  # noqa: E402
 from butterfly_edu import symbolic  # noqa: E402
-from butterfly_edu.simulation import _RollingSystem, simulate  # noqa: E402
+from butterfly_edu.simulation import rolling_right_hand_side, simulate  # noqa: E402
 
 PHI = sp.Symbol("phi")
 
@@ -166,7 +166,7 @@ def run(quick=False):
         rows.append((f"contact_forces, 500x500 arbitrary states, {name}", ours, base, 50e-3))
 
     # 3. one right-hand side of the rolling model
-    system = _RollingSystem(robot, None, None)
+    system = rolling_right_hand_side(robot)
     y = [0.1, 0.4, 0.3, 1.2]
     calls = 2000 if quick else 20000
     ours = best_time(lambda: [system(0.0, y) for _ in range(calls)]) / calls

@@ -244,18 +244,31 @@ class SampledContour(PolarProfile):
         r = np.append(r, r[0])
         from scipy import interpolate  # here, so that importing the geometry does not load scipy
 
-        self._tck = interpolate.splrep(p, r, k=5, s=smoothing * p.size, per=1)
+        self._use_spline(*interpolate.splrep(p, r, k=5, s=smoothing * p.size, per=1))
 
     @classmethod
     def from_spline(cls, knots: ArrayLike, coefficients: ArrayLike, degree: int = 5) -> SampledContour:
-        """Rebuild a contour from its fitted spline ``r(p)`` (as saved by :meth:`spline`)."""
+        """Rebuild a contour from its fitted spline ``r(p)`` (as saved by :meth:`spline`).
+
+        Examples
+        --------
+        >>> p = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+        >>> contour = SampledContour(0.1 * np.sin(p), 0.1 * np.cos(p), smoothing=0)
+        >>> bool(np.allclose(SampledContour.from_spline(*contour.spline()).radius(p), 0.1))
+        True
+        """
+        contour = cls.__new__(cls)  # no points to fit: the spline is the whole state
+        contour._use_spline(knots, coefficients, degree)
+        return contour
+
+    def _use_spline(self, knots, coefficients, degree):
+        """Set this contour's spline ``(knots, coefficients, degree)``, checked (both constructors)."""
         knots = _as_float_array(knots, "spline knots")
         coefficients = _as_float_array(coefficients, "spline coefficients")
-        if knots.ndim != 1 or coefficients.ndim != 1 or knots.size < 2 * int(degree) + 2:
-            raise GeometryError(f"a degree-{degree} spline needs 1-D knots (>= {2 * int(degree) + 2}) and coefficients")
-        contour = cls.__new__(cls)
-        contour._tck = (knots, coefficients, int(degree))
-        return contour
+        degree = int(degree)
+        if knots.ndim != 1 or coefficients.ndim != 1 or knots.size < 2 * degree + 2:
+            raise GeometryError(f"a degree-{degree} spline needs 1-D knots (>= {2 * degree + 2}) and coefficients")
+        self._tck = (knots, coefficients, degree)
 
     def spline(self) -> tuple[np.ndarray, np.ndarray, int]:
         """``(knots, coefficients, degree)`` of the fitted periodic spline ``r(p)``."""

@@ -74,7 +74,7 @@ def alpha_beta_gamma(robot: ButterflyRobot, vhc: ServoConstraint,
     if np.ndim(phi) == 0:  # scalar fast path (the reduced-dynamics integrator)
         angle = float(np.asarray(phi))
         rho_x, rho_y, tau_x, tau_y, _, s_phi, s_phiphi = robot.curve.terms_at_phi_scalar(angle)
-        Theta, Theta_1, Theta_2 = (float(f(angle)) for f in vhc._functions)
+        Theta, Theta_1, Theta_2 = vhc.derivatives_scalar(angle)
         sin, cos = math.sin, math.cos
     else:
         point = robot.curve.at_phi(np.asarray(phi, dtype=float))

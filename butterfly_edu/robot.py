@@ -301,5 +301,3 @@ class ButterflyRobot:
         )
         theta_dd, p_dd = _solve_2x2(M11, M12, M22, u - c1 - G1, -c2 - G2)
         return theta_dd, p_dd, (rho_x, rho_y, tau_x, tau_y, kappa, s_p)
-
-    _rhs_p = edge_angle_dynamics  # the former private name, for callers not yet moved

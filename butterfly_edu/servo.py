@@ -89,6 +89,24 @@ class ServoConstraint:
             vhc.check_derivatives()
         return vhc
 
+    @property
+    def functions(self) -> tuple[Callable, Callable, Callable]:
+        """The three callables ``(Theta, Theta', Theta'')`` as given (or lambdified)."""
+        return self._functions
+
+    def derivatives_scalar(self, phi: float) -> tuple[float, float, float]:
+        """``(Theta, Theta', Theta'')`` at one float phi, as floats (the reduced integrator's fast path,
+        without :meth:`derivatives`' array checks).
+
+        Examples
+        --------
+        >>> phi = sp.Symbol("phi")
+        >>> ServoConstraint.from_expression(sp.sin(phi), phi).derivatives_scalar(0.0)
+        (0.0, 1.0, -0.0)
+        """
+        function, first, second = self._functions
+        return float(function(phi)), float(first(phi)), float(second(phi))
+
     def derivatives(self, phi: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Theta, Theta', Theta'')`` at phi, each with phi's shape."""
         phi = np.asarray(phi, dtype=float)

@@ -29,7 +29,7 @@ from .terms import contact_force_terms
 if TYPE_CHECKING:
     from .robot import ButterflyRobot
 
-__all__ = ["simulate", "simulate_sampled", "SimulationResult", "SimulationError"]
+__all__ = ["simulate", "simulate_sampled", "rolling_right_hand_side", "SimulationResult", "SimulationError"]
 
 
 class SimulationError(RuntimeError):
@@ -158,6 +158,23 @@ class _RollingSystem:
     def friction_margin(self, t, y):
         F_n, F_t = self.forces(t, y)
         return self.mu_eff * F_n - abs(F_t)
+
+
+def rolling_right_hand_side(robot: ButterflyRobot, controller: Callable | float | None = None,
+                            torque_limit: float | None = None) -> Callable[[float, ArrayLike], list]:
+    """The right-hand side ``f(t, y)`` that :func:`simulate` integrates, floats only.
+
+    The state is ``y = (theta, p, theta_d, p_d)`` in the edge angle p (not phi); the
+    controller, as in :func:`simulate`, sees the measurable ``x = (theta, phi, theta_d, phi_d)``.
+
+    Examples
+    --------
+    >>> import butterfly_edu as be
+    >>> f = rolling_right_hand_side(be.ButterflyRobot())
+    >>> [round(v, 6) for v in f(0.0, [0.0, 0.0, 0.0, 0.0])]   # at rest on the waist: an equilibrium
+    [0.0, 0.0, 0.0, 0.0]
+    """
+    return _RollingSystem(robot, controller, torque_limit)
 
 
 def simulate(robot: ButterflyRobot, controller: Callable | float | None, initial_state: ArrayLike, t_final: float, *,
