@@ -56,3 +56,15 @@ def test_non_finite_values_are_reported():
     with np.errstate(divide="ignore"):
         with pytest.raises(ServoConstraintError, match="not finite"):
             vhc.derivatives(np.array([0.0, 1.0]))
+
+
+def test_scalar_derivatives_and_functions_are_the_public_view_of_the_callables():
+    """derivatives_scalar (the reduced integrator's path) gives floats equal to the hand
+    derivatives of phi + sin(2 phi)/10; functions hands back the three callables in order."""
+    vhc = be.ServoConstraint.from_expression(PHI + sp.sin(2 * PHI) / 10, PHI)
+    values = vhc.derivatives_scalar(0.7)
+    assert all(isinstance(v, float) for v in values)
+    assert values == pytest.approx((0.7 + np.sin(1.4) / 10, 1 + np.cos(1.4) / 5, -0.4 * np.sin(1.4)), rel=1e-15)
+    by_hand = (np.sin, np.cos, lambda x: -np.sin(x))
+    held = be.ServoConstraint.from_callables(*by_hand)
+    assert held.functions == by_hand
