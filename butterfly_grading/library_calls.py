@@ -53,6 +53,16 @@ Three parts, one per side of the grading:
    function computing it. Calls through plain variables holding callables (callbacks) are not
    edges; the function that passes the callback usually reaches the target anyway.
 
+   The price of the over-approximation: a method name that several classes share joins them
+   (``simulation._result`` calls ``system.torque(...)`` on its own ``_RollingSystem``, and the
+   graph also lets it reach ``OrbitalStabilizer.torque``, so ``simulate`` is in the forbidden set
+   of the transverse coordinates). Restricting unknown receivers to the classes a module imports
+   was tried and is unsound here (``terms.py`` reads ``params.rolling_radius`` of a
+   ``RobotParameters`` it never imports; the test that compares the graph with what really runs
+   caught it). So each item's set is derived, printed (:func:`public_names`,
+   :func:`reaching_path` says why a name is in it) and an entry point the notebook tells students
+   to use is named in ``allowed``; nobody keeps a list of forbidden names.
+
 3. **The judgement** (:func:`judge`), a pure function of the recorded calls and the forbidden set.
    No comment, string or identifier of the student is ever read.
 
@@ -82,7 +92,8 @@ from collections import namedtuple
 from pathlib import Path
 
 __all__ = ["LIBRARY", "MAX_RECORDED", "COURSE_MODULES", "CallRecorder", "install", "uninstall", "recorded_calls", "active_recorder",
-           "load_ipython_extension", "unload_ipython_extension", "call_graph", "forbidden_set", "public_names",
+           "load_ipython_extension", "unload_ipython_extension", "call_graph", "forbidden_set", "reaching_path",
+           "public_names",
            "Finding", "judge", "calls_from_record", "CallRecordError"]
 
 LIBRARY = "butterfly_edu"
@@ -850,6 +861,30 @@ def forbidden_set(targets, graph=None, allowed=()):
                 found.add(caller)
                 stack.append(caller)
     return frozenset(found - set(allowed))
+
+
+def reaching_path(source, targets, graph=None):
+    """One shortest chain of calls ``[source, ..., target]`` in the graph, or None: why ``source`` is forbidden.
+
+    Examples
+    --------
+    >>> reaching_path("butterfly_edu.stabilization.periodic_lqr_gains", ["butterfly_edu.stabilization.periodic_riccati"])
+    ['butterfly_edu.stabilization.periodic_lqr_gains', 'butterfly_edu.stabilization.periodic_riccati']
+    """
+    graph = call_graph() if graph is None else graph
+    targets, previous, queue = set(targets), {source: None}, [source]
+    for current in queue:  # breadth first: the queue grows while it is read
+        if current in targets:
+            path = []
+            while current is not None:
+                path.append(current)
+                current = previous[current]
+            return path[::-1]
+        for callee in sorted(graph.get(current, ())):
+            if callee not in previous:
+                previous[callee] = current
+                queue.append(callee)
+    return None
 
 
 def public_names(names):

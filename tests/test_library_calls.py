@@ -27,7 +27,7 @@ import nbformat
 import pytest
 
 from butterfly_grading.library_calls import (CallRecordError, Finding, call_graph, calls_from_record, forbidden_set,
-                                             judge, public_names)
+                                             judge, public_names, reaching_path)
 
 pytestmark = pytest.mark.notebook
 
@@ -254,6 +254,14 @@ def test_the_forbidden_set_of_the_riccati_sweep_is_what_the_source_shows(graph):
     assert found == {RICCATI, "butterfly_edu.stabilization.periodic_lqr_gains",
                      "butterfly_edu.stabilization.OrbitalStabilizer.design",
                      "butterfly_edu.solution.Solution.from_plan", "butterfly_edu.plan_cli.plan_main"}
+
+
+def test_the_path_that_makes_a_name_forbidden(graph):
+    """Solution.from_plan -> OrbitalStabilizer.design (solution.py) -> periodic_lqr_gains -> periodic_riccati."""
+    assert reaching_path("butterfly_edu.solution.Solution.from_plan", [RICCATI], graph) == [
+        "butterfly_edu.solution.Solution.from_plan", "butterfly_edu.stabilization.OrbitalStabilizer.design",
+        "butterfly_edu.stabilization.periodic_lqr_gains", RICCATI]
+    assert reaching_path("butterfly_edu.geometry.BallCurve.at_phi", [ALPHA], graph) is None
 
 
 def test_the_forbidden_set_of_alpha_holds_its_entry_points_and_not_the_geometry(graph):
