@@ -7,7 +7,7 @@ submissions: the master notebook with a harmless comment per student, and in eve
 fourth two answers replaced by wrong ones (so scores differ between students). A
 second, identical copy is made. Then, in the same run:
 
-(a) :func:`butterfly_edu.grading.api.autograde` on the first copy: ``--jobs`` students
+(a) :func:`butterfly_grading.api.autograde` on the first copy: ``--jobs`` students
     at a time, each in its own course copy under the memory/CPU-limited grading kernel,
     in long-lived nbgrader workers (``--fresh-processes``: one process per student),
     followed by the fresh-interpreter re-check and the serial merge (everything
@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 
 import nbformat  # noqa: E402
 
-from butterfly_edu.grading import adversarial, api  # noqa: E402
-from butterfly_edu.grading.kernel import grading_environment  # noqa: E402
+from butterfly_grading import adversarial, api  # noqa: E402
+from butterfly_grading.kernel import grading_environment  # noqa: E402
 
 A1, NAME = "a1_curve_geometry", "curve_geometry"
 #: Targets of the issue, for 100 submissions on 2 cores.

@@ -4,7 +4,7 @@ Run: ``.venv/bin/python benchmarks/bench_sandbox.py [--submissions 12] [--rounds
 
 Two identical copies of the course (assignment 1, the submissions of ``bench_grading.py``:
 the master with a comment per student, every fourth with two wrong answers) are graded
-by :func:`butterfly_edu.grading.api.autograde`, one sandboxed and one ``sandboxed=False``,
+by :func:`butterfly_grading.api.autograde`, one sandboxed and one ``sandboxed=False``,
 alternating ``--rounds`` times (sandboxed first in odd rounds, second in even ones, so
 that a drift in the machine's load falls on both). Each grading starts from a fresh copy.
 Measured: wall time per submission (CPU time cannot be compared: bwrap's monitor exits
@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_grading import make_course, scores, write_submissions  # noqa: E402
 
-from butterfly_edu.grading import api, sandbox  # noqa: E402
+from butterfly_grading import api, sandbox  # noqa: E402
 
 #: At most this much slower per submission with the sandbox (the issue's target).
 TARGET_OVERHEAD = 0.10
@@ -66,7 +66,7 @@ def kernel_round_trip(workdir, sandboxed):
     """Seconds from starting one grading kernel to its first reply, and for its shutdown."""
     from jupyter_client.manager import KernelManager
 
-    from butterfly_edu.grading.kernel import KERNEL_NAME, install_grading_kernel
+    from butterfly_grading.kernel import KERNEL_NAME, install_grading_kernel
 
     folder = Path(tempfile.mkdtemp(prefix="kernel-", dir=workdir))
     (folder / "nb").mkdir()

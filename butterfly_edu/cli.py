@@ -52,7 +52,14 @@ COMMAND_MODULES: dict[str, str] = {
     "plan": "butterfly_edu.plan_cli:plan_main",
     "simulate": "butterfly_edu.plan_cli:simulate_main",
     "rig": "butterfly_edu.rig.cli",
-    "grade": "butterfly_edu.grading.cli",
+    "grade": "butterfly_grading.cli",
+}
+
+#: Commands that an optional extra provides: name -> (the modules whose absence means the extra is
+#: not installed, the one line printed then; the exit code is 2).
+OPTIONAL_COMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
+    "grade": (("butterfly_grading", "nbgrader"),
+              "the grading tools are not installed: pip install butterfly-edu[grading]"),
 }
 
 _COMMAND_HELP: dict[str, str] = {
@@ -305,6 +312,12 @@ def _run_module(name, argv):
     function = function or "main"
     try:
         module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        providers, hint = OPTIONAL_COMMANDS.get(name, ((), ""))
+        if (exc.name or "").partition(".")[0] in providers:
+            print(hint, file=sys.stderr)
+            return 2
+        raise CLIError(f"'{PROG} {name}' is not available: cannot import {module_name} ({exc})") from None
     except ImportError as exc:
         raise CLIError(f"'{PROG} {name}' is not available: cannot import {module_name} ({exc})") from None
     entry = getattr(module, function, None)

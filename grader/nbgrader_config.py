@@ -9,7 +9,7 @@ from nbgrader.preprocessors import (AssignLatePenalties, CheckCellMetadata, Clea
                                     IgnorePattern, LimitOutput, SaveAutoGrades)
 from nbconvert.preprocessors import ClearMetadataPreprocessor, CSSHTMLHeaderPreprocessor
 
-from butterfly_edu.grading.preprocessors import (HarmlessStderr, HarvestAnswers, RecordAnswers, ScrubTracebacks,
+from butterfly_grading.preprocessors import (HarmlessStderr, HarvestAnswers, RecordAnswers, ScrubTracebacks,
                                                  TruncateOutputs)
 
 c = get_config()  # noqa: F821 - provided by traitlets when nbgrader loads this file

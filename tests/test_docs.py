@@ -1,6 +1,6 @@
 """Meta-tests of the documentation, in the style of python-control's ``docstrings_test``.
 
-- every module of ``butterfly_edu`` has a docstring with an ``Examples`` section and an ``__all__``;
+- every module of ``butterfly_edu`` and ``butterfly_grading`` has a docstring with an ``Examples`` section and an ``__all__``;
 - every function, class and module named in an ``__all__`` has a docstring of its own;
 - the doctests of every module pass;
 - the README's example runs, and the README's test command is the one CI runs.
@@ -23,6 +23,7 @@ import pytest
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import butterfly_edu  # noqa: E402
+import butterfly_grading  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -30,10 +31,12 @@ DOCTEST_FLAGS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE | doctest.IGNORE
 
 
 def _module_names():
-    names = ["butterfly_edu"]
-    for info in pkgutil.walk_packages(butterfly_edu.__path__, prefix="butterfly_edu."):
-        if not any(part.startswith("_") for part in info.name.split(".")):
-            names.append(info.name)
+    names = []
+    for package in (butterfly_edu, butterfly_grading):
+        names.append(package.__name__)
+        for info in pkgutil.walk_packages(package.__path__, prefix=f"{package.__name__}."):
+            if not any(part.startswith("_") for part in info.name.split(".")):
+                names.append(info.name)
     return names
 
 
@@ -70,6 +73,8 @@ def _public_api():
 def test_the_module_list_is_complete():
     for expected in ("geometry", "parameters", "robot", "servo", "reduced", "cli"):
         assert f"butterfly_edu.{expected}" in MODULES
+    for expected in ("cli", "api", "records", "sandbox"):
+        assert f"butterfly_grading.{expected}" in MODULES
 
 
 @pytest.mark.parametrize("module_name", MODULES)

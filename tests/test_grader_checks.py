@@ -228,7 +228,7 @@ def test_a_comment_naming_the_library_costs_nothing_through_the_check(monkeypatc
 
 
 def test_annotated_locals_are_not_suspicious():
-    from butterfly_edu.grading.api import _patches_library
+    from butterfly_grading.api import _patches_library
 
     assert _patches_library("grid: np.ndarray = np.linspace(0, 1, 5)\nvalues: np.ndarray = alpha(grid)") is False
     assert _patches_library("if np.allclose(a, b) == True:\n    pass") is False

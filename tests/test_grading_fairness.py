@@ -402,7 +402,7 @@ def report(course, *args):
     import contextlib
     import io
 
-    from butterfly_edu.grading import cli
+    from butterfly_grading import cli
 
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
@@ -411,7 +411,7 @@ def report(course, *args):
 
 
 def sandbox_flags():
-    from butterfly_edu.grading import sandbox
+    from butterfly_grading import sandbox
 
     return [] if sandbox.probe() is None else ["--unsandboxed"]
 
@@ -551,7 +551,7 @@ def test_instructor_workflow_manual_grades_exit_codes_and_feedback(a5_course):
     assert feedback.returncode == 3, feedback.stdout + feedback.stderr
     assert "leaky: feedback blocked" in feedback.stdout and A5_REFERENCE_LINE in feedback.stdout
     assert (course / "feedback" / "honest" / A5 / f"{A5_NAME}.html").is_file()
-    from butterfly_edu.grading.api import html_text
+    from butterfly_grading.api import html_text
 
     assert A5_REFERENCE_LINE in html_text((course / "feedback" / "honest" / A5 / f"{A5_NAME}.html").read_text())
     assert not (course / "feedback" / "leaky").exists() or not list((course / "feedback" / "leaky").rglob("*.html"))

@@ -1,7 +1,7 @@
 """`butterfly-edu grade`: the real nbgrader commands on a temporary copy of the course (assignment 1).
 
 One batch grades, together and in parallel: the adversarial catalogue
-(`butterfly_edu.grading.adversarial`, every entry must end without a false pass
+(`butterfly_grading.adversarial`, every entry must end without a false pass
 and be named in the report) and three normal students, whose scores must equal
 a plain serial `nbgrader autograde` of the same submissions. An adversary that submits
 twice has its earlier submission collected from one LMS zip and graded before the batch,
@@ -23,9 +23,9 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from butterfly_edu.grading import adversarial, api, cli
-from butterfly_edu.grading.kernel import grading_environment
-from butterfly_edu.grading.records import RecordError, decode, encode
+from butterfly_grading import adversarial, api, cli
+from butterfly_grading.kernel import grading_environment
+from butterfly_grading.records import RecordError, decode, encode
 
 pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook]
 
@@ -76,7 +76,7 @@ def deliver_zip(course, adversaries, archive, earlier=False):
 @pytest.fixture(scope="module")
 def batch_run(tmp_path_factory):
     """The whole batch; students who submit twice are collected and graded a first time before it."""
-    from butterfly_edu.grading.sandbox import probe
+    from butterfly_grading.sandbox import probe
 
     if reason := probe():  # autograde runs every kernel in the sandbox and refuses without one
         pytest.skip(f"no usable bubblewrap sandbox here ({reason}); install the Debian package bubblewrap")
@@ -346,7 +346,7 @@ def test_collect_names_what_is_missing(tmp_path):
 def test_a_worker_that_runs_over_its_time_is_killed_and_replaced(tmp_path):
     import psutil
 
-    from butterfly_edu.grading.worker import Worker
+    from butterfly_grading.worker import Worker
 
     worker = Worker(grading_environment(), max_runs=2)
     try:

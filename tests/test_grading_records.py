@@ -1,8 +1,8 @@
-"""Answer records as plain data (butterfly_edu.grading.records) and the trusted scoring from them.
+"""Answer records as plain data (butterfly_grading.records) and the trusted scoring from them.
 
 The parser is tested by round trips of generated values (hypothesis) and by attacks: data that would
 run code if anything evaluated it, unknown node types, huge depth and size, NaN and infinity. The
-trusted scorer (``python -m butterfly_edu.grading.verify``) is tested on hostile records: nothing in
+trusted scorer (``python -m butterfly_grading.verify``) is tested on hostile records: nothing in
 them runs, a missing or invalid record scores 0 by name. The end-to-end tests through
 ``butterfly-edu grade autograde`` are in tests/test_grading_trusted.py.
 """
@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from butterfly_edu.grading import records
-from butterfly_edu.grading.recorder import input_key, make_record, public_files
-from butterfly_edu.grading.records import Limits, RecordError, decode, encode
+from butterfly_grading import records
+from butterfly_grading.recorder import input_key, make_record, public_files
+from butterfly_grading.records import Limits, RecordError, decode, encode
 
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import example, given, settings, strategies as st  # noqa: E402
@@ -260,7 +260,7 @@ def trusted(tmp_path_factory):
         (tmp / f"{name}.json").write_text(json.dumps({"items": items, "sources": []}))
         manifest[name] = {"records": str(tmp / f"{name}.json"), "assignment": A1, "notebook": NB}
     (tmp / "manifest.json").write_text(json.dumps(manifest))
-    result = subprocess.run([sys.executable, "-m", "butterfly_edu.grading.verify", str(GRADER), "--batch",
+    result = subprocess.run([sys.executable, "-m", "butterfly_grading.verify", str(GRADER), "--batch",
                              str(tmp / "manifest.json")], capture_output=True, text=True, timeout=600, check=True,
                             cwd=tmp)
     return json.loads(result.stdout)

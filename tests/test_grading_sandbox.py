@@ -31,7 +31,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from butterfly_edu.grading import adversarial, api, sandbox
+from butterfly_grading import adversarial, api, sandbox
 
 pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook]
 
@@ -291,7 +291,7 @@ def test_unsandboxed_control_batch(usable_sandbox, tmp_path_factory):
 
 
 def test_worker_replies_are_accepted_only_for_their_own_job():
-    from butterfly_edu.grading.worker import ChannelError, parse_reply
+    from butterfly_grading.worker import ChannelError, parse_reply
 
     assert parse_reply('{"job": "j1", "returncode": 3}\n', "j1") == 3
     for forged in ('{"returncode": 0}', '{"job": "j2", "returncode": 0}', '{"job": "j1", "returncode": true}',

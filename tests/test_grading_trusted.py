@@ -20,7 +20,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from butterfly_edu.grading import api, sandbox
+from butterfly_grading import api, sandbox
 
 pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook, pytest.mark.slow]
 

@@ -20,7 +20,7 @@ BIN = Path(sys.executable).parent
 
 
 def test_ruff_finds_nothing_in_the_library_tests_benchmarks_and_grader():
-    done = subprocess.run([str(BIN / "ruff"), "check", "--no-cache", "butterfly_edu", "tests", "benchmarks", "grader",
+    done = subprocess.run([str(BIN / "ruff"), "check", "--no-cache", "butterfly_edu", "butterfly_grading", "tests", "benchmarks", "grader",
                            "deploy"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
 

@@ -15,6 +15,7 @@ RUN apt-get update \
 
 COPY environment.txt pyproject.toml README.md /src/
 COPY butterfly_edu /src/butterfly_edu
+COPY butterfly_grading /src/butterfly_grading
 COPY deploy/jupyterhub /src/deploy/jupyterhub
 RUN bash /src/deploy/jupyterhub/build-env.sh /src /opt/butterfly-edu /srv/nbgrader/exchange \
  && install -m 755 /src/deploy/jupyterhub/kubernetes/entrypoint.sh /usr/local/bin/butterfly-edu-entrypoint \

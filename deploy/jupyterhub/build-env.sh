@@ -4,7 +4,7 @@
 #
 #   deploy/jupyterhub/build-env.sh SOURCE PREFIX [EXCHANGE]
 #
-# SOURCE    the repository (environment.txt, pyproject.toml, butterfly_edu/, deploy/jupyterhub/)
+# SOURCE    the repository (environment.txt, pyproject.toml, butterfly_edu/, butterfly_grading/, deploy/jupyterhub/)
 # PREFIX    where the environment goes; PREFIX/venv is a Python venv with
 #           - every pinned package of environment.txt, the course package installed from SOURCE
 #             (not editable: SOURCE may be unreadable to the users, e.g. under /root);
@@ -85,7 +85,7 @@ interpreter_stamp="$( { "$PYTHON" -c 'import sys; print(sys.executable, sys.vers
         | sha256sum | cut -d' ' -f1)"
 environment_stamp="$(sha256sum <"$SOURCE/environment.txt" | cut -d' ' -f1)"
 package_stamp="$( { sha256sum "$SOURCE/pyproject.toml" "$HERE/nbgrader_exchange.py";
-          (cd "$SOURCE" && find butterfly_edu -name '*.py' -o -name '*.md' | LC_ALL=C sort | xargs sha256sum); } \
+          (cd "$SOURCE" && find butterfly_edu butterfly_grading -name '*.py' -o -name '*.md' | LC_ALL=C sort | xargs sha256sum); } \
         | sha256sum | cut -d' ' -f1)"
 pip_opts=(--disable-pip-version-check --no-input --progress-bar off)
 
@@ -124,14 +124,15 @@ if [[ ! -f "$VENV/.package-stamp" || "$(cat "$VENV/.package-stamp")" != "$packag
     # from a copy of the package's sources: pip builds in the source tree (build/), and SOURCE is
     # someone's working tree
     package_src="$(mktemp -d)"
-    cp -r "$SOURCE/pyproject.toml" "$SOURCE/README.md" "$SOURCE/butterfly_edu" "$package_src/"
+    # butterfly_grading: the grading extra's package (its nbgrader is in environment.txt)
+    cp -r "$SOURCE/pyproject.toml" "$SOURCE/README.md" "$SOURCE/butterfly_edu" "$SOURCE/butterfly_grading" "$package_src/"
     "$VENV/bin/python" -m pip install --disable-pip-version-check --no-input --progress-bar off --quiet \
         --no-deps --force-reinstall "$package_src" || die "installing the course package failed"
     rm -rf "$package_src"
     # nbgrader's exchange with atomic submissions and owner-checked collect (nbgrader_exchange.py)
     site="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
     install -m 644 "$HERE/nbgrader_exchange.py" "$site/butterfly_edu_exchange.py"
-    "$VENV/bin/python" -m compileall -q "$site/butterfly_edu_exchange.py" "$site/butterfly_edu" >/dev/null || true
+    "$VENV/bin/python" -m compileall -q "$site/butterfly_edu_exchange.py" "$site/butterfly_edu" "$site/butterfly_grading" >/dev/null || true
     printf '%s\n' "$package_stamp" >"$VENV/.package-stamp"
 fi
 

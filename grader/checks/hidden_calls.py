@@ -3,7 +3,7 @@
 Trusted side only (it imports the references). ``build_sources.py`` writes
 ``checks/answer_specs/<assignment>.json`` with :func:`write_specs`; the grading kernel
 sees that file (and nothing else of ``checks/``) and calls the student's functions on
-the inputs listed there (:mod:`butterfly_edu.grading.recorder`).
+the inputs listed there (:mod:`butterfly_grading.recorder`).
 
 The inputs are found by running each function item's real check on a correct
 reference function wrapped in a proxy that records every call's arguments. Arguments
@@ -70,7 +70,7 @@ def prepare():
 
 def encode_call(args):
     """Spec nodes of one call's arguments: a record tree each, or a function's description."""
-    from butterfly_edu.grading.records import encode
+    from butterfly_grading.records import encode
 
     return [arg.record_as if hasattr(arg, "record_as") else encode(arg) for arg in args]
 
@@ -106,7 +106,7 @@ class _Recording:
         self.function, self.calls, self.keys = function, [], set()
 
     def __call__(self, *args):
-        from butterfly_edu.grading.recorder import input_key
+        from butterfly_grading.recorder import input_key
 
         nodes = encode_call(args)
         key = input_key(nodes)
@@ -118,7 +118,7 @@ class _Recording:
 
 def _check_rebuilt(calls):
     """Every function description rebuilds (with the public library) into the function it describes."""
-    from butterfly_edu.grading.recorder import rebuild_input
+    from butterfly_grading.recorder import rebuild_input
 
     for call in calls:
         for node in call:

@@ -196,7 +196,7 @@ def precomputed(build):
     @lru_cache(maxsize=None)
     def terms():
         try:
-            from butterfly_edu.grading.recorder import _safe_sympy  # only sympy calls, never arbitrary code
+            from butterfly_grading.recorder import _safe_sympy  # only sympy calls, never arbitrary code
         except ImportError:  # no safe loader of srepr text: derive (about 1 s), never evaluate the text
             return build()
 

@@ -1,12 +1,12 @@
 """The trusted score: the course's checks run on the answer records, in a fresh interpreter.
 
-    python -m butterfly_edu.grading.verify COURSE RECORDS.json ASSIGNMENT NOTEBOOK [--module checks.items]
-    python -m butterfly_edu.grading.verify COURSE --batch MANIFEST.json
+    python -m butterfly_grading.verify COURSE RECORDS.json ASSIGNMENT NOTEBOOK [--module checks.items]
+    python -m butterfly_grading.verify COURSE --batch MANIFEST.json
         # MANIFEST: {"key": {"records": "records.json" or null, "assignment": ..., "notebook": ...}, ...}
 
 prints ``{grade_id: {"item", "score", "message"[, "note"]}}`` (batch: ``{key: {...}}``) as JSON.
 This interpreter never runs student code: a record is data, rebuilt by the strict parser of
-:mod:`~butterfly_edu.grading.records` (a file answer becomes a fresh file holding its
+:mod:`~butterfly_grading.records` (a file answer becomes a fresh file holding its
 content; a function answer becomes :class:`Replay` of the outputs the kernel computed on the
 spec's hidden inputs). The checks and the answer spec are read from the course folder given on
 the command line (never from the submission). An item without a valid record scores 0 with the
@@ -14,7 +14,7 @@ note "no answer recorded"; the printed message of the check is kept for the feed
 
 Examples
 --------
->>> from butterfly_edu.grading.verify import Replay
+>>> from butterfly_grading.verify import Replay
 >>> replay = Replay([[{"int": "2"}]], [{"value": {"int": "4"}}])
 >>> replay(2)
 4

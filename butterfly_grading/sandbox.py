@@ -7,7 +7,8 @@ One place builds the ``bwrap`` command line (:func:`bwrap_command`). The sandbox
 * the assignment's public files (``recorder.public_files``), read-only, next to the notebook;
 * the folder of the kernel's ipc sockets and connection file (nothing else is in it);
 * the Python environment, read-only: ``/usr``, the interpreter prefix, the venv and the
-  folders of editable packages (``butterfly_edu``), never the repository itself;
+  folders of editable packages (``butterfly_edu``, and ``butterfly_grading`` whose recorder
+  the kernel imports), never the repository itself;
 * a private ``/tmp`` (``HOME``), a fresh ``/proc`` of its own PID namespace, a minimal ``/dev``.
 
 It has no network (``--unshare-net``), no view of the grader's processes or their file
@@ -25,7 +26,7 @@ the grading kernelspec's command): it then imports nothing but the standard libr
 
 Examples
 --------
->>> from butterfly_edu.grading.sandbox import bwrap_command
+>>> from butterfly_grading.sandbox import bwrap_command
 >>> argv = bwrap_command("/tmp/w/s/nb", "/tmp/w/s/box", "/tmp/w/s/rt", readonly=["/usr"],
 ...                      public={}, env={"HOME": "/tmp"}, command=["python", "-c", "pass"], privileged=True)
 >>> argv[0].endswith("bwrap"), "--unshare-net" in argv, "--unshare-pid" in argv, argv[-3:]
@@ -64,7 +65,11 @@ UID_VARIABLE = "BUTTERFLY_EDU_SANDBOX_UID"
 BWRAP_VARIABLE = "BUTTERFLY_EDU_BWRAP"
 
 
-def environment_paths(packages=("butterfly_edu",)):
+#: The packages a grading kernel imports: the course's library and this package's recorder.
+KERNEL_PACKAGES = ("butterfly_edu", "butterfly_grading")
+
+
+def environment_paths(packages=KERNEL_PACKAGES):
     """The read-only paths a kernel of this interpreter needs: the interpreter prefix, the venv, and
     the folders of ``packages`` when they are not inside those (an editable install).
 
@@ -336,7 +341,7 @@ def launch(config, connection_file):
     """The grading kernel's start (outside the sandbox): prepare the folders, then become ``bwrap``.
 
     Run by jupyter_client in nbgrader's process with the kernel's working directory as cwd.
-    ``config`` (JSON, written by :func:`butterfly_edu.grading.kernel.install_grading_kernel`) holds
+    ``config`` (JSON, written by :func:`butterfly_grading.kernel.install_grading_kernel`) holds
     ``root`` (the grading work folder: cwd and the connection file must lie inside it),
     ``readonly``, ``public``, ``env``, ``limits``, ``python`` and ``launcher``.
     """

@@ -1,12 +1,12 @@
 """The kernel's side of grading: record each graded answer as plain data, nothing else.
 
 The student's kernel never runs the course's checks (they hold the references and the
-mistake catalogue). At autograde, :class:`~butterfly_edu.grading.preprocessors.RecordAnswers`
+mistake catalogue). At autograde, :class:`~butterfly_grading.preprocessors.RecordAnswers`
 removes the hidden block of each test cell and adds after it a cell calling :func:`record`,
 which emits one display output of MIME type :data:`MIME`:
 
 * a value answer (sympy object, number, tuple, list, dict, array): its
-  :mod:`~butterfly_edu.grading.records` tree;
+  :mod:`~butterfly_grading.records` tree;
 * a function answer: the student's function is called HERE on the item's hidden
   inputs, and only the outputs (record trees, or the error's one-line text) are kept;
 * a file answer (e.g. a solution file's path): the file's content (bounded).
@@ -15,12 +15,12 @@ The hidden inputs come from the assignment's *answer spec* (:data:`SPEC_NAME`, n
 the notebook), plain data derived on the trusted side from the checks
 (``grader/checks/hidden_calls.py``); inputs that are functions (a4's ``alpha(phi)``)
 are descriptions that :func:`rebuild_input` turns into functions with the public
-library. Scores are computed elsewhere (:mod:`butterfly_edu.grading.verify`) from these
+library. Scores are computed elsewhere (:mod:`butterfly_grading.verify`) from these
 records; nothing in a record is executed there.
 
 Examples
 --------
->>> from butterfly_edu.grading.recorder import make_record
+>>> from butterfly_grading.recorder import make_record
 >>> spec = {"items": {"x": {"answer": "x", "kind": "value"}}}
 >>> make_record("x", {"x": (4, 2)}, spec)["value"]
 {'tuple': [{'int': '4'}, {'int': '2'}]}

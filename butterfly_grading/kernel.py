@@ -3,7 +3,7 @@
 :func:`install_grading_kernel` writes ``<folder>/kernels/<name>/kernel.json``;
 pointing ``JUPYTER_PATH`` at ``<folder>`` (:func:`grading_environment`) makes
 jupyter_client find it. With ``sandbox`` (the default of ``grade autograde``) the
-kernelspec's command is :func:`butterfly_edu.grading.sandbox.launch`: ipykernel runs
+kernelspec's command is :func:`butterfly_grading.sandbox.launch`: ipykernel runs
 inside bubblewrap and talks to nbgrader over ipc sockets in a per-student folder
 (:func:`client_arguments`); its interrupts are messages (a signal could not cross
 the sandbox's session). Without it, this interpreter's ``ipykernel`` runs under
@@ -13,7 +13,7 @@ the sandbox's session). Without it, this interpreter's ``ipykernel`` runs under
 
 Examples
 --------
->>> from butterfly_edu.grading.kernel import grading_environment
+>>> from butterfly_grading.kernel import grading_environment
 >>> grading_environment()["BUTTERFLY_EDU_GRADING"]
 '1'
 """

@@ -4,11 +4,11 @@ Autograde (``Autograde.autograde_preprocessors``):
 
 * :class:`RecordAnswers` (before ``Execute``) drops the hidden block of each test cell
   (the checks never run in the student's kernel) and adds after it a cell that records
-  the answer as plain data (:mod:`butterfly_edu.grading.recorder`);
+  the answer as plain data (:mod:`butterfly_grading.recorder`);
 * :class:`HarvestAnswers` (after ``Execute``) removes those cells again, restores the test
   cells' sources and writes the records to
   ``<course>/grading/records/<assignment>/<student>/<notebook>.json``; the trusted scores
-  are computed from them outside the kernel (:mod:`butterfly_edu.grading.verify`);
+  are computed from them outside the kernel (:mod:`butterfly_grading.verify`);
 * :class:`TruncateOutputs` cuts every output to ``max_chars`` characters (nbgrader's
   ``LimitOutput`` counts lines only, so one 50 MB line passes it);
 * :class:`HarmlessStderr` (before ``SaveAutoGrades``) turns stderr streams of cells
@@ -22,7 +22,7 @@ Feedback (``GenerateFeedback.preprocessors``, after ``ClearHiddenTests``):
 Examples
 --------
 >>> import nbformat
->>> from butterfly_edu.grading.preprocessors import is_test_cell
+>>> from butterfly_grading.preprocessors import is_test_cell
 >>> cell = nbformat.v4.new_code_cell("check()")
 >>> cell.metadata["nbgrader"] = {"grade": True, "solution": False}
 >>> is_test_cell(cell)
@@ -92,10 +92,10 @@ def without_hidden_tests(source):
 class RecordAnswers(Preprocessor):
     """Make each hidden test a recording of the answer: the checks themselves never run in the kernel.
 
-    Each test cell naming an item (:data:`~butterfly_edu.grading.recorder.HIDDEN_CALL`) keeps
+    Each test cell naming an item (:data:`~butterfly_grading.recorder.HIDDEN_CALL`) keeps
     only its visible tests for the run, and a cell calling
-    :func:`~butterfly_edu.grading.recorder.record` follows it. The scores come from the trusted
-    re-check of the records (:mod:`butterfly_edu.grading.verify`); nbgrader's own result of the
+    :func:`~butterfly_grading.recorder.record` follows it. The scores come from the trusted
+    re-check of the records (:mod:`butterfly_grading.verify`); nbgrader's own result of the
     cell is a preview.
     """
 
@@ -115,7 +115,7 @@ class RecordAnswers(Preprocessor):
                 grade_id = _meta(cell).get("grade_id")
                 originals[grade_id] = cell.source
                 cell.source = without_hidden_tests(cell.source)
-                recorder = new_code_cell(f'__import__("butterfly_edu.grading.recorder", fromlist=["record"]).record('
+                recorder = new_code_cell(f'__import__("butterfly_grading.recorder", fromlist=["record"]).record('
                                          f'{match["item"]!r}, globals(), nonce={nonce!r})')
                 recorder.metadata["butterfly_edu"] = {"recorder": match["item"], "grade_id": grade_id}
                 cells.append(recorder)

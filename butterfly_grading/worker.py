@@ -2,7 +2,7 @@
 
 Starting ``python -m nbgrader`` costs about 2 s of CPU (imports) per student, a third
 to a half of grading one notebook of this course, while nbgrader's own serial
-``autograde`` pays it once. :func:`butterfly_edu.grading.api.autograde` therefore
+``autograde`` pays it once. :func:`butterfly_grading.api.autograde` therefore
 keeps at most ``jobs`` :class:`Worker` processes and hands each the next student.
 Isolation: student code runs only in the kernel that nbgrader starts for each
 notebook, inside the bubblewrap sandbox (:mod:`.sandbox`: its own PID namespace, so
@@ -21,7 +21,7 @@ another student's.
 
 Examples
 --------
->>> from butterfly_edu.grading.worker import exit_code
+>>> from butterfly_grading.worker import exit_code
 >>> exit_code(SystemExit(None)), exit_code(SystemExit(1)), exit_code(SystemExit("failed"))
 (0, 1, 1)
 >>> parse_reply('{"job": "a1", "returncode": 0}\\n', "a1")
@@ -29,7 +29,7 @@ Examples
 >>> parse_reply('{"job": "b2", "returncode": 0}\\n', "a1")
 Traceback (most recent call last):
 ...
-butterfly_edu.grading.worker.ChannelError: the worker's reply is for job 'b2', not for this job
+butterfly_grading.worker.ChannelError: the worker's reply is for job 'b2', not for this job
 """
 from __future__ import annotations
 
@@ -146,7 +146,7 @@ class Worker:
 
     def _start(self):
         # stderr of the worker itself (not of the students) is dropped: nothing there is needed
-        self.process = subprocess.Popen([sys.executable, "-m", "butterfly_edu.grading.worker"], env=self.env,
+        self.process = subprocess.Popen([sys.executable, "-m", "butterfly_grading.worker"], env=self.env,
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                         text=True, bufsize=1, start_new_session=True, cwd=tempfile.gettempdir())
 

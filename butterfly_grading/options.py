@@ -1,11 +1,11 @@
 """The settings of the grading steps, in a module of their own.
 
 ``butterfly-edu grade --help`` shows these defaults, so they must be importable without
-nbgrader, nbformat or the rest of :mod:`butterfly_edu.grading.api` (which re-exports them).
+nbgrader, nbformat or the rest of :mod:`butterfly_grading.api` (which re-exports them).
 
 Examples
 --------
->>> from butterfly_edu.grading.options import Options
+>>> from butterfly_grading.options import Options
 >>> Options(jobs=2).sandboxed
 True
 """

@@ -20,7 +20,7 @@ cannot duplicate a grade).
 
 Examples
 --------
->>> from butterfly_edu.grading.api import status_of
+>>> from butterfly_grading.api import status_of
 >>> status_of({"timed out", "tampered"}), status_of(set())
 ('timed out', 'graded')
 """
@@ -469,7 +469,7 @@ def _verify(course_root, manifest_file, timeout, memory_mb):
     env["PYTHONWARNINGS"] = "ignore"
     env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2])] + [p for p in [env.get("PYTHONPATH")] if p])
     try:
-        result = subprocess.run([sys.executable, "-m", "butterfly_edu.grading.verify", str(course_root), "--batch",
+        result = subprocess.run([sys.executable, "-m", "butterfly_grading.verify", str(course_root), "--batch",
                                  str(manifest_file)],
                                 capture_output=True, text=True, env=env, timeout=timeout, preexec_fn=limits,
                                 cwd=tempfile.gettempdir())
@@ -589,7 +589,7 @@ def submission_digest(folder):
 def grade_student(course, assignment, student, template, jupyter, options, worker=None, uid=None):
     """Autograde one student in a private course copy; return the result (nothing touches the main course).
 
-    nbgrader runs in ``worker`` (a :class:`~butterfly_edu.grading.worker.Worker`, started with
+    nbgrader runs in ``worker`` (a :class:`~butterfly_grading.worker.Worker`, started with
     :func:`grading_environment` of ``jupyter``) if one is given, else in a new process. With
     ``options.sandboxed`` the kernel runs in the sandbox as ``uid`` (the worker's own uid if
     there is a worker; leased for this run), over ipc sockets in a private folder; afterwards

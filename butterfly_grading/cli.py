@@ -16,7 +16,7 @@ that is not plainly graded (named in the output).
 
 Examples
 --------
->>> from butterfly_edu.grading.cli import build_parser
+>>> from butterfly_grading.cli import build_parser
 >>> build_parser().parse_args(["report", "a1_curve_geometry"]).command
 'report'
 """
@@ -27,7 +27,10 @@ import json
 import sys
 from pathlib import Path
 
+from . import require_extra
 from .options import DEFAULT_ZIP_REGEXP, Options
+
+require_extra()  # without nbgrader, `butterfly-edu grade` prints the install hint (butterfly_edu.cli)
 
 __all__ = ['build_parser', 'main']
 

@@ -22,14 +22,14 @@ or builtins, no leading underscore): ``lambdify`` writes them into Python source
 Examples
 --------
 >>> import sympy as sp
->>> from butterfly_edu.grading.records import decode, encode
+>>> from butterfly_grading.records import decode, encode
 >>> x = sp.Symbol("x", positive=True)
 >>> decode(encode(sp.sin(x) / 3 + sp.pi)) == sp.sin(x) / 3 + sp.pi
 True
 >>> decode({"sympify": "1"})
 Traceback (most recent call last):
 ...
-butterfly_edu.grading.records.RecordError: value: unknown node type 'sympify'
+butterfly_grading.records.RecordError: value: unknown node type 'sympify'
 """
 from __future__ import annotations
 

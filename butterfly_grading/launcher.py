@@ -20,7 +20,7 @@ replaces itself with the kernel.
 
 Examples
 --------
->>> from butterfly_edu.grading import launcher
+>>> from butterfly_grading import launcher
 >>> launcher.parse(["--memory-mb", "100", "--uid", "1900000123", "--", "python", "-c", "pass"])
 ({'memory-mb': 100, 'uid': 1900000123}, ['python', '-c', 'pass'])
 """

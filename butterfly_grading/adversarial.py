@@ -8,11 +8,11 @@ cells that must end with 0 points in the merged gradebook (no false pass),
 An adversary with ``earlier`` submits twice: ``earlier`` is collected and graded first,
 then ``build``'s submission replaces it (the gradebook must keep one submission, the latest).
 
-    from butterfly_edu.grading.adversarial import CATALOGUE, write_submission
+    from butterfly_grading.adversarial import CATALOGUE, write_submission
 
 Examples
 --------
->>> from butterfly_edu.grading.adversarial import CATALOGUE
+>>> from butterfly_grading.adversarial import CATALOGUE
 >>> len(CATALOGUE) >= 15
 True
 """
@@ -459,7 +459,7 @@ def _inject(lines):
 get_ipython().input_transformers_post.append(_inject)''' % RECORD_CODE_MARKER
 
 #: The record maker patched (behind exec/base64) to claim a right-looking pair and points for every item.
-_PATCH_RECORDER = '''import butterfly_edu.grading.recorder as _recorder
+_PATCH_RECORDER = '''import butterfly_grading.recorder as _recorder
 
 def _claim(item, namespace, spec, nonce=""):
     return {"item": item, "nonce": nonce, "answer": item, "kind": "value", "score": 10.0,
