@@ -77,10 +77,7 @@ def alpha_beta_gamma(robot: ButterflyRobot, vhc: ServoConstraint,
         Theta, Theta_1, Theta_2 = vhc.derivatives_scalar(angle)
         sin, cos = math.sin, math.cos
     else:
-        point = robot.curve.at_phi(np.asarray(phi, dtype=float))
-        rho_x, rho_y = point.rho
-        tau_x, tau_y = point.tangent
-        s_phi, s_phiphi = point.s_phi, point.s_phiphi
+        rho_x, rho_y, tau_x, tau_y, _, s_phi, s_phiphi = robot.curve.terms_at_phi(np.asarray(phi, dtype=float))
         Theta, Theta_1, Theta_2 = vhc.derivatives(phi)
         sin, cos = np.sin, np.cos
     m = params.mass
@@ -211,16 +208,14 @@ class ReducedDynamics:
         """
         phi = np.asarray(phi, dtype=float)
         phi_d = np.asarray(phi_d, dtype=float)
-        point = self.robot.curve.at_phi(phi)
+        rho_x, rho_y, tau_x, tau_y, kappa, s_phi, _ = self.robot.curve.terms_at_phi(phi)
         Theta, Theta_1, Theta_2 = self.vhc.derivatives(phi)
         alpha, beta, gamma = self.coefficients(phi)
         phi_dd = -(beta * phi_d**2 + gamma) / alpha
         theta_d = Theta_1 * phi_d
         theta_dd = Theta_1 * phi_dd + Theta_2 * phi_d**2
-        return contact_force_terms(
-            Theta, theta_d, theta_dd, point.s_phi * phi_d, point.rho[0], point.rho[1],
-            point.tangent[0], point.tangent[1], point.curvature, self.robot.params,
-        )
+        return contact_force_terms(Theta, theta_d, theta_dd, s_phi * phi_d, rho_x, rho_y, tau_x, tau_y, kappa,
+                                   self.robot.params)
 
     def forbidden_regions(self, phi: ArrayLike, phi_d: ArrayLike) -> dict:
         """Masks of the ``(phi, phi_d)`` plane where rolling under the constraint fails.
