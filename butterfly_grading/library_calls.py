@@ -91,7 +91,7 @@ import types
 from collections import namedtuple
 from pathlib import Path
 
-__all__ = ["LIBRARY", "MAX_RECORDED", "COURSE_MODULES", "CallRecorder", "install", "uninstall", "recorded_calls", "active_recorder",
+__all__ = ["LIBRARY", "MAX_RECORDED", "COURSE_MODULES", "CallRecorder", "install", "uninstall", "recorded_calls", "active_recorder", "snapshot",
            "load_ipython_extension", "unload_ipython_extension", "call_graph", "forbidden_set", "reaching_path",
            "public_names",
            "Finding", "judge", "calls_from_record", "CallRecordError"]
@@ -438,6 +438,23 @@ def active_recorder():
 def recorded_calls():
     """The calls recorded in this kernel so far: ``[[name, cell, line], ...]`` (empty when not recording)."""
     return _RECORDER[0].calls() if _RECORDER else []
+
+
+def snapshot():
+    """The fields an answer record carries: the calls so far, or ``None`` when this kernel does not record.
+
+    ``None`` (the extension did not load) must not read as "called nothing": the trusted side
+    reports it instead of judging.
+
+    Examples
+    --------
+    >>> snapshot() if active_recorder() is None else None
+    {'library_calls': None}
+    """
+    recorder = active_recorder()
+    if recorder is None:
+        return {"library_calls": None}
+    return {"library_calls": recorder.calls(), "library_calls_truncated": recorder.truncated}
 
 
 def load_ipython_extension(ipython):
@@ -909,6 +926,8 @@ def calls_from_record(data, limit=MAX_RECORDED):
     ...
     butterfly_grading.library_calls.CallRecordError: library_calls[0]: expected [name, cell, line]
     """
+    if data is None:
+        raise CallRecordError("library_calls: the kernel did not record the library calls")
     if not isinstance(data, list) or len(data) > limit:
         raise CallRecordError(f"library_calls: expected a list of at most {limit} entries")
     parsed = []

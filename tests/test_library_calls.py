@@ -37,7 +37,7 @@ RICCATI = "butterfly_edu.stabilization.periodic_riccati"
 MARGINS = "butterfly_edu.planning.orbit_margins"
 DUMP = ("import json\nfrom butterfly_grading import library_calls\n"
         "print(json.dumps({'active': library_calls.active_recorder() is not None, "
-        "'calls': library_calls.recorded_calls()}))")
+        "'calls': library_calls.recorded_calls(), 'snapshot': library_calls.snapshot()}))")
 
 HONEST = [
     # lecture 06's two import lines, nothing called
@@ -171,6 +171,15 @@ def test_the_record_is_plain_data_of_name_cell_line(copy):
         assert type(entry[0]) is str and type(entry[1]) is int and type(entry[2]) is int
     assert json.loads(json.dumps(calls)) == calls
     assert calls_from_record(calls) == [tuple(entry) for entry in calls]
+    assert final["snapshot"] == {"library_calls": calls, "library_calls_truncated": False}
+
+
+def test_a_kernel_that_does_not_record_is_not_a_kernel_whose_student_called_nothing():
+    from butterfly_grading.library_calls import snapshot
+
+    assert snapshot() == {"library_calls": None}  # this test process records nothing
+    with pytest.raises(CallRecordError, match="did not record"):
+        calls_from_record(snapshot()["library_calls"])
 
 
 def test_every_copy_form_is_recorded_at_its_cell_and_line_and_nothing_else(copy):
