@@ -110,9 +110,9 @@ class ButterflyRobot:
         terms = rolling_terms(theta, theta_d, phi_d, *geometry, self.params)
         return (theta, phi, theta_d, phi_d, geometry), terms
 
-    def _accelerations_and_forces(self, theta, phi, theta_d, phi_d, u, forces=True):
-        """``(theta_dd, phi_dd, F_n, F_t)`` at broadcast states (without the forces if not ``forces``):
-        the kernel of the force map."""
+    def _accelerations_or_forces(self, theta, phi, theta_d, phi_d, u, forces):
+        """``(F_n, F_t)`` if ``forces``, else ``(theta_dd, phi_dd)``, at broadcast states: the kernel
+        of the force map."""
         geometry = self.curve.terms_at_phi(phi)
         rho_x, rho_y, tau_x, tau_y, kappa, s_phi, _ = geometry
         trig = (np.sin(theta), np.cos(theta))  # once for both term functions
@@ -121,9 +121,8 @@ class ButterflyRobot:
         theta_dd, phi_dd = _solve_2x2(M11, M12, M22, u - c1 - G1, -c2 - G2)
         if not forces:
             return theta_dd, phi_dd
-        F_n, F_t = contact_force_terms(theta, theta_d, theta_dd, s_phi * phi_d, rho_x, rho_y, tau_x, tau_y, kappa,
-                                       self.params, sin_cos_theta=trig)
-        return theta_dd, phi_dd, F_n, F_t
+        return contact_force_terms(theta, theta_d, theta_dd, s_phi * phi_d, rho_x, rho_y, tau_x, tau_y, kappa,
+                                   self.params, sin_cos_theta=trig)
 
     # -- Lagrange equations ------------------------------------------------
     def M(self, q: ArrayLike) -> np.ndarray:
@@ -199,11 +198,10 @@ class ButterflyRobot:
         ``F_n > 0`` when the frame pushes the ball outwards; ``F_t`` is along
         increasing phi. Both come from the true ``theta_dd`` under torque u.
         """
-        _, _, F_n, F_t = self._state_map(q, dq, u)
-        return F_n, F_t
+        return self._state_map(q, dq, u, forces=True)
 
-    def _state_map(self, q, dq, u, forces=True):
-        """:meth:`_accelerations_and_forces` over any broadcast shape, in cache-sized chunks.
+    def _state_map(self, q, dq, u, forces):
+        """:meth:`_accelerations_or_forces` over any broadcast shape, in cache-sized chunks.
 
         A 500 x 500 grid runs through the kernel 8192 points at a time: its thirty-odd
         temporaries then stay in the cache instead of streaming 2 MB arrays through memory.
@@ -214,13 +212,13 @@ class ButterflyRobot:
         shape = np.broadcast_shapes(*(value.shape for value in inputs))
         size = math.prod(shape)
         if size <= _CHUNK:
-            return self._accelerations_and_forces(*np.broadcast_arrays(*inputs), forces=forces)
+            return self._accelerations_or_forces(*np.broadcast_arrays(*inputs), forces)
         flat = [value if value.ndim == 0 else np.broadcast_to(value, shape).ravel() for value in inputs]
-        outputs = [np.empty(size) for _ in range(4 if forces else 2)]
+        outputs = (np.empty(size), np.empty(size))
         for start in range(0, size, _CHUNK):
             part = slice(start, start + _CHUNK)
-            results = self._accelerations_and_forces(*(value if value.ndim == 0 else value[part] for value in flat),
-                                                     forces=forces)
+            results = self._accelerations_or_forces(*(value if value.ndim == 0 else value[part] for value in flat),
+                                                    forces)
             for output, result in zip(outputs, results):
                 output[part] = result
         return tuple(output.reshape(shape) for output in outputs)
