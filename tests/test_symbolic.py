@@ -244,9 +244,14 @@ def test_rolling_model_symbolic_matches_robot(rolling_fn, name, theta, phi, thet
     M = np.array(rolling_fn["M"](*args), dtype=float)
     C = np.array(rolling_fn["C"](*args), dtype=float)
     G = np.array(rolling_fn["G"](*args), dtype=float).reshape(-1)
-    assert np.allclose(robot.M(q), M, rtol=1e-10, atol=1e-13 * np.max(np.abs(M)))
-    assert np.allclose(robot.C(q, qd), C, rtol=1e-9, atol=1e-11 * max(np.max(np.abs(C)), 1e-12))
-    assert np.allclose(robot.G(q), G, rtol=1e-10, atol=1e-12 * np.max(np.abs(G)))
+    # Absolute tolerances from the model's own scales, not the value at this state: where a term
+    # vanishes (phi = 1e-252, or zero speed) round-off of 1e-19 is exact to 16 digits of its scale.
+    rho_max = float(np.max(np.linalg.norm(robot.curve.rho_at_p(np.linspace(0, 2 * np.pi, 64)), axis=0)))
+    force_scale = robot.params.mass * robot.params.gravity * rho_max
+    M_scale = float(np.max(np.abs(M)))
+    assert np.allclose(robot.M(q), M, rtol=1e-10, atol=1e-13 * M_scale)
+    assert np.allclose(robot.C(q, qd), C, rtol=1e-9, atol=1e-11 * M_scale * max(float(np.max(np.abs(qd))), 1.0))
+    assert np.allclose(robot.G(q), G, rtol=1e-10, atol=1e-12 * force_scale)
     assert float(robot.kinetic_energy(q, qd)) == pytest.approx(float(rolling_fn["K"](*args)), rel=1e-10, abs=1e-15)
 
 
