@@ -85,6 +85,8 @@ __all__ = [
 TORQUE_DELAY = 4e-3
 #: Prediction horizons of the fidelity tables, s.
 HORIZONS = (0.1, 0.2, 0.5)
+#: Half width (log lines) of :func:`loop_clock`'s straight-line fit; the fidelity is flat from 50 to 1000 lines.
+LOOP_CLOCK_HALF_WINDOW = 100
 #: Camera latency assumed when a log does not show its own compensation (middle of 8.7-18 ms), s.
 DEFAULT_LATENCY = 13e-3
 
@@ -109,6 +111,9 @@ class Recording:
         world position of the ball centre (m); empty when the ball is absent.
     latency : float
         Camera latency used for the capture times (s).
+    clock : {"loop", "logged"}
+        ``"loop"``: ``t`` is :func:`loop_clock` of the printed times (every
+        line kept); ``"logged"``: the printed times, lines that repeat a time dropped.
     """
 
     name: str
@@ -122,6 +127,7 @@ class Recording:
     frame_x: np.ndarray
     frame_y: np.ndarray
     latency: float = DEFAULT_LATENCY
+    clock: str = "loop"
 
     @property
     def capture_time(self):
@@ -155,7 +161,71 @@ class Recording:
         return np.unwrap(np.arctan2(self.frame_x, self.frame_y)) + theta
 
 
-def _recording_from_columns(name, data, latency):
+def loop_clock(logged_time, half_window=LOOP_CLOCK_HALF_WINDOW):
+    """The control loop's own clock: a centred straight-line fit of the logged times against the line index.
+
+    The 2021 logs print ``t`` when the line is written, not when the encoder
+    was read: the printed times stall for up to 7 ms and then catch up in
+    bursts of lines 0.01-0.1 ms apart, while the encoder angle advances by the
+    same step per line through the stall (one loop period, 1.09 ms). So the
+    line index is the better clock, and its rate comes from the printed times
+    averaged over ``2 half_window + 1`` lines (a local least-squares line,
+    one-sided near the ends).
+
+    Parameters
+    ----------
+    logged_time : array
+        The printed times of consecutive log lines (non-decreasing).
+    half_window : int
+        Half width of the fit, in lines.
+
+    Returns
+    -------
+    ndarray
+        Strictly increasing times (s), one per line.
+
+    Examples
+    --------
+    A uniform 1 ms loop whose printing stalls for 7 ms every 100 lines and
+    then catches up in a burst: the printed steps are 0 to 8 ms, the loop
+    clock's stay within 0.04 ms of the true 1 ms:
+
+    >>> import numpy as np
+    >>> k = np.arange(600)
+    >>> true = 5.0 + 1e-3 * k
+    >>> printed = np.maximum(true, np.where(k % 100 >= 90, 5.0 + 1e-3 * (k // 100 * 100 + 97), 0.0))
+    >>> float(np.ptp(np.diff(printed))) * 1e3 > 7
+    True
+    >>> bool(np.abs(np.diff(loop_clock(printed, 100)) - 1e-3).max() < 0.04e-3)
+    True
+    """
+    t = np.asarray(logged_time, dtype=float)
+    n = t.size
+    if n < 3:
+        return t.copy()
+    half = int(max(1, min(half_window, (n - 1) // 2)))
+    k = np.arange(n)
+    lo = np.clip(k - half, 0, n - 2 * half - 1)
+    hi = lo + 2 * half + 1
+    index = np.arange(n, dtype=float)
+    s_t = np.r_[0.0, np.cumsum(t)]
+    s_kt = np.r_[0.0, np.cumsum(index * t)]
+    count = float(2 * half + 1)
+    centre = (lo + hi - 1) / 2.0
+    # least-squares line t = a + slope (k - centre) over the window lo..hi-1 (sums of k and k^2 in closed form)
+    sum_t = s_t[hi] - s_t[lo]
+    sum_kt = s_kt[hi] - s_kt[lo] - centre * sum_t
+    sum_kk = count * (count**2 - 1) / 12.0
+    slope = sum_kt / sum_kk
+    return sum_t / count + slope * (k - centre)
+
+
+def _recording_from_columns(name, data, latency, clock="loop"):
+    if clock not in ("loop", "logged"):
+        raise ValueError(f"clock must be 'loop' or 'logged', got {clock!r}")
+    if clock == "loop":
+        data = dict(data)
+        data["t"] = loop_clock(data["t"])
     t = data["t"]
     keep = np.r_[True, np.diff(t) > 0] & (t >= np.maximum.accumulate(t))
     data = {k: v[keep] for k, v in data.items()}
@@ -163,7 +233,7 @@ def _recording_from_columns(name, data, latency):
     new = np.r_[True, (np.diff(x) != 0) | (np.diff(y) != 0)] & ((x != 0) | (y != 0)) & np.isfinite(x) & np.isfinite(y)
     index = np.flatnonzero(new)
     recording = Recording(name, data["t"], data["theta"], data["torque"], data["phi"], data["dtheta"], data["dphi"],
-                          data["t"][index], x[index], y[index])
+                          data["t"][index], x[index], y[index], clock=clock)
     if latency is None:
         latency = compensation_latency(recording)
         latency = DEFAULT_LATENCY if latency is None else latency
@@ -171,7 +241,7 @@ def _recording_from_columns(name, data, latency):
     return recording
 
 
-def load_recording(path, latency=None, discard_before=5.0, allow_restarts=False):
+def load_recording(path, latency=None, discard_before=5.0, allow_restarts=False, clock="loop"):
     """Read a 2021 text log into a :class:`Recording`.
 
     Parameters
@@ -180,19 +250,22 @@ def load_recording(path, latency=None, discard_before=5.0, allow_restarts=False)
         Camera latency (s). By default the latency that the rig's own
         controller compensated in its logged phi (:func:`compensation_latency`),
         or :data:`DEFAULT_LATENCY` when the frame does not turn.
+    clock : {"loop", "logged"}
+        The time base: :func:`loop_clock` (default) or the printed times.
     """
-    return _recording_from_columns(Path(path).name, parse_text_log(path, discard_before, allow_restarts), latency)
+    return _recording_from_columns(Path(path).name, parse_text_log(path, discard_before, allow_restarts), latency,
+                                   clock)
 
 
-def split_runs(path, discard_before=0.0):
-    """A log holding several runs (its time restarts) as one :class:`Recording` per run."""
+def split_runs(path, discard_before=0.0, clock="loop"):
+    """A log holding several runs (its time restarts) as one :class:`Recording` per run (``clock`` as in :func:`load_recording`)."""
     data = parse_text_log(path, discard_before, allow_restarts=True)
     cuts = np.flatnonzero(np.diff(data["t"]) < 0) + 1
     runs = []
     for k, index in enumerate(np.split(np.arange(data["t"].size), cuts)):
         if index.size > 20:
             runs.append(_recording_from_columns(f"{Path(path).name}#{k + 1}", {n: v[index] for n, v in data.items()},
-                                                DEFAULT_LATENCY))
+                                                DEFAULT_LATENCY, clock))
     return runs
 
 
