@@ -14,6 +14,9 @@ Conventions (``docs/conventions.md``):
 Everything is evaluated in closed form from ``r, r', r'', r'''``, so the only
 numerical steps are the arc-length integral (spectral, via FFT) and the
 inversion ``phi -> p`` (Newton's method from a tabulated first guess).
+:meth:`BallCurve.terms_at_phi`, the force map's path, reads the edge from
+quintic Hermite tables in phi instead, where those were measured to agree with
+the closed forms to 1e-13 when the curve was built.
 
 Examples
 --------
