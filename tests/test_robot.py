@@ -280,18 +280,18 @@ def _random_states(shape, seed):
 
 @pytest.mark.parametrize("robot", [ROBOT, NTNU], ids=["icra2015", "ntnu2021"])
 def test_force_map_on_a_grid_of_arbitrary_states_matches_the_lecture_model(robot):
-    """9000 states over two turns of phi (more than one pass of the chunked kernel, the last one
+    """37500 states over two turns of phi (three passes of the chunked kernel, the last one
     partial) and a torque per row: forces and accelerations at 40 points, among them both sides
-    of the chunk boundary, against the 4-DOF lecture model with multipliers, point by point."""
-    theta, phi, theta_d, phi_d = _random_states((90, 100), seed=11)
-    u = np.linspace(-0.05, 0.05, 90)[:, None]
+    of the chunk boundaries (16384 points), against the 4-DOF lecture model with multipliers."""
+    theta, phi, theta_d, phi_d = _random_states((150, 250), seed=11)
+    u = np.linspace(-0.05, 0.05, 150)[:, None]
     F_n, F_t = robot.contact_forces((theta, phi), (theta_d, phi_d), u)
     theta_dd, phi_dd = robot.forward_dynamics((theta, phi), (theta_d, phi_d), u)
-    assert F_n.shape == F_t.shape == theta_dd.shape == (90, 100)
+    assert F_n.shape == F_t.shape == theta_dd.shape == (150, 250)
     R = robot.params.rolling_radius
     model = LectureModel(robot)
-    flat = [np.ravel(x) for x in (theta, phi, theta_d, phi_d, np.broadcast_to(u, (90, 100)))]
-    picked = [0, 8191, 8192, 8999] + list(np.random.default_rng(3).integers(0, 9000, 36))
+    flat = [np.ravel(x) for x in (theta, phi, theta_d, phi_d, np.broadcast_to(u, (150, 250)))]
+    picked = [0, 16383, 16384, 32767, 32768, 37499] + list(np.random.default_rng(3).integers(0, 37500, 34))
     ours, reference = [], []
     for i in picked:
         th, ph, th_d, ph_d, torque = (x[i] for x in flat)
@@ -311,12 +311,12 @@ def test_force_map_on_a_circle_is_newtons_law_in_closed_form():
     """Circle of radius a: M is constant, so with ell = a + R and chi = phi - theta (the ball
     centre's polar angle in the world) the Lagrangian gives the accelerations by one 2x2 solve,
     and Newton's law for the ball centre the forces: F_n = m (g cos chi - ell chi_d^2),
-    F_t = m (ell chi_dd - g sin chi). 12000 arbitrary states, two passes of the kernel."""
+    F_t = m (ell chi_dd - g sin chi). 40000 arbitrary states, three passes of the kernel."""
     params = be.preset("icra2015").replace(shape=be.CosineSeries([0.1]))
     robot = be.ButterflyRobot(params)
     m, J_b, J_f, R, g = params.mass, params.ball_inertia, params.frame_inertia, params.rolling_radius, params.gravity
     ell = 0.1 + R
-    theta, phi, theta_d, phi_d = _random_states(12000, seed=4)
+    theta, phi, theta_d, phi_d = _random_states(40000, seed=4)
     u = 0.02
     F_n, F_t = robot.contact_forces((theta, phi), (theta_d, phi_d), u)
     theta_dd, phi_dd = robot.forward_dynamics((theta, phi), (theta_d, phi_d), u)
