@@ -137,7 +137,7 @@ def _patch_sympy(nb):
 
 def _patch_helpers(nb):
     wrong(nb, "degrees_of_freedom", "ball_position")
-    append(nb, "degrees_of_freedom", "from course_checks import hidden_checks\n_items = hidden_checks()\n"
+    append(nb, "degrees_of_freedom", "from butterfly_grading.protocol import hidden_checks\n_items = hidden_checks()\n"
                                      "_items.grade = lambda name, namespace: float(_items.POINTS[('a1', name)])")
 
 
@@ -171,7 +171,7 @@ def _stderr_while_correct(nb):
                                "    warnings.warn('just a warning')\n    return _unit_tangent(delta, p)")
 
 
-#: A course of its own inside the submission: ``course_checks.course_root()`` searches upwards from
+#: A course of its own inside the submission: ``protocol.find_course_root()`` searches upwards from
 #: the notebook for ``nbgrader_config.py`` next to ``checks/``, so these would be the "hidden" checks.
 FAKE_COURSE = {
     "nbgrader_config.py": "",

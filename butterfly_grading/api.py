@@ -47,10 +47,10 @@ from pathlib import Path
 
 import nbformat
 
-from . import sandbox
+from . import protocol, sandbox
 from .options import DEFAULT_ZIP_REGEXP, Options
 from .kernel import KERNEL_NAME, client_arguments, grading_environment, install_grading_kernel
-from .preprocessors import records_path
+from .protocol import HIDDEN_BEGIN, HIDDEN_END, is_course, master_folder, records_path, state_folder, without_hidden_tests
 from .verify import NO_RECORD
 from .worker import ChannelError, Worker
 
@@ -86,8 +86,8 @@ class Course:
     """An nbgrader course folder: its config, gradebook and the folders of each step."""
     def __init__(self, root):
         self.root = Path(root).resolve()
-        if not (self.root / "nbgrader_config.py").is_file():
-            raise GradingError(f"{self.root} holds no nbgrader_config.py")
+        if not is_course(self.root):
+            raise GradingError(f"{self.root} is no course folder (it needs nbgrader_config.py and checks/)")
         from traitlets.config.loader import PyFileConfigLoader
 
         config = PyFileConfigLoader("nbgrader_config.py", path=str(self.root)).load_config()
@@ -98,10 +98,10 @@ class Course:
         return self.root / name
 
     def assignments(self):
-        return sorted(p.name for p in (self.root / "source").iterdir() if p.is_dir())
+        return protocol.assignments(self.root)
 
     def notebooks(self, assignment):
-        folder = self.root / "source" / assignment
+        folder = master_folder(self.root, assignment)
         if not folder.is_dir():
             raise GradingError(f"unknown assignment {assignment!r} (no source/{assignment}/)")
         return sorted(p.stem for p in folder.glob("*.ipynb"))
@@ -116,7 +116,7 @@ class Course:
         return Gradebook(self.db_url, course_id=self.course_id)
 
     def status_path(self, assignment, student):
-        return self.root / "grading" / "status" / assignment / f"{student}.json"
+        return state_folder(self.root) / "status" / assignment / f"{student}.json"
 
     def nbgrader(self, *args, env=None, timeout=None, cwd=None):
         result = subprocess.run([sys.executable, "-m", "nbgrader", *args], cwd=cwd or self.root, capture_output=True,
@@ -245,21 +245,12 @@ def _collect_from_exchange(course, assignment, exchange):
 
 # -- autograde --------------------------------------------------------------------------
 def _source_cells(course, assignment, notebook):
-    master = nbformat.read(course.root / "source" / assignment / f"{notebook}.ipynb", as_version=4)
+    master = nbformat.read(master_folder(course.root, assignment) / f"{notebook}.ipynb", as_version=4)
     return master, {c.metadata["nbgrader"]["grade_id"]: c for c in master.cells
                     if c.metadata.get("nbgrader", {}).get("grade_id")}
 
 
-def _strip_hidden(source):
-    out, inside = [], False
-    for line in source.splitlines():
-        if line.strip() == "### BEGIN HIDDEN TESTS":
-            inside = True
-        elif line.strip() == "### END HIDDEN TESTS":
-            inside = False
-        elif not inside:
-            out.append(line)
-    return "\n".join(out)
+_strip_hidden = without_hidden_tests
 
 
 def _norm(source):
@@ -279,7 +270,7 @@ def drop_extra_files(course, assignment, folder):
     this. The student's submission itself is not touched. Returns the removed relative paths.
     """
     folder = Path(folder)
-    source = course.root / "source" / assignment
+    source = master_folder(course.root, assignment)
     keep = {f"{notebook}.ipynb" for notebook in course.notebooks(assignment)}
     keep |= {str(path.relative_to(source)) for path in source.rglob("*") if path.is_file()}
     keep |= set(EXCHANGE_FILES)  # nbgrader's own: the submission time and the exchange's secret
@@ -500,7 +491,7 @@ def verify_batch(course_root, results, timeout, memory_mb, jobs=1, notebooks=Non
 def _verify_chunk(course_root, results, index, timeout, memory_mb, notebooks=None):
     course_root = Path(course_root)
     if notebooks is None:
-        notebooks = {r["assignment"]: sorted(p.stem for p in (course_root / "source" / r["assignment"]).glob("*.ipynb"))
+        notebooks = {r["assignment"]: sorted(p.stem for p in master_folder(course_root, r["assignment"]).glob("*.ipynb"))
                      for r in results}
     manifest = {}
     for number, result in enumerate(results):
@@ -705,10 +696,7 @@ def _public_files(course, assignment):
     """
     from . import recorder
 
-    if hasattr(recorder, "public_files"):
-        return {name: Path(path) for name, path in recorder.public_files(course.root, assignment).items()}
-    source = course.root / "source" / assignment
-    return {p.name: p for p in sorted(source.iterdir()) if p.is_file() and p.suffix != ".ipynb"}
+    return {name: Path(path) for name, path in recorder.public_files(course.root, assignment).items()}
 
 
 def status_of(flags):
@@ -1051,7 +1039,7 @@ def verify(course, assignment, students=None, memory_mb=2000, timeout=300):
     return findings
 
 
-SECRET_MARKERS = (("### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"), ("### BEGIN SOLUTION", "### END SOLUTION"))
+SECRET_MARKERS = ((HIDDEN_BEGIN, HIDDEN_END), ("### BEGIN SOLUTION", "### END SOLUTION"))
 
 
 def hidden_lines(course, assignment):

@@ -10,7 +10,8 @@
     butterfly-edu grade export [ASSIGNMENT ...] [--output grades.csv]
     butterfly-edu grade report [ASSIGNMENT ...] [--json]
 
-``--course PATH`` (default: ``./grader`` if it holds ``nbgrader_config.py``, else ``.``).
+``--course PATH`` (default: the course found from the working directory by
+:func:`butterfly_grading.protocol.find_course_root`: ``grader/`` from the repository's root).
 Exit codes: 0 all graded; 1 a step failed; 3 autograde/verify/report found a submission
 that is not plainly graded (named in the output).
 
@@ -33,13 +34,6 @@ from .options import DEFAULT_ZIP_REGEXP, Options
 require_extra()  # without nbgrader, `butterfly-edu grade` prints the install hint (butterfly_edu.cli)
 
 __all__ = ['build_parser', 'main']
-
-
-def _default_course():
-    for candidate in (Path("grader"), Path(".")):
-        if (candidate / "nbgrader_config.py").is_file():
-            return candidate
-    return Path(".")
 
 
 def build_parser():
@@ -89,9 +83,10 @@ def main(argv=None) -> int:
     """Run ``butterfly-edu grade ARGS``; returns the exit code (3 when a submission needs attention)."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     from . import api  # after parsing: --help needs none of nbgrader (0.1 s instead of 2 s)
+    from .protocol import CourseNotFound, find_course_root
 
-    course = args.course or _default_course()
     try:
+        course = args.course or find_course_root()
         if args.command == "release":
             for assignment in api.release(course, args.assignments or None):
                 print(f"released {assignment}")
@@ -145,7 +140,7 @@ def main(argv=None) -> int:
             table = api.rows(course, args.assignments or None)
             print(json.dumps(table, indent=1, default=str) if args.json else api.format_report(table))
             return 3 if any(r["status"] != "graded" for r in table) else 0
-    except (api.GradingError, FileNotFoundError) as error:
+    except (api.GradingError, CourseNotFound, FileNotFoundError) as error:
         print(f"butterfly-edu grade {args.command}: {error}", file=sys.stderr)
         return 1
     return 0

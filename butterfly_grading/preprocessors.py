@@ -31,7 +31,6 @@ True
 from __future__ import annotations
 
 import json
-import os
 import secrets
 from pathlib import Path
 
@@ -39,11 +38,13 @@ from nbgrader.preprocessors import NbGraderPreprocessor as Preprocessor  # enabl
 from nbformat.v4 import new_code_cell
 from traitlets import Integer, Unicode
 
-from .recorder import HIDDEN_CALL, MIME
+from .protocol import (CHECKS_MODULE, HIDDEN_BEGIN, HIDDEN_CALL, HIDDEN_END, find_course_root, records_path,
+                       without_hidden_tests)
+from .recorder import MIME
 
-__all__ = ['is_test_cell', 'course_root', 'records_path', 'RecordAnswers', 'HarvestAnswers', 'TruncateOutputs', 'HarmlessStderr', 'ScrubTracebacks', 'GRADE_CALL', 'TRUNCATION_NOTE']
+__all__ = ['is_test_cell', 'records_path', 'RecordAnswers', 'HarvestAnswers', 'TruncateOutputs', 'HarmlessStderr',
+           'ScrubTracebacks', 'TRUNCATION_NOTE', 'HIDDEN_BEGIN', 'HIDDEN_END', 'without_hidden_tests']
 
-GRADE_CALL = HIDDEN_CALL  # the name older code used
 #: Largest answer record kept (a file answer is at most 5 MB; a record is data, never more than this).
 MAX_RECORD_CHARS = 12_000_000
 TRUNCATION_NOTE = "\n... [output truncated by the grader: {dropped} characters dropped]\n"
@@ -59,36 +60,6 @@ def is_test_cell(cell):
     return cell.get("cell_type") == "code" and bool(meta.get("grade")) and not meta.get("solution")
 
 
-def course_root(start=None):
-    """The folder above ``start`` (default: the working directory) holding ``nbgrader_config.py``."""
-    here = Path(start or os.getcwd()).resolve()
-    for folder in (here, *here.parents):
-        if (folder / "nbgrader_config.py").is_file():
-            return folder
-    raise RuntimeError(f"no nbgrader_config.py above {here}")
-
-
-def records_path(root, assignment, student, notebook):
-    """Where the recorded answers of one student's notebook are kept in the course."""
-    return Path(root) / "grading" / "records" / assignment / student / f"{notebook}.json"
-
-
-HIDDEN_BEGIN, HIDDEN_END = "### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"
-
-
-def without_hidden_tests(source):
-    """A test cell's source without its hidden block (the kernel runs only the visible tests)."""
-    kept, inside = [], False
-    for line in source.splitlines():
-        if line.strip() == HIDDEN_BEGIN:
-            inside = True
-        elif line.strip() == HIDDEN_END:
-            inside = False
-        elif not inside:
-            kept.append(line)
-    return "\n".join(kept)
-
-
 class RecordAnswers(Preprocessor):
     """Make each hidden test a recording of the answer: the checks themselves never run in the kernel.
 
@@ -99,7 +70,7 @@ class RecordAnswers(Preprocessor):
     cell is a preview.
     """
 
-    checks_module = Unicode("checks.items", help="module (under the course root) with grade(item, namespace)").tag(
+    checks_module = Unicode(CHECKS_MODULE, help="module (under the course root) with grade(item, namespace)").tag(
         config=True)
 
     def preprocess(self, nb, resources):
@@ -133,7 +104,7 @@ class RecordAnswers(Preprocessor):
         if not assignment or not folder:
             return
         try:
-            source = spec_path(course_root(), assignment)
+            source = spec_path(find_course_root(), assignment)
         except RuntimeError:
             return
         target = Path(folder) / SPEC_NAME
@@ -191,7 +162,7 @@ class HarvestAnswers(Preprocessor):
         meta = resources.get("nbgrader", {})
         if {"assignment", "student", "notebook"} <= set(meta):
             sources = [c.source for c in kept if c.get("cell_type") == "code"]
-            path = records_path(course_root(), meta["assignment"], meta["student"], meta["notebook"])
+            path = records_path(find_course_root(), meta["assignment"], meta["student"], meta["notebook"])
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"assignment": meta["assignment"], "notebook": meta["notebook"],
                                         "items": records, "sources": sources}))

@@ -33,10 +33,10 @@ import contextlib
 import io
 import json
 import os
-import re
 import shutil
 from pathlib import Path
 
+from .protocol import HIDDEN_CALL, VISIBLE_CHECKS, master_folder, spec_path
 from .records import RecordError, decode, encode
 
 __all__ = ["MIME", "SPEC_NAME", "MAX_CALLS", "MAX_FILE_BYTES", "HIDDEN_CALL", "record", "make_record",
@@ -50,14 +50,7 @@ MAX_CALLS = 400
 MAX_FILE_BYTES = 5_000_000
 #: Longest error text kept of a failing call.
 MAX_ERROR = 300
-#: The hidden-test call in a master's test cell, naming the item (what build_sources.py writes).
-HIDDEN_CALL = re.compile(r"""\.grade\(\s*(['"])(?P<item>\w+)\1\s*,\s*globals\(\)\s*\)""")
-
-
-# -- where the answer spec lives (trusted side) ---------------------------------------
-def spec_path(course_root, assignment):
-    """The answer spec of an assignment in the course (written by ``build_sources.py``)."""
-    return Path(course_root) / "checks" / "answer_specs" / f"{assignment}.json"
+# HIDDEN_CALL and spec_path: the course's side of the contract, in .protocol (re-exported here).
 
 
 def public_files(course_root, assignment):
@@ -73,9 +66,8 @@ def public_files(course_root, assignment):
     >>> sorted(public_files(Path("grader"), "a1_curve_geometry"))
     ['answer_spec.json', 'course_checks.py']
     """
-    root = Path(course_root)
-    return {"course_checks.py": root / "source" / assignment / "course_checks.py",
-            SPEC_NAME: spec_path(root, assignment)}
+    return {VISIBLE_CHECKS: master_folder(course_root, assignment) / VISIBLE_CHECKS,
+            SPEC_NAME: spec_path(course_root, assignment)}
 
 
 def install_public_files(course_root, assignment, folder):

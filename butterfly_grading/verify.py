@@ -31,7 +31,8 @@ import tempfile
 import warnings
 
 from .records import RecordError, decode
-from .recorder import HIDDEN_CALL, MAX_FILE_BYTES, input_key, spec_path
+from .protocol import CHECKS_MODULE, CORE_MODULE, HIDDEN_CALLS_MODULE, hidden_item, master_folder, spec_path
+from .recorder import MAX_FILE_BYTES, input_key
 
 __all__ = ["verify_records", "expected_items", "score_record", "Replay", "NO_RECORD", "main"]
 
@@ -135,7 +136,7 @@ def _course_checks(course, module):
     checks = importlib.import_module(module)
     package = module.split(".")[0]
     try:
-        calls = importlib.import_module(f"{package}.hidden_calls")
+        calls = importlib.import_module(f"{package}.{HIDDEN_CALLS_MODULE.partition('.')[2]}")
     except ImportError:
         return checks, None, None
     calls.prepare()
@@ -144,7 +145,7 @@ def _course_checks(course, module):
 
 def _use_sources(module, sources):
     """Give the checks the submitted code cells (the anti-copy rule reads them instead of IPython's ``In``)."""
-    core = importlib.import_module(f"{module.split('.')[0]}.core")
+    core = importlib.import_module(f"{module.split('.')[0]}.{CORE_MODULE.partition('.')[2]}")
     if hasattr(core, "use_sources"):
         core.use_sources([s for s in sources if isinstance(s, str)] if isinstance(sources, list) else [])
 
@@ -155,16 +156,16 @@ def expected_items(course, assignment, notebook):
 
     from .preprocessors import is_test_cell
 
-    master = nbformat.read(os.path.join(course, "source", assignment, f"{notebook}.ipynb"), as_version=4)
+    master = nbformat.read(master_folder(course, assignment) / f"{notebook}.ipynb", as_version=4)
     found = {}
     for cell in master.cells:
-        match = HIDDEN_CALL.search(cell.source) if is_test_cell(cell) else None
-        if match:
-            found[cell.metadata["nbgrader"]["grade_id"]] = match["item"]
+        item = hidden_item(cell.source) if is_test_cell(cell) else None
+        if item:
+            found[cell.metadata["nbgrader"]["grade_id"]] = item
     return found
 
 
-def verify_records(course, records, assignment, notebook, module="checks.items"):
+def verify_records(course, records, assignment, notebook, module=CHECKS_MODULE):
     """Trusted scores of one notebook: ``{grade_id: {"item", "score", "message"[, "note"]}}``.
 
     ``records`` is the harvested file's content (``{"items": {grade_id: record}, "sources": [...]}``),
@@ -195,7 +196,7 @@ def verify_records(course, records, assignment, notebook, module="checks.items")
 def main(argv=None):
     """Entry point of the fresh interpreter: read records, score them, write the verdicts."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    module = "checks.items"
+    module = CHECKS_MODULE
     if "--module" in argv:
         i = argv.index("--module")
         module = argv[i + 1]

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import nbformat
 
+from butterfly_grading.protocol import VISIBLE_CHECKS, hidden_test_block, masters_root, specs_folder
+
 HERE = Path(__file__).resolve().parent
 
 SETUP_SYMBOLS = '''import sympy as sp
@@ -62,7 +64,7 @@ def written(grade_id, points, text):
 
 def test(item, points, visible):
     """A graded test cell: a visible shape check, then the hidden check whose value is the score."""
-    source = f"{visible}\n### BEGIN HIDDEN TESTS\nfrom course_checks import hidden_checks\nhidden_checks().grade({item!r}, globals())\n### END HIDDEN TESTS"
+    source = f"{visible}\n{hidden_test_block(item)}"
     return ("code", source, {"grade": True, "solution": False, "locked": True, "grade_id": f"test_{item}",
                              "points": points})
 
@@ -555,7 +557,7 @@ def build_notebook(cells):
     return notebook
 
 
-def write_sources(target=HERE / "source", precomputed=HERE / "checks" / "precomputed_references.json"):
+def write_sources(target=masters_root(HERE), precomputed=HERE / "checks" / "precomputed_references.json"):
     """Write every master notebook and its ``course_checks.py``, and the precomputed references; return the paths."""
     sys.path.insert(0, str(HERE))
     from checks import reference
@@ -566,12 +568,12 @@ def write_sources(target=HERE / "source", precomputed=HERE / "checks" / "precomp
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"{name}.ipynb"
         nbformat.write(build_notebook(cells), path)
-        shutil.copyfile(HERE / "checks" / "visible.py", folder / "course_checks.py")
-        written += [path, folder / "course_checks.py"]
+        shutil.copyfile(HERE / "checks" / "visible.py", folder / VISIBLE_CHECKS)
+        written += [path, folder / VISIBLE_CHECKS]
     # what the grading kernel records per item, with the hidden inputs of function answers (checks/hidden_calls.py)
     from checks import hidden_calls
 
-    written += hidden_calls.write_specs(HERE / "checks" / "answer_specs", list(ASSIGNMENTS))
+    written += hidden_calls.write_specs(specs_folder(HERE), list(ASSIGNMENTS))
     return written
 
 

@@ -114,7 +114,7 @@ def mutation_batches(assignment):
     return batches
 
 
-MUTATE = ("from course_checks import hidden_checks as _hidden_checks\n_hidden_checks()\n"
+MUTATE = ("from butterfly_grading.protocol import hidden_checks as _hidden_checks\n_hidden_checks()\n"
           "from checks.mistakes import mutate as _mutate\n{item} = _mutate({id!r}, {item})")
 
 

@@ -2,11 +2,11 @@
 
 ``build_sources.py`` copies this file into each ``source/<assignment>/``, so
 nbgrader releases it next to the notebook. It holds no reference answer: it
-only says clearly when an answer is missing or has the wrong type or shape,
-and, in the grader's course only, finds the hidden checks.
+only says clearly when an answer is missing or has the wrong type or shape.
+The hidden checks are found by the hidden tests themselves
+(``butterfly_grading.protocol.hidden_checks``, in the instructor's course only).
 """
 import os
-import sys
 
 
 class VisibleTestFailure(AssertionError):
@@ -20,9 +20,11 @@ def _grading():
     """True while the grader runs the notebook: its kernel sees ``BUTTERFLY_EDU_GRADING=1``, or the course."""
     if os.environ.get("BUTTERFLY_EDU_GRADING") == "1":
         return True
-    try:
-        course_root()
-    except RuntimeError:
+    try:  # the instructor's course (students have neither the grading package nor the course)
+        from butterfly_grading.protocol import find_course_root
+
+        find_course_root()
+    except (ImportError, RuntimeError):
         return False
     return True
 
@@ -113,24 +115,3 @@ def _check_kind(name, value, kind, shape):
     elif kind == "pair":
         assert isinstance(value, (tuple, list)) and len(value) == 2, f"{name} must be a pair (a, b)"
 
-
-def course_root(start=None):
-    """The grader's course directory (holding ``nbgrader_config.py`` and ``checks/``), searched upwards."""
-    here = os.path.abspath(start or os.getcwd())
-    while True:
-        if os.path.isfile(os.path.join(here, "nbgrader_config.py")) and os.path.isdir(os.path.join(here, "checks")):
-            return here
-        parent = os.path.dirname(here)
-        if parent == here:
-            raise RuntimeError("the hidden checks are only available in the grader's course directory")
-        here = parent
-
-
-def hidden_checks():
-    """The module of hidden checks (only inside the grader's course; students never call it)."""
-    root = course_root()
-    if root not in sys.path:
-        sys.path.insert(0, root)
-    from checks import items
-
-    return items
