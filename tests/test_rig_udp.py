@@ -1,6 +1,6 @@
 """Rig adapter over UDP: protocol fields, the emulator, bad and hostile networks, a dead rig, and the CLI.
 
-The network fault-injection catalogue (bad reset, flood, foreign source,
+The network fault-injection catalogue (bad reset, flood, torque-first start, foreign source,
 sequence lock-out, reconnect, wrong key, old protocol version) is
 :data:`NETWORK_FAULTS`: each case attacks a live emulator over real UDP
 sockets on 127.0.0.1 and returns a one-line report; the test checks that the
@@ -166,11 +166,13 @@ def test_same_result_on_simrig_lockstep_and_through_the_emulator(solution, emula
     a, _ = load_log(tmp_path / "a.npz")
     b, _ = load_log(tmp_path / "b.npz")
     # Same orbit within noise: the ball's progress after 3 s, and small transverse errors on both.
-    # The real-time path adds the network's measurement-to-command delay and timer jitter, which
-    # the lock-step twin does not have: its xi RMS was 0.5-0.85 in clean runs (lock-step 0.14),
-    # against an orbit whose phi_d^2 itself swings by ~3 rad^2/s^2.
+    # The real-time path adds timer jitter and the rig's one period (or more) from a measurement
+    # to the command acting, which run_loop predicts across (rig/timing.py). Without that
+    # prediction the UDP run's xi RMS was 0.3-0.45 and the progress differed by up to 0.445 rad
+    # (CI). With it, 20 runs on the loaded 2-core machine: progress difference -0.005 +- 0.050 rad,
+    # worst 0.15 (a start 7.5 ms late); xi RMS 0.09-0.21 (lock-step 0.14). Bounds: 2x the worst.
     assert abs(a["phi_hat"][-1] - b["phi_hat"][-1]) < 0.3
-    assert _xi_rms(a) < 0.4 and _xi_rms(b) < 1.0
+    assert _xi_rms(a) < 0.3 and _xi_rms(b) < 0.4
     assert emulator.stats["commands"] > 2500 and not emulator.invalid
     assert emulator.sessions[0]["end"] == "ended by the client" and emulator.session is None
 
@@ -326,10 +328,12 @@ def fault_flood(emulator, solution):
         assert flooder.stdout.readline().strip() == "go"
         time.sleep(0.2)  # the flood is on
         before = emulator.stats["foreign packets"]
+        commands_before = emulator.stats["commands"]
         for _ in range(300):  # hold the torque limit for 0.3 s, as a controller might
             rig.write(0.1)
             rig.read()
             time.sleep(0.001)
+        commands_through = emulator.stats["commands"] - commands_before
         rig._socket.close()  # the client dies in the middle of the flood
         rig._socket = None
         rig.close()  # (only restores this thread's scheduling policy)
@@ -338,16 +342,45 @@ def fault_flood(emulator, solution):
     finally:
         flooder.kill()
         flooder.wait(timeout=5)
-    delays = emulator.watchdog_delays
+    delays, wall = emulator.watchdog_delays, emulator.watchdog_wall_delays
     assert flooded > 20_000, f"the flood was too weak to test anything ({flooded} packets)"
-    assert delays, "the watchdog never tripped"
-    # Before the fix the held torque lasted 0.1-0.5 s under a flood. On time means the 20 ms plus
-    # one cycle; the rest is margin for a stalled emulator thread, 5x below the old failure.
-    assert max(delays) < emulator.watchdog + 0.02, delays
-    assert emulator.rig._command == 0.0 and emulator.watchdog_active and emulator.stats["sessions"] == 1
     assert emulator.stats["receive budget used up"] + emulator.stats["packet limit per cycle reached"] > 0
-    return (f"flood of {flooded} packets in 0.5 s: watchdog tripped {delays[-1] * 1e3:.1f} ms after the last "
-            f"command ({len(delays)} trips, worst {max(delays) * 1e3:.1f} ms), torque zero")
+    # The flood also drowns the client's own packets (one socket buffer, filled faster than any
+    # receiver drains it): some of its commands arrive (here 3-7 gaps of > 20 ms in the 0.3 s),
+    # or, on a faster flooder, none. Its session may time out before the check (0.5 s without
+    # a valid packet; on CI it did). Safe in every case: zero torque, the watchdog on or the
+    # session over, and no stranger took the rig (the flood's torque commands open no session).
+    assert emulator.rig._command == 0.0, emulator.rig._command
+    assert emulator.watchdog_active or emulator.session is None
+    assert emulator.stats["sessions"] == 1, emulator.sessions
+    if commands_through:  # the watchdog was armed: it acted on time
+        assert delays, "the watchdog never tripped"
+        # Before the fix the held torque lasted 0.1-0.5 s under a flood. On time means the 20 ms plus
+        # one cycle; the rest is margin for a stalled emulator thread, 5x below the old failure.
+        assert max(delays) < emulator.watchdog + 0.02, delays
+        trips = (f"watchdog tripped {delays[-1] * 1e3:.1f} ms after the last command ({len(delays)} trips, "
+                 f"worst {max(delays) * 1e3:.1f} ms, on the wall clock {max(wall) * 1e3:.1f} ms)")
+    else:
+        assert emulator.session is None and not delays  # never armed: the session's end zeroed the torque
+        trips = "every command of the client drowned, its session timed out"
+    ended = "session timed out" if emulator.session is None else "session held"
+    return (f"flood of {flooded} packets in 0.5 s, {commands_through} of 300 commands through: {trips}, "
+            f"torque zero, {ended}, {emulator.stats['starts refused']} torque starts refused")
+
+
+def fault_torque_first(emulator, solution):
+    """A stranger's torque command to an idle rig opens nothing; a zero command opens a session."""
+    stranger = _raw_socket()
+    stranger.sendto(pack(Command(0x5EC0_0002, 1, 0.0, 0.05, 0, 0)), emulator.address)
+    refusal = unpack(stranger.recv(2048))
+    stranger.close()
+    assert isinstance(refusal, Refusal) and refusal.code == 5 and refusal.refused == 1, refusal
+    assert emulator.session is None and emulator.rig is None and emulator.stats["starts refused"] == 1
+    with UdpRig(*emulator.address) as rig:  # no reset: the handshake is a zero command
+        first = rig.read()
+        rig.stop()
+    assert first.faults == 0 and emulator.stats["sessions"] == 1
+    return f"torque-first packet refused ({refusal.describe()}), a zero-torque start is served"
 
 
 def fault_foreign_source(emulator, solution):
@@ -475,6 +508,7 @@ def fault_old_protocol_version(emulator, solution):
 NETWORK_FAULTS = {
     "bad_reset": (fault_bad_reset, {}),
     "flood": (fault_flood, {}),
+    "torque_first": (fault_torque_first, {}),
     "foreign_source": (fault_foreign_source, {}),
     "sequence_lock_out": (fault_sequence_lock_out, {}),
     "reconnect": (fault_reconnect, {}),
@@ -560,12 +594,12 @@ def test_twenty_back_to_back_sessions_on_one_emulator(solution):
             rigs.append(rig)
     finally:
         code, err = _end(process)
-    failed = [f"session {i}: {r.reason}" for i, r in enumerate(reports) if not r.ok]
-    assert not failed, failed
+    failed = [f"session {i}: {r.summary()}" for i, r in enumerate(reports) if not r.ok]
+    assert not failed, "\n".join(failed + [err.splitlines()[-1] if err else "no emulator summary"])
     assert all(r.cycles == SOAK_SECONDS * 1000 for r in reports)
     events = _session_events(err)
     assert code == 0 and sum(line.endswith("ended by the client") for line in events) == SOAK_SESSIONS, err
-    assert len(events) == 2 * SOAK_SESSIONS and "refused" not in err.replace("0 resets refused", ""), err
+    assert len(events) == 2 * SOAK_SESSIONS and "refused" not in err.replace("0 resets refused", "").replace("0 torque starts refused", ""), err
     print(err.splitlines()[-1])
     print(f"{SOAK_SESSIONS} sessions of {SOAK_SECONDS:g} s completed; scheduling {rigs[0].scheduling}; "
           f"worst jitter p99 {max(r.lateness_p99 for r in reports) * 1e3:.2f} ms, "

@@ -156,7 +156,11 @@ class Rig:
     - :attr:`has_true_state` and :attr:`state`: a twin knows the true
       ``(theta, phi, theta_d, phi_d)``; the loop logs it as ``true_state``;
     - :attr:`ball_on` and :attr:`fall_reason`: a twin knows whether the ball
-      still rolls and, once it fell, why (kept in the run's report and log).
+      still rolls and, once it fell, why (kept in the run's report and log);
+    - :attr:`applies_commands_at_next_cycle`: a real-time rig that applies a
+      command at the start of its next cycle (a rig computer over UDP), not
+      when it is written; the loop predicts its state that far ahead
+      (:mod:`~butterfly_edu.rig.timing`).
 
     Attributes
     ----------
@@ -171,6 +175,8 @@ class Rig:
         True while the ball rolls, False after it fell; None (default) when the rig cannot tell.
     fall_reason : str or None
         What made the ball fall (``"slip at t = ..."``); None while it rolls or when the rig cannot tell.
+    applies_commands_at_next_cycle : bool
+        Default False: a command acts when written.
 
     Examples
     --------
@@ -192,6 +198,7 @@ class Rig:
     state = None
     ball_on = None
     fall_reason = None
+    applies_commands_at_next_cycle = False
 
     def __init__(self, spec):
         self.spec = spec

@@ -9,7 +9,12 @@ It behaves like the rig computer (``PROTOCOL.md``, version 2):
   client ends the session (``END`` flag) or is silent for ``session_timeout``.
   Measurements go only to the bound client, with its session id. Between
   sessions the twin is paused (and the emulator idles): a session that
-  starts without a reset finds it as the last one left it.
+  starts without a reset finds it as the last one left it. A session
+  starts only with a reset or a zero-torque command: an idle rig never
+  takes torque from a packet that did not first open a session (as a drive
+  needs an enable after a fault), so when a client dies and its session
+  times out, a stranger's stream of torque commands (a flood) cannot take
+  over the torque (refused, rate-limited, with code 5).
 - **Sequence numbers** are compared modulo 2^32 within a window
   (:func:`~butterfly_edu.rig.protocol.is_newer`): duplicates and reordered
   packets are ignored, the counter may wrap, one packet far ahead cannot
@@ -24,10 +29,12 @@ It behaves like the rig computer (``PROTOCOL.md``, version 2):
   checked every cycle on the monotonic clock against each command's arrival
   time, after a receive step whose work is bounded (packets and time per
   cycle), so a flood of packets cannot postpone it. Time in which the
-  emulator itself did not run (its loop frozen for more than
-  :data:`STALL_GAP`, as when the machine stalls both ends of a loopback
-  link) does not count as the client's silence: a drive on its own computer
-  would not have been frozen with the PC.
+  emulator itself did not run (the part beyond :data:`STALL_GAP` of a gap
+  between two of its cycles, as when the machine stalls both ends of a
+  loopback link) does not count as the client's silence: a drive on its own
+  computer would not have been frozen with the PC. At least STALL_GAP of
+  every gap counts, so a loop that is merely slow (many gaps just over
+  STALL_GAP) still trips within a few of its cycles.
 - **Shared key.** With a ``key``, only packets with a valid HMAC-SHA256 tag
   are accepted, and every packet sent carries one.
 
@@ -57,7 +64,7 @@ from dataclasses import dataclass
 
 from .base import Fault
 from .protocol import (
-    END_FLAG, REFUSAL_BUSY, REFUSAL_INVALID_RESET, REFUSAL_KEY, REFUSAL_RUNNING, STOP_FLAG, Command,
+    END_FLAG, REFUSAL_BUSY, REFUSAL_INVALID_RESET, REFUSAL_KEY, REFUSAL_RUNNING, REFUSAL_START, STOP_FLAG, Command,
     MeasurementPacket, ProtocolError, Refusal, Reset, is_newer, pack, seq_add, unpack,
 )
 from .safety import SafetyLimits
@@ -186,7 +193,10 @@ class Emulator:
     latencies : deque of float
         Measurement-to-command round trips seen by the emulator (s), the newest 100,000.
     watchdog_delays : list of float
-        For each watchdog trip, the time from the last command's arrival to the trip (s).
+        For each watchdog trip, the client's silence at the trip: the time from the last
+        command's arrival, without the emulator's own frozen time (s).
+    watchdog_wall_delays : list of float
+        The same on the wall clock (frozen time included), the torque's real hold time (s).
     cycle_lateness_max : float
         Worst wake-up lateness of the serving loop (s).
     sessions : list of dict
@@ -219,6 +229,7 @@ class Emulator:
         self.invalid = Counter()
         self.latencies = deque(maxlen=100_000)  # bounded: the emulator serves for hours
         self.watchdog_delays = []
+        self.watchdog_wall_delays = []
         self.cycle_lateness_max = 0.0
         self.worst_stall = 0.0
         self._sent_at = {}
@@ -281,7 +292,7 @@ class Emulator:
             now = time.perf_counter()  # the deadline is judged now, not at the start of the cycle
             if previous is not None and now - previous > STALL_GAP:
                 # This loop did not run (the machine froze it): that time is not the client's silence.
-                self._stalled += now - previous - period
+                self._stalled += now - previous - STALL_GAP
                 self.stats["emulator stalls"] += 1
                 self.worst_stall = max(self.worst_stall, now - previous)
                 if now - previous > 0.02 and self.stats["stalls told"] < 100:
@@ -307,7 +318,8 @@ class Emulator:
         return (f"{len(self.sessions)} sessions ({ended['ended by the client']} ended by the client, "
                 f"{ended['timed out']} timed out), {self.stats['watchdog trips']} watchdog trips, "
                 f"{self.stats['emulator stalls']} stalls of the serving loop (worst {self.worst_stall * 1e3:.1f} ms), "
-                f"{self.stats['resets refused']} resets refused, {self.stats['foreign packets']} foreign and "
+                f"{self.stats['resets refused']} resets refused, {self.stats['starts refused']} torque starts refused, "
+                f"{self.stats['foreign packets']} foreign and "
                 f"{sum(self.invalid.values())} invalid packets dropped; {self.scheduling}")
 
     def _event(self, text):
@@ -382,6 +394,16 @@ class Emulator:
                 if problem is not None:
                     self._refuse_reset(sender, packet, problem)
                     return
+            elif not packet.flags & STOP_FLAG and packet.torque != 0.0:
+                # Torque only inside a session that opened with a reset or zero torque: after a
+                # client's session times out, a stranger's torque stream cannot take the rig.
+                self.stats["starts refused"] += 1
+                if arrival >= self._next_refusal:
+                    self._next_refusal = arrival + _REFUSAL_INTERVAL
+                    self._tell_once(sender, "start", f"a session opened with torque {packet.torque:.4g} N m refused: "
+                                                     f"a session starts with a reset or zero torque")
+                    self._send_refusal(sender, packet.session, packet.seq, REFUSAL_START, "start: reset or 0 torque")
+                return
             session = self._bind(sender, packet, arrival)
         elif not is_newer(packet.seq, session.last_seq):
             self.stats["stale packets"] += 1  # reordered, duplicated, or out of the window
@@ -485,7 +507,7 @@ class Emulator:
         self._send_refusal(sender, packet.session, packet.seq, REFUSAL_BUSY, f"bound to {bound[0]}:{bound[1]}")
 
     def _tell_once(self, sender, reason, text):
-        if reason.startswith("protocol version") or reason == "foreign" or reason.startswith("MAC"):
+        if reason.startswith("protocol version") or reason in ("foreign", "start") or reason.startswith("MAC"):
             key = (sender[0], reason)
             if key not in self._told and len(self._told) < 1024:
                 self._told.add(key)
@@ -501,6 +523,7 @@ class Emulator:
                 self.stats["watchdog trips"] += 1
                 if len(self.watchdog_delays) < 100_000:
                     self.watchdog_delays.append(silent)
+                    self.watchdog_wall_delays.append(now - self._last_command_at)
             self.watchdog_active = True
             self.rig.write(0.0)
 

@@ -33,7 +33,10 @@ from bisect import bisect_left
 from collections import deque
 from dataclasses import dataclass
 
-__all__ = ["KalmanCV", "Estimate", "StateEstimator", "frame_polar_angle"]
+__all__ = ["KalmanCV", "Estimate", "StateEstimator", "frame_polar_angle", "PREDICTION_STEP"]
+
+#: Longest step of :meth:`StateEstimator.predict` (s).
+PREDICTION_STEP = 1e-3
 
 
 def frame_polar_angle(x, y, theta):
@@ -232,6 +235,44 @@ class StateEstimator:
         phi = self._phi.position + (self._phi.velocity + 0.5 * self._phi_dd * age) * age
         phi_d = self._phi.velocity + self._phi_dd * age
         return Estimate(t, self._theta.position, phi, self._theta.velocity, phi_d, age, new_frame)
+
+    def predict(self, estimate, horizon, torque=0.0):
+        """The estimate propagated ``horizon`` seconds ahead under a held ``torque``.
+
+        What the controller of a real-time rig needs: the state when its
+        command will act (:class:`~butterfly_edu.rig.timing.CommandTiming`),
+        not when the measurement was taken. With a ``robot`` the rolling
+        model (and its axle friction) gives the accelerations, one model
+        evaluation per step of at most :data:`PREDICTION_STEP` (a Taylor
+        step: over the rig's 1-2 periods the acceleration barely changes, and
+        the loop has no time for more); without one, theta accelerates by
+        ``torque / frame_inertia`` and phi keeps its speed.
+
+        Examples
+        --------
+        >>> from butterfly_edu.rig.base import RigSpec
+        >>> estimator = StateEstimator(RigSpec("r", 1e-3, 0.1, 8192, 100.0, 0.01, True), frame_inertia=0.01)
+        >>> now = Estimate(1.0, 0.0, 0.5, 2.0, 3.0, 0.01, False)
+        >>> later = estimator.predict(now, 0.002, torque=0.01)
+        >>> round(later.time, 6), round(later.theta, 6), round(later.theta_d, 6), round(later.phi, 6)
+        (1.002, 0.004002, 2.002, 0.506)
+        """
+        if not horizon > 0 or not math.isfinite(estimate.phi):
+            return estimate
+        theta, phi, theta_d, phi_d = estimate.theta, estimate.phi, estimate.theta_d, estimate.phi_d
+        steps = max(1, math.ceil(horizon / PREDICTION_STEP - 1e-9))
+        h = horizon / steps
+        for _ in range(steps):
+            if self.robot is not None:
+                a, b = self._model_accel(theta, phi, theta_d, phi_d, torque)
+            else:
+                a, b = (torque / self.frame_inertia if self.frame_inertia else 0.0), 0.0
+            theta += h * theta_d + 0.5 * h * h * a
+            phi += h * phi_d + 0.5 * h * h * b
+            theta_d += h * a
+            phi_d += h * b
+        return Estimate(estimate.time + horizon, theta, phi, theta_d, phi_d, estimate.ball_age + horizon,
+                        estimate.new_frame)
 
     def _model_accel(self, theta, phi, theta_d, phi_d, torque):
         """``(theta_dd, phi_dd)`` of the rolling model (scalar fast path), with the axle friction."""

@@ -7,7 +7,9 @@ lock-step :class:`~butterfly_edu.rig.sim.SimRig` (one ``advance`` per cycle,
 as fast as possible). Each cycle:
 
 1. ``rig.read()``, the raw measurement;
-2. :class:`~butterfly_edu.rig.estimation.StateEstimator`, the state;
+2. :class:`~butterfly_edu.rig.estimation.StateEstimator`, the state (on a
+   real-time rig told the torque that really acted, and predicted ahead to
+   when this cycle's command will act: :mod:`~butterfly_edu.rig.timing`);
 3. :class:`~butterfly_edu.rig.safety.SafetySupervisor`, stop on a rig fault,
    a lost ball or overspeed;
 4. the controller under :class:`~butterfly_edu.rig.safety.ControllerGuard`,
@@ -48,6 +50,7 @@ import numpy as np
 from .base import Fault
 from .estimation import StateEstimator
 from .safety import ControllerGuard, SafetyLimits, SafetySupervisor
+from .timing import CommandTiming
 
 __all__ = ["RunReport", "run_loop", "resolve_controller", "orbit_start_state", "LOG_FIELDS", "load_log"]
 
@@ -72,6 +75,7 @@ LOG_FIELDS = {
     "theta_d_hat": "estimated theta_d (rad/s)",
     "phi_d_hat": "estimated phi_d (rad/s)",
     "ball_age": "age of the ball information (s)",
+    "horizon": "prediction of the controller's state: from the measurement to when the command acts (s)",
     "demand": "torque the controller asked for (N m)",
     "command": "torque sent to the rig after the supervisor (N m)",
     "true_state": "(N, 4) true (theta, phi, theta_d, phi_d) when the rig knows it (SimRig), else NaN",
@@ -219,7 +223,8 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
         ``has_true_state``, ``fall_reason`` kept in the report.
     solution_or_controller : path, Solution, controller or callable
         See :func:`resolve_controller`; called with the estimated
-        ``(theta, phi, theta_d, phi_d)``.
+        ``(theta, phi, theta_d, phi_d)``. A controller with a ``reset()``
+        method is reset first.
     duration : float
         Seconds of rig time.
     rate : float
@@ -249,6 +254,10 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     duration, rate = float(duration), float(rate)
     if not duration > 0 or not rate > 0:
         raise ValueError(f"duration and rate must be > 0, got duration = {duration}, rate = {rate}")
+    if callable(getattr(controller, "reset", None)):
+        # A controller with memory (the integral state) starts every run from zero, not from where
+        # the previous run on the same object left it (a lab session runs one solution many times).
+        controller.reset()
     spec = rig.spec
     period = 1.0 / rate
     cycles = int(round(duration * rate))
@@ -270,6 +279,12 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     supervisor = SafetySupervisor(limits, 1.0 / spec.camera_rate)
     guard = ControllerGuard(period if deadline is None else deadline)
     truth = rig.has_true_state
+    # A real-time rig applies a command after the measurement it answers: the controller gets the
+    # state predicted to that moment (on a lock-step twin the command acts at the measurement, unless
+    # the rig says it acts at its next cycle; its clock is then the rig's own).
+    delayed = realtime or rig.applies_commands_at_next_cycle
+    timing = CommandTiming(spec.control_period, rig.applies_commands_at_next_cycle) if delayed else None
+    compute_guess = 0.0
 
     log = {name: np.full(cycles, np.nan) for name in LOG_FIELDS if name not in ("true_state", "transverse")}
     for name in ("seq", "encoder", "camera_seq", "rig_faults"):
@@ -301,7 +316,13 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
                     lateness = 0.0
                 m = rig.read()
                 measured_at = time.perf_counter()
-                estimate = estimator.update(m, torque)
+                if timing is not None:
+                    timing.observe(m.time, measured_at if realtime else m.time)
+                    # The torque that acted over the last interval, not the one just sent.
+                    acted = timing.torque_at(m.time - 0.5 * spec.control_period)
+                else:
+                    acted = torque
+                estimate = estimator.update(m, acted)
                 i = count
                 log["t"][i], log["wall"][i], log["lateness"][i] = m.time, cycle_start - wall_start, lateness
                 log["seq"][i], log["encoder"][i], log["camera_seq"][i] = m.seq, m.encoder, m.camera_seq
@@ -322,8 +343,13 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
                     status = "interrupted" if interrupts.name and stop_fault == int(Fault.ESTOP) else "stopped"
                     reason, faults = stop_reason, stop_fault
                     break
+                horizon = 0.0
                 if math.isfinite(estimate.phi):
-                    demand, problem = guard.call(torque_fn, (estimate.theta, estimate.phi, estimate.theta_d, estimate.phi_d))
+                    state = estimate
+                    if timing is not None:
+                        horizon = timing.horizon(m.time, measured_at + compute_guess if realtime else m.time)
+                        state = estimator.predict(estimate, horizon, torque)  # the last command acts until then
+                    demand, problem = guard.call(torque_fn, (state.theta, state.phi, state.theta_d, state.phi_d))
                     log["controller_time"][i] = guard.last_call_time
                     controller_cycles += 1
                     if problem is not None:
@@ -336,6 +362,11 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
                 torque = rig.write(supervisor.clamp(demand))
                 done = time.perf_counter()
                 log["demand"][i], log["command"][i], log["compute_time"][i] = demand, torque, done - measured_at
+                log["horizon"][i] = horizon
+                if timing is not None:
+                    sent = done if realtime else m.time
+                    timing.record(m.time + (horizon if horizon > 0 else timing.horizon(m.time, sent)), torque)
+                    compute_guess = min(done - measured_at, period)
                 if realtime:
                     if done > wall_start + (k + 1) * period:
                         overruns += 1

@@ -63,7 +63,7 @@ from pathlib import Path
 __all__ = [
     "MAGIC", "VERSION", "ProtocolError", "MeasurementPacket", "Command", "Reset", "Refusal", "pack", "unpack",
     "STOP_FLAG", "END_FLAG", "MAC_FLAG", "HEADER", "PAYLOADS", "REFUSALS", "MAX_SEQ_JUMP", "is_newer",
-    "seq_add", "load_key", "REFUSAL_INVALID_RESET", "REFUSAL_BUSY", "REFUSAL_RUNNING", "REFUSAL_KEY", "KEY_ENV", "KEY_FILE_ENV", "MIN_KEY_BYTES", "TAG_BYTES",
+    "seq_add", "load_key", "REFUSAL_INVALID_RESET", "REFUSAL_BUSY", "REFUSAL_RUNNING", "REFUSAL_KEY", "REFUSAL_START", "KEY_ENV", "KEY_FILE_ENV", "MIN_KEY_BYTES", "TAG_BYTES",
 ]
 
 MAGIC = b"BFLY"
@@ -90,12 +90,13 @@ PAYLOADS = {
     TYPE_REFUSAL: struct.Struct("<II32s"),
 }
 #: Reason codes of a refusal.
-REFUSAL_INVALID_RESET, REFUSAL_BUSY, REFUSAL_RUNNING, REFUSAL_KEY = 1, 2, 3, 4
+REFUSAL_INVALID_RESET, REFUSAL_BUSY, REFUSAL_RUNNING, REFUSAL_KEY, REFUSAL_START = 1, 2, 3, 4, 5
 REFUSALS = {
     1: "invalid reset",
     2: "rig busy with another session",
     3: "reset refused during a running session",
     4: "this rig requires a shared key (MAC)",
+    5: "a session starts with a reset or zero torque",
 }
 _SIZES = {kind: HEADER.size + layout.size + _CRC.size for kind, layout in PAYLOADS.items()}
 

@@ -150,6 +150,9 @@ class UdpRig(Rig):
     any cycle of a run.
     """
 
+    #: The rig computer applies a command at the start of its next cycle (PROTOCOL.md).
+    applies_commands_at_next_cycle = True
+
     def __init__(self, host, port, preset="icra2015", initial_state=None, silence_timeout=0.05,
                  connect_timeout=2.0, key=None, session=None, initial_seq=None, realtime_priority=True):
         params = _preset(preset)

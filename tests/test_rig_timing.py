@@ -1,0 +1,108 @@
+"""Delay compensation of the control loop: when a command acts, and the state predicted to then.
+
+The claims of :mod:`butterfly_edu.rig.timing`: the learned clock offset is
+the least-delayed sample and rises no faster than clocks drift; a rig that
+applies commands at its next cycle gets a whole number of periods of
+prediction; the estimator's prediction is the twin's own motion (integrated
+independently, in the edge angle); and a lock-step twin whose commands act
+one period late, once it says so, is held as well as one without the delay.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from butterfly_edu.rig import SimRig, load_log, orbit_start_state, run_loop
+from butterfly_edu.rig.estimation import Estimate, StateEstimator
+from butterfly_edu.rig.timing import CLOCK_DRIFT, MAX_HORIZON, CommandTiming
+
+
+def test_clock_offset_is_the_least_delayed_sample_and_rises_only_at_the_drift_bound():
+    timing = CommandTiming(period=1e-3, at_next_cycle=True)
+    # Samples read 0.3 and 0.1 ms after the rig took them: the offset is the smaller delay.
+    timing.observe(rig_time=0.000, wall=100.0003)
+    timing.observe(rig_time=0.001, wall=100.0011)
+    assert timing.offset == pytest.approx(100.0001, abs=1e-12)
+    # A late sample (this side stalled 2 ms) moves it up only by the drift bound over the elapsed time.
+    timing.observe(rig_time=0.002, wall=100.0040)
+    assert timing.offset == pytest.approx(100.0001 + CLOCK_DRIFT * 0.0029, abs=1e-12)
+    # A rig clock that runs slow: the offset follows upwards, at most CLOCK_DRIFT per second.
+    before = timing.offset
+    timing.observe(rig_time=10.0, wall=110.5040)
+    assert timing.offset == pytest.approx(before + CLOCK_DRIFT * 10.5, abs=1e-12)
+
+
+def test_horizon_is_whole_periods_for_a_rig_that_acts_at_its_next_cycle():
+    timing = CommandTiming(period=1e-3, at_next_cycle=True)
+    assert timing.horizon(0.0, 5.0) == 0.0  # clock not known yet
+    timing.observe(rig_time=0.010, wall=5.010)
+    assert timing.horizon(0.010, 5.0101) == pytest.approx(1e-3)  # sent 0.1 ms after: acts at 0.011
+    assert timing.horizon(0.010, 5.0112) == pytest.approx(2e-3)  # sent after 0.011: acts at 0.012
+    assert timing.horizon(0.010, 5.0500) == MAX_HORIZON  # a stall: no prediction beyond 10 ms
+    immediate = CommandTiming(period=1e-3, at_next_cycle=False)
+    immediate.observe(rig_time=0.010, wall=5.010)
+    assert immediate.horizon(0.010, 5.0103) == pytest.approx(3e-4)
+
+
+def test_the_torque_that_acted_is_the_newest_command_in_effect():
+    timing = CommandTiming(period=1e-3, at_next_cycle=True)
+    assert timing.torque_at(1.0) == 0.0
+    for k, torque in enumerate([0.01, 0.02, 0.03]):
+        timing.record(acts_at=0.001 * (k + 1), torque=torque)
+    assert [timing.torque_at(t) for t in (0.0005, 0.001, 0.0025, 0.5)] == [0.0, 0.01, 0.02, 0.03]
+
+
+@pytest.mark.parametrize("torque", [0.0, 0.05, -0.08])
+def test_prediction_is_the_twins_motion(solution, torque):
+    """The estimator's model (phi coordinates, midpoint rule) against the twin's RK4 in the edge angle p."""
+    robot = solution.robot
+    start = orbit_start_state(solution, phi=1.0)
+    twin = SimRig(robot, start, noise=False)
+    twin.open()
+    twin.write(torque)
+    horizon = 4e-3
+    twin.advance(horizon)
+    estimator = StateEstimator(twin.spec, frame_inertia=robot.params.frame_inertia, robot=robot)
+    predicted = estimator.predict(Estimate(0.0, *start, 0.0, False), horizon, torque)
+    assert predicted.time == horizon
+    # Taylor steps of 1 ms over 4 ms: errors of order h^2 jerk in the speeds (measured <= 7e-5 rad/s).
+    got = (predicted.theta, predicted.phi, predicted.theta_d, predicted.phi_d)
+    assert np.allclose(got, twin.state, atol=2e-4), (got, twin.state)
+    # And it is the motion, not the start: each error is under 5 % of how far that coordinate moved
+    # (measured: at most 1 %; the motion in 4 ms is 0.004-0.2 in each coordinate).
+    moved = np.abs(np.subtract(twin.state, start))
+    assert np.all(np.abs(np.subtract(got, twin.state)) < 0.05 * moved), (got, twin.state, start)
+
+
+class _LateTwin(SimRig):
+    """A lock-step twin whose commands act one period late, as a rig computer's do."""
+
+    def __init__(self, *args, declares=True, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.applies_commands_at_next_cycle = declares
+        self._pending = 0.0
+
+    def _send(self, torque):
+        super()._send(self._pending)
+        self._pending = torque
+
+
+def _xi_rms(rig, solution, tmp_path):
+    path = tmp_path / "run.npz"
+    report = run_loop(rig, solution, 3.0, log_path=path, deadline=5.0)  # lock-step: not about deadlines
+    assert report.ok, report.summary()
+    arrays, _ = load_log(path)
+    return float(np.sqrt(np.nanmean(arrays["transverse"][500:, 0] ** 2))), arrays
+
+
+def test_a_late_twin_that_says_so_is_held_as_well_as_a_prompt_one(solution, tmp_path):
+    start = orbit_start_state(solution)
+    prompt, _ = _xi_rms(SimRig(solution.robot, start, seed=2), solution, tmp_path)
+    blind, _ = _xi_rms(_LateTwin(solution.robot, start, seed=2, declares=False), solution, tmp_path)
+    told, arrays = _xi_rms(_LateTwin(solution.robot, start, seed=2), solution, tmp_path)
+    # Measured (seeds 0-3, 5 s): prompt 0.13-0.14, one period late 0.32-0.34, late with the
+    # prediction 0.13-0.14. The bounds sit between those groups.
+    assert blind > 1.8 * prompt, (prompt, blind)
+    assert told < 1.25 * prompt, (prompt, told)
+    controlled = np.isfinite(arrays["phi_hat"])
+    assert arrays["horizon"][controlled] == pytest.approx(solution.robot.params.actuator.control_period)
