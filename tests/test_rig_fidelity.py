@@ -7,6 +7,7 @@ and skip without them.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -16,7 +17,8 @@ import pytest
 import butterfly_edu as be
 from butterfly_edu.rig import RigError, SimRig
 from butterfly_edu.rig.cli import main
-from butterfly_edu.rig.fidelity import (RollingModel, load_recording, replay_fidelity, split_runs,
+from butterfly_edu.rig.fidelity import (DEFAULT_TORQUE_PATH, NTNU2021_TORQUE_PATH, RollingModel, TorquePath,
+                                        fit_torque_path, load_recording, loop_clock, replay_fidelity, split_runs,
                                         unactuated_residual)
 from butterfly_edu.rig.identify import (fit_rolling_radius, identify, identify_ball_inertia, identify_frame,
                                         load_preset_file, save_preset_file, with_rolling_radius)
@@ -39,7 +41,8 @@ def _line(t, torque, theta, x, y):
             f"x={x:.7f},y={y:.7f}")
 
 
-def _record(rig, seconds, torque_of_time, start=5.0, ball=True):
+def _record(rig, seconds, torque_of_time, start=5.0, ball=True, logged_gain=1.0):
+    """The twin's run as 2021 log lines; the line prints the command divided by ``logged_gain``."""
     lines = ["\x1b[32mScript started\x1b[0m", "[inf] initializing hardware.."]
     resolution = rig.spec.encoder_resolution if hasattr(rig.spec, "encoder_resolution") else 2 * math.pi / 8192
     period = rig.spec.control_period
@@ -52,7 +55,7 @@ def _record(rig, seconds, torque_of_time, start=5.0, ball=True):
             previous = theta
             u = torque_of_time(m.time, theta, speed)
             x, y = (m.camera_x, m.camera_y) if ball and m.camera_valid else (0.0, 0.0)
-            lines.append(_line(start + m.time, u, (m.encoder + 0.5) * resolution, x, y))
+            lines.append(_line(start + m.time, u / logged_gain, (m.encoder + 0.5) * resolution, x, y))
             rig.write(u)
             rig.advance(period)
     return lines
@@ -110,6 +113,32 @@ def rolling_log(tmp_path_factory):
     path = tmp_path_factory.mktemp("logs") / "rolling.txt"
     path.write_text("\n".join(lines))
     return path, rig.spec.camera_latency
+
+
+# the twin behind a torque path different from the preset's: a 4 ms current loop, 3 mN m of Coulomb friction,
+# and a motor that gives 4 % more torque than the logged command says
+TORQUE_PATH_TRUTH = {"gain": 1.04, "coulomb": 3.0e-3, "lag": 4e-3}
+
+
+@pytest.fixture(scope="module")
+def torque_path_log(tmp_path_factory):
+    """5 s of the twin with the ball under TORQUE_PATH_TRUTH: a PD law rocks the frame, and a 5 mN m square wave
+    at 2.3 Hz on top gives the torque steps that tell a current-loop lag from a torque gain (with smooth
+    excitation alone the two trade off, and the fit's lag was off by 2.6 standard errors)."""
+    actuator = dataclasses.replace(NTNU.actuator, coulomb_friction=TORQUE_PATH_TRUTH["coulomb"],
+                                   current_loop_time_constant=TORQUE_PATH_TRUTH["lag"])
+    params = NTNU.replace(actuator=actuator)
+    rig = SimRig(params, initial_state=(0.0, 0.15, 0.0, 0.0), seed=1, noise=True)
+
+    def torque(t, theta, speed):
+        square = 0.005 if math.sin(2 * math.pi * 2.3 * t) > 0 else -0.005
+        return float(np.clip(-0.05 * (theta - 0.04 * math.sin(3.0 * t)) - 0.003 * speed + square, -0.025, 0.025))
+
+    lines = _record(rig, 5.0, torque, logged_gain=TORQUE_PATH_TRUTH["gain"])
+    assert rig.ball_on, rig.fall_reason
+    path = tmp_path_factory.mktemp("logs") / "torque_path.txt"
+    path.write_text("\n".join(lines))
+    return path, params, rig.spec.camera_latency
 
 
 # -- the models ----------------------------------------------------------------------------------
@@ -267,6 +296,91 @@ def test_fidelity_of_the_twin_against_its_own_log(rolling_log):
     assert residual["relative"] < 0.1
 
 
+def _stalled(lines, period_lines=97, stall=6e-3):
+    """The 2021 logs' printing: every ``period_lines`` lines the printed t stalls for ``stall`` s and then catches up."""
+    out, k = [], 0
+    stalled_until = None
+    for line in lines:
+        if not line.startswith("[inf] t="):
+            out.append(line)
+            continue
+        head, rest = line[len("[inf] t="):].split(",", 1)
+        t = float(head)
+        if k % period_lines == 0:
+            stalled_until = t + stall
+        printed = max(t, stalled_until) if stalled_until is not None else t
+        if stalled_until is not None and t > stalled_until:
+            stalled_until = None
+        out.append(f"[inf] t={printed:.6f},{rest}")
+        k += 1
+    return out
+
+
+def test_loop_clock_undoes_print_stalls(rolling_log, tmp_path):
+    """Stalls in the printed times (as in the 2021 logs) hurt the replay; the loop clock recovers the loop's times."""
+    path, latency = rolling_log
+    clean = load_recording(path, latency=latency, clock="logged")
+    stalled_path = tmp_path / "stalled.txt"
+    stalled_path.write_text("\n".join(_stalled(path.read_text().splitlines())))
+    printed = load_recording(stalled_path, latency=latency, clock="logged")
+    loop = load_recording(stalled_path, latency=latency)
+    assert printed.t.size < loop.t.size == clean.t.size  # the printed clock drops lines that repeat a time
+    assert np.ptp(np.diff(printed.t)) > 5e-3
+    # a straight-line clock through the 1.08 ms loop, to a fifth of its period, up to the mean delay of the stalls
+    # in its window (an offset common to encoder, torque and camera, so harmless)
+    offset = loop.t - clean.t
+    assert 0 < np.median(offset) < 1e-3 and np.abs(offset - np.median(offset)).max() < 0.2e-3
+    errors = {}
+    for name, recording in (("clean", clean), ("printed", printed), ("loop", loop)):
+        result = replay_fidelity(recording, NTNU, horizons=(0.1,), spacing=0.1,
+                                 torque_path=TorquePath(delay=0.0, lag=NTNU.actuator.current_loop_time_constant))
+        errors[name] = np.array([result.statistic("model", "theta", 0.1, q) for q in (50, 90)])
+    # median and 90th percentile: the loop clock is as good as the clean log; the stalls' tail is gone
+    # (measured: clean 0.22 / 0.67 mrad, printed 0.36 / 1.87, loop clock 0.22 / 0.65)
+    assert np.all(errors["loop"] < 1.2 * errors["clean"] + 0.05e-3), errors
+    assert errors["printed"][0] > 1.4 * errors["loop"][0] and errors["printed"][1] > 2 * errors["loop"][1], errors
+    # the same line index on either clock: the loop clock's times are a straight line through the printed ones
+    assert loop_clock(np.array([1.0, 1.0, 1.0]), 5).tolist() == [1.0, 1.0, 1.0]
+
+
+def test_torque_path_identified_from_a_twin_log(torque_path_log):
+    """fit_torque_path recovers the twin's gain, Coulomb friction and current-loop lag within its standard errors."""
+    path, params, latency = torque_path_log
+    recording = load_recording(path, latency=latency)
+    start = TorquePath(delay=0.0, lag=1e-3, coulomb=NTNU.actuator.coulomb_friction)
+    fit = fit_torque_path(recording, params, ("gain", "coulomb", "lag"), initial=start)
+    assert fit.starts >= 40
+    for name, true in TORQUE_PATH_TRUTH.items():
+        found, se = fit.values[name], fit.standard_errors[name]
+        assert abs(found - true) <= 3 * se, (name, found, true, se)
+    # informative standard errors (measured 0.9 %, 1.8 % and 0.46 ms): gain to 2 %, Coulomb friction to 4 %, lag to 1 ms
+    assert fit.standard_errors["gain"] < 0.02 and fit.standard_errors["coulomb"] < 0.04 * TORQUE_PATH_TRUTH["coulomb"]
+    assert fit.standard_errors["lag"] < 1e-3
+    # the fitted path predicts the frame better than the preset's path on the same log
+    default = replay_fidelity(recording, params, horizons=(0.1,), torque_path=start)
+    fitted = replay_fidelity(recording, params, horizons=(0.1,), torque_path=fit.path)
+    assert fitted.statistic("model", "theta", 0.1) < 0.7 * default.statistic("model", "theta", 0.1)
+
+
+def test_torque_path_model():
+    """The lag's response to a held step is the closed form; the 2-per-turn terms enter as documented."""
+    path = TorquePath(delay=2e-3, lag=5e-3, gain=1.1)
+    times = np.arange(0.0, 0.2, 1.1e-3)
+    commands = np.where(times >= 0.05, 0.02, 0.0)
+    torque = path.motor_torque(times, commands)
+    t_step = times[np.argmax(commands > 0)]
+    t = t_step + 2e-3 + np.array([0.0, 3e-3, 17e-3])
+    assert np.allclose(torque(t), 1.1 * 0.02 * (1 - np.exp(-(t - t_step - 2e-3) / 5e-3)), rtol=1e-9, atol=1e-12)
+    assert torque(np.array([t_step + 1.9e-3]))[0] == 0.0
+    friction = TorquePath(coulomb=2e-3, viscous=0.0, coulomb_sin=1e-3, ripple_cos=0.5e-3).friction(NTNU)
+    theta = np.array([math.pi / 4, 0.0])
+    assert np.allclose(friction(theta, np.array([1.0, -1.0])), [3e-3 + 0.5e-3 * math.cos(math.pi / 2), -2e-3 + 0.5e-3])
+    with pytest.raises(ValueError, match="lag"):
+        TorquePath(lag=-1.0)
+    with pytest.raises(ValueError, match="names"):
+        fit_torque_path(None, NTNU, ("mass",))
+
+
 def test_fidelity_cli_prints_tables(rolling_log, capsys):
     assert main(["fidelity", str(rolling_log[0]), "--latency", str(rolling_log[1])]) == 0
     text = capsys.readouterr().out
@@ -315,6 +429,42 @@ def test_model_beats_constant_velocity_on_the_rig():
     for h in (0.1, 0.2):
         assert result.statistic("model", "ball", h) < result.statistic("constant velocity", "ball", h)
     assert result.statistic("model", "ball", 0.1) < 2.5e-3
+
+
+def test_frame_prediction_meets_the_targets_on_the_controlled_run():
+    """Issue 14's targets on working_controller (medians over start times): theta <= 5 mrad at 0.1 s, ball <= 2.5 mm at 0.2 s.
+
+    Measured with the loop clock and NTNU2021_TORQUE_PATH: 3.44 and 2.02 (block-bootstrap standard errors of the
+    medians 0.19 and 0.16, 1 s blocks); the bounds are those plus about 3 standard errors. Before (printed clock,
+    preset torque path): 6.3 and 3.3.
+    """
+    (path,) = needs_logs("working_controller_for_check.txt")
+    recording = load_recording(path)
+    result = replay_fidelity(recording, NTNU, horizons=(0.1, 0.2), spacing=0.1, torque_path=NTNU2021_TORQUE_PATH)
+    assert len(result.starts) >= 220
+    assert result.statistic("model", "theta", 0.1) < 4.0e-3
+    assert result.statistic("model", "ball", 0.2) < 2.5e-3
+    before = replay_fidelity(load_recording(path, clock="logged"), NTNU, horizons=(0.1, 0.2), spacing=0.1,
+                             torque_path=DEFAULT_TORQUE_PATH)
+    assert before.statistic("model", "theta", 0.1) > 6e-3 and before.statistic("model", "ball", 0.2) > 3e-3
+
+
+def test_rig_torque_path_fitted_on_one_half_holds_on_the_other_and_on_take_2():
+    """The gain and 2-per-turn torque fitted on the first half of the controlled run are NTNU2021_TORQUE_PATH's, and
+    they improve the held-out half and the other log (take_2), not only the half they were fitted on."""
+    paths = needs_logs("working_controller_for_check.txt", "take_2.txt")
+    controlled, overturn = (load_recording(p) for p in paths)
+    middle = 0.5 * (controlled.t[0] + controlled.t[-1])
+    fit = fit_torque_path(controlled, NTNU, ("gain", "ripple_cos", "ripple_sin"), start=(controlled.t[0], middle))
+    for name, value in fit.values.items():
+        assert abs(value - getattr(NTNU2021_TORQUE_PATH, name)) < 0.5 * fit.standard_errors[name], name
+    assert fit.values["gain"] - 1 > 4 * fit.standard_errors["gain"]
+    assert math.hypot(fit.values["ripple_cos"], fit.values["ripple_sin"]) > 4 * fit.standard_errors["ripple_sin"]
+    for recording, starts in ((controlled, np.arange(middle, controlled.t[-1], 0.1)), (overturn, None)):
+        medians = [replay_fidelity(recording, NTNU, horizons=(0.1,), starts=starts, spacing=0.1,
+                                   torque_path=p).statistic("model", "theta", 0.1)
+                   for p in (DEFAULT_TORQUE_PATH, fit.path)]
+        assert medians[1] < 0.8 * medians[0], (recording.name, medians)
 
 
 def test_identify_from_the_rig_logs(tmp_path):

@@ -63,6 +63,7 @@ False
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,9 +77,9 @@ from .base import RigError
 from .replay import parse_text_log
 
 __all__ = [
-    "TORQUE_DELAY", "HORIZONS", "Recording", "load_recording", "split_runs", "local_polynomial",
+    "TORQUE_DELAY", "TorquePath", "DEFAULT_TORQUE_PATH", "NTNU2021_TORQUE_PATH", "loop_clock", "HORIZONS", "Recording", "load_recording", "split_runs", "local_polynomial",
     "compensation_latency", "check_logged_velocities", "RollingModel", "replay_fidelity", "compare_variants",
-    "FidelityResult", "unactuated_residual", "format_fidelity_table", "load_contour", "camera_state",
+    "FidelityResult", "fit_torque_path", "torque_informed_velocity", "TorquePathFit", "unactuated_residual", "format_fidelity_table", "load_contour", "camera_state",
 ]
 
 #: Best delay from a torque command to the frame's motion on the 2021 rig (conventions), s.
@@ -330,7 +331,7 @@ def check_logged_velocities(recording, half_window=0.015):
     _, fitted, _ = local_polynomial(recording.t, recording.theta, recording.t[index], half_window)
     result = {}
     best = (math.inf, 0.0)
-    for lag in np.arange(0.0, 0.03, 0.001):
+    for lag in np.arange(0.0, 0.03, 0.0005):
         logged = np.interp(recording.t[index] + lag, recording.t, recording.dtheta_logged)
         rms = float(np.sqrt(np.nanmean((logged - fitted) ** 2)))
         if lag == 0.0:
@@ -437,7 +438,8 @@ class RollingModel:
         c, s = np.cos(theta), np.sin(theta)
         return np.array([c * vx - s * vy - theta_d * (s * rx + c * ry), s * vx + c * vy + theta_d * (c * rx - s * ry)])
 
-    def simulate(self, state, torque_of_time, t0, horizons, step=1e-3, frame_fixed=False, ball_damping=0.0):
+    def simulate(self, state, torque_of_time, t0, horizons, step=1e-3, frame_fixed=False, ball_damping=0.0,
+                 friction=None):
         """RK4 from many states at once; the states at ``t0 + horizon`` for each horizon.
 
         Parameters
@@ -450,6 +452,8 @@ class RollingModel:
             Hold the frame (theta_d = 0); only the ball moves.
         ball_damping : float
             Viscous rolling resistance on the ball centre's speed (N s/m), frame held only.
+        friction : callable, optional
+            Axle friction torque of ``(theta, theta_d)`` (default :meth:`friction` of theta_d).
 
         Returns
         -------
@@ -460,6 +464,9 @@ class RollingModel:
         horizons = sorted(horizons)
         out = {}
         steps = [int(round(h / step)) for h in horizons]
+        if friction is None:
+            def friction(theta, theta_d):
+                return self.friction(theta_d)
 
         def f(t, y):
             theta, p, theta_d, p_d = y
@@ -467,7 +474,7 @@ class RollingModel:
                 M11, M12, M22, c1, c2, G1, G2, geo = self.terms(theta, p, 0.0, p_d)
                 damping = ball_damping * geo["s_p"] ** 2 * p_d
                 return np.array([np.zeros_like(p), p_d, np.zeros_like(p), -(c2 + G2 + damping) / M22])
-            net = torque_of_time(t) - self.friction(theta_d)
+            net = torque_of_time(t) - friction(theta, theta_d)
             a_theta, a_p = self.accelerations(theta, p, theta_d, p_d, net)
             return np.array([theta_d, p_d, a_theta, a_p])
 
@@ -485,14 +492,135 @@ class RollingModel:
         return out
 
 
-def _held_torque(recording, delay):
-    times, values = recording.t, recording.torque
+@dataclass(frozen=True)
+class TorquePath:
+    """From the logged torque command to the torque on the frame, as the replay models it.
 
-    def torque(t):
-        index = np.searchsorted(times, np.asarray(t) - delay, side="right") - 1
-        return values[np.clip(index, 0, values.size - 1)]
+    The motor torque is ``gain * y(t - delay)``, where y is the command
+    (held between log lines) through a first-order lag of time constant
+    ``lag`` (the current loop; 0 = none). The axle friction is
+    ``coulomb * clip(theta_d / smoothing, -1, 1) + viscous * theta_d``
+    (None: the parameters' own values), and a torque that depends on the frame
+    angle at ``harmonic`` times per turn can be added in two forms: the
+    Coulomb friction modulated, ``coulomb + coulomb_cos cos(n theta) +
+    coulomb_sin sin(n theta)`` (dissipative), and a conservative ripple
+    ``-(ripple_cos cos(n theta) + ripple_sin sin(n theta))`` subtracted like
+    friction (N m).
 
-    return torque
+    Examples
+    --------
+    >>> import numpy as np
+    >>> path = TorquePath(delay=0.0, lag=0.01)
+    >>> t = np.arange(0.0, 1.0, 1e-3)
+    >>> torque = path.motor_torque(t, np.where(t >= 0.5, 0.05, 0.0))
+    >>> round(float(torque(np.array([0.51]))[0]) / 0.05, 4), round(float(1 - np.exp(-1)), 4)
+    (0.6321, 0.6321)
+    """
+
+    delay: float = TORQUE_DELAY
+    lag: float = 0.0
+    gain: float = 1.0
+    coulomb: float | None = None
+    viscous: float | None = None
+    smoothing: float = 0.01
+    harmonic: int = 2
+    coulomb_cos: float = 0.0
+    coulomb_sin: float = 0.0
+    ripple_cos: float = 0.0
+    ripple_sin: float = 0.0
+
+    def __post_init__(self):
+        for name in ("coulomb_cos", "coulomb_sin", "ripple_cos", "ripple_sin"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"TorquePath.{name} must be finite, got {getattr(self, name)!r}")
+        for name in ("delay", "lag", "gain", "smoothing"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"TorquePath.{name} must be finite and >= 0, got {value!r}")
+        if self.smoothing <= 0:
+            raise ValueError("TorquePath.smoothing must be > 0")
+
+    def friction(self, params):
+        """The axle friction torque of ``(theta, theta_d)`` (a callable) with these values or the parameters'."""
+        coulomb = params.actuator.coulomb_friction if self.coulomb is None else self.coulomb
+        viscous = params.actuator.viscous_friction if self.viscous is None else self.viscous
+        smoothing, n = self.smoothing, self.harmonic
+        modulated = self.coulomb_cos != 0 or self.coulomb_sin != 0
+        ripple = self.ripple_cos != 0 or self.ripple_sin != 0
+
+        def friction(theta, theta_d):
+            level = coulomb
+            if modulated or ripple:
+                c, s = np.cos(n * theta), np.sin(n * theta)
+            if modulated:
+                level = coulomb + self.coulomb_cos * c + self.coulomb_sin * s
+            torque = level * np.clip(theta_d / smoothing, -1.0, 1.0) + viscous * theta_d
+            if ripple:
+                torque = torque + self.ripple_cos * c + self.ripple_sin * s
+            return torque
+
+        return friction
+
+    def motor_torque(self, times, commands):
+        """The motor torque (a callable of an array of times) for commands held from each of ``times``."""
+        times = np.asarray(times, dtype=float)
+        commands = np.asarray(commands, dtype=float)
+        if self.lag > 0:
+            # exact response of the lag to a held command: y_k at each line, relaxing towards u_k until the next
+            decay = np.exp(-np.diff(times) / self.lag)
+            start = np.empty_like(commands)
+            start[0] = commands[0]
+            for k in range(1, commands.size):
+                start[k] = commands[k - 1] + (start[k - 1] - commands[k - 1]) * decay[k - 1]
+        delay, lag, gain = self.delay, self.lag, self.gain
+
+        def torque(t):
+            s = np.asarray(t, dtype=float) - delay
+            index = np.clip(np.searchsorted(times, s, side="right") - 1, 0, commands.size - 1)
+            if lag <= 0:
+                return gain * commands[index]
+            since = np.maximum(s - times[index], 0.0)
+            return gain * (commands[index] + (start[index] - commands[index]) * np.exp(-since / lag))
+
+        return torque
+
+
+#: The replay's torque path: the logged command delayed by :data:`TORQUE_DELAY`, the parameters' friction.
+DEFAULT_TORQUE_PATH = TorquePath()
+#: The 2021 rig's torque path as its closed-loop log asks for it (:func:`fit_torque_path` on the first half of
+#: ``working_controller_for_check``, judged on the second half and on ``take_2``; FIDELITY.md): 4.2 +- 0.7 % more
+#: torque per command than the step response's J_f and the preset's ball give, and a torque of 0.81 +- 0.15 mN m
+#: twice per turn of the frame, ``0.36 cos 2 theta + 0.73 sin 2 theta`` mN m. The delay, a current-loop lag and the
+#: Coulomb friction fitted there agree with the defaults (4.1 +- 0.1 ms, 0.3 +- 0.4 ms, 2.2 +- 0.1 mN m).
+NTNU2021_TORQUE_PATH = TorquePath(gain=1.042, ripple_cos=-0.36e-3, ripple_sin=-0.73e-3)
+
+
+def torque_informed_velocity(recording, params, torque_path, times, half_window=0.015):
+    """theta and theta_d at ``times`` from a centred quadratic fit of theta minus the torque path's own motion.
+
+    A quadratic fit over ``+-half_window`` is biased where the acceleration
+    changes inside the window (a torque that switches, friction that reverses).
+    Here the double integral D of ``(motor torque - axle friction) / J_f``
+    along the log is subtracted first, the remainder is fitted, and D's
+    slope is added back: what is left for the quadratic to describe is only
+    what the torque path does not explain (the ball's reaction, errors of the
+    path). The friction's sign comes from the encoder's slope over 15 lines.
+
+    Returns
+    -------
+    (theta, theta_d) : arrays
+    """
+    params = params if isinstance(params, RobotParameters) else preset(params)
+    t, theta = recording.t, recording.theta
+    slope = np.gradient(theta, t)
+    slope = np.convolve(slope, np.ones(15) / 15, mode="same")
+    torque = torque_path.motor_torque(t, recording.torque)(t) - torque_path.friction(params)(theta, slope)
+    acceleration = torque / params.frame_inertia
+    dt = np.diff(t)
+    speed = np.r_[0.0, np.cumsum(0.5 * (acceleration[1:] + acceleration[:-1]) * dt)]
+    travel = np.r_[0.0, np.cumsum(0.5 * (speed[1:] + speed[:-1]) * dt)]
+    value, rate, _ = local_polynomial(t, theta - travel, times, half_window)
+    return value + np.interp(times, t, travel), rate + np.interp(times, t, speed)
 
 
 def camera_state(recording, curve, t_eval, half_window, degree=2):
@@ -546,6 +674,7 @@ class FidelityResult:
     label: str
     starts: np.ndarray
     errors: dict = field(default_factory=dict)
+    signed: dict = field(default_factory=dict)
 
     def statistic(self, predictor, quantity, horizon, q=50):
         """Percentile q of the errors (NaN-aware)."""
@@ -555,13 +684,34 @@ class FidelityResult:
 
 
 def replay_fidelity(recording, params="ntnu2021", variant="centre", horizons=HORIZONS, spacing=0.1,
-                    delay=TORQUE_DELAY, step=1e-3, theta_window=0.015, camera_window=0.03, label=None):
+                    delay=None, step=1e-3, theta_window=0.015, camera_window=0.03, label=None, torque_path=None,
+                    starts=None, velocity="fit", velocity_lag=None):
     """Replay the logged torque through the model from many start times (see the module docstring).
+
+    Parameters
+    ----------
+    delay : float, optional
+        Torque delay (s); overrides ``torque_path.delay``.
+    torque_path : TorquePath, optional
+        Command to frame torque and axle friction (default :data:`DEFAULT_TORQUE_PATH`).
+    starts : array, optional
+        Start times to use instead of every ``spacing`` s (those too close to
+        the ends, or without camera frames, are dropped).
+    velocity : {"fit", "model", "logged"}
+        The initial theta_d: from the centred quadratic fit of the encoder
+        (default); from the same fit after the frame's acceleration under the
+        torque path has been taken out (:func:`torque_informed_velocity`); or
+        the controller's logged ``dtheta`` read ``velocity_lag`` later
+        (default: its best lag, :func:`check_logged_velocities`).
 
     Returns
     -------
     FidelityResult
+        Its ``signed`` dict holds the signed theta errors (model minus log).
     """
+    path = DEFAULT_TORQUE_PATH if torque_path is None else torque_path
+    if delay is not None:
+        path = dataclasses.replace(path, delay=float(delay))
     model = params if isinstance(params, RollingModel) else RollingModel(params, variant)
     if not recording.has_ball:
         raise RigError(f"{recording.name}: no camera frames (no ball), nothing to replay")
@@ -571,16 +721,27 @@ def replay_fidelity(recording, params="ntnu2021", variant="centre", horizons=HOR
     last = min(recording.t[-1], tc[-1]) - max(horizons) - 0.02
     if last <= first:
         raise RigError(f"{recording.name}: too short for a {max(horizons)} s horizon")
-    starts = np.arange(first, last, spacing)
+    if starts is None:
+        starts = np.arange(first, last, spacing)
+    else:
+        starts = np.asarray(starts, dtype=float)
+        starts = starts[(starts >= first) & (starts < last)]
     theta0, theta_d0, _ = local_polynomial(recording.t, recording.theta, starts, theta_window)
+    if velocity == "logged":
+        lag = check_logged_velocities(recording)["best_lag"] if velocity_lag is None else float(velocity_lag)
+        theta_d0 = np.interp(starts + lag, recording.t, recording.dtheta_logged)
+    elif velocity == "model":
+        theta0, theta_d0 = torque_informed_velocity(recording, model.params, path, starts, theta_window)
+    elif velocity != "fit":
+        raise ValueError(f"velocity must be 'fit', 'model' or 'logged', got {velocity!r}")
     p0, p_d0, _ = camera_state(recording, curve, starts, camera_window)
     ok = np.isfinite(theta0) & np.isfinite(theta_d0) & np.isfinite(p0) & np.isfinite(p_d0)
     starts, theta0, theta_d0, p0, p_d0 = (a[ok] for a in (starts, theta0, theta_d0, p0, p_d0))
     if recording.frame_still:
         theta_d0 = np.zeros_like(theta_d0)
     state = np.array([theta0, p0, theta_d0, p_d0])
-    predicted = model.simulate(state, _held_torque(recording, delay), starts, horizons, step,
-                               frame_fixed=recording.frame_still)
+    predicted = model.simulate(state, path.motor_torque(recording.t, recording.torque), starts, horizons, step,
+                               frame_fixed=recording.frame_still, friction=path.friction(model.params))
     result = FidelityResult(label or f"{recording.name} [{model.params.name}, {model.variant}]", starts)
     phi_frames = recording.phi_frames()
     phi0 = curve.phi_from_p(p0)
@@ -593,6 +754,7 @@ def replay_fidelity(recording, params="ntnu2021", variant="centre", horizons=HOR
                             _interp_frames(recording, recording.frame_y, times)])
         theta_m, p_m = predicted[h][0], predicted[h][1]
         xy_m = model.ball_world(theta_m, p_m)
+        result.signed[h] = theta_m - theta_true
         result.errors[("model", "theta", h)] = np.abs(theta_m - theta_true)
         result.errors[("model", "phi", h)] = np.abs(curve.phi_from_p(p_m) - phi_true)
         result.errors[("model", "ball", h)] = np.hypot(*(xy_m - xy_true))
@@ -602,6 +764,104 @@ def replay_fidelity(recording, params="ntnu2021", variant="centre", horizons=HOR
         xy_cv = model.ball_world(theta0 + theta_d0 * h, curve.p_from_phi(phi0 + phi_d0 * h))
         result.errors[("constant velocity", "ball", h)] = np.hypot(*(xy_cv - xy_true))
     return result
+
+
+@dataclass
+class TorquePathFit:
+    """Result of :func:`fit_torque_path`: the fitted path, and per fitted name its value and standard error.
+
+    ``rms`` is the RMS theta error at the horizon (rad) over the fitting starts, ``starts`` their number.
+    """
+
+    path: TorquePath
+    values: dict
+    standard_errors: dict
+    rms: float
+    starts: int
+
+
+def fit_torque_path(recording, params="ntnu2021", names=("gain",), start=None, horizon=0.1, spacing=None,
+                    initial=DEFAULT_TORQUE_PATH, iterations=4, free_start=False, **replay_options):
+    """Fit fields of :class:`TorquePath` to the signed frame-angle errors of the replay, with standard errors.
+
+    Gauss-Newton on the signed theta errors at ``horizon`` from start times
+    ``spacing`` apart (default: the horizon, so the predicted stretches do not
+    overlap and the errors are close to independent), with a finite-difference
+    Jacobian; the standard errors are ``sqrt(diag(sigma^2 (J^T J)^-1))``.
+
+    Parameters
+    ----------
+    names : tuple of str
+        Fields to fit, among ``"gain"``, ``"coulomb"``, ``"viscous"``, ``"delay"``, ``"lag"``,
+        ``"coulomb_cos"``, ``"coulomb_sin"``, ``"ripple_cos"``, ``"ripple_sin"``.
+    start : (float, float), optional
+        Time range of the start times to fit on (default: the whole log), so
+        that the rest can judge the fit.
+    free_start : bool
+        Let every start's own theta and theta_d be free: the errors at five
+        horizons up to ``horizon`` are fitted, after their straight line in
+        the horizon (what an error of the initial angle and velocity gives) is
+        projected out start by start. Less information, but no bias from the
+        initial-velocity estimate (on the twin's log its bias reaches 2-3
+        standard errors of the plain fit).
+
+    Returns
+    -------
+    TorquePathFit
+    """
+    model = params if isinstance(params, RollingModel) else RollingModel(params)
+    allowed = ("gain", "coulomb", "viscous", "delay", "lag", "coulomb_cos", "coulomb_sin", "ripple_cos", "ripple_sin")
+    if not names or any(n not in allowed for n in names):
+        raise ValueError(f"names must be among {allowed}, got {names!r}")
+    spacing = horizon if spacing is None else spacing
+    lo, hi = (recording.t[0], recording.t[-1]) if start is None else start
+    starts = np.arange(lo, hi, spacing)
+    defaults = {"coulomb": model.params.actuator.coulomb_friction, "viscous": model.params.actuator.viscous_friction}
+    x = np.array([getattr(initial, n) if getattr(initial, n) is not None else defaults[n] for n in names], dtype=float)
+    scale = {"gain": 1e-3, "coulomb": 1e-5, "viscous": 1e-6, "delay": 2e-4, "lag": 2e-4, "coulomb_cos": 1e-5,
+             "coulomb_sin": 1e-5, "ripple_cos": 1e-5, "ripple_sin": 1e-5}
+    # delay and lag stay inside [0, 20 ms]: outside, the replay's torque path is not physical
+    bounds = {"gain": (0.5, 2.0), "coulomb": (0.0, 0.05), "viscous": (0.0, 1e-3), "delay": (0.0, 0.02), "lag": (0.0, 0.02),
+              "coulomb_cos": (-0.05, 0.05), "coulomb_sin": (-0.05, 0.05), "ripple_cos": (-0.05, 0.05),
+              "ripple_sin": (-0.05, 0.05)}
+
+    horizons = tuple(horizon * k / 5 for k in range(1, 6)) if free_start else (horizon,)
+    if free_start:  # projector onto the complement of span{1, h}, applied to each start's errors
+        basis = np.stack([np.ones(5), np.asarray(horizons)], axis=1)
+        projector = np.eye(5) - basis @ np.linalg.pinv(basis)
+
+    def errors(values):
+        path = dataclasses.replace(initial, **dict(zip(names, (float(v) for v in values))))
+        result = replay_fidelity(recording, model, horizons=horizons, starts=starts, torque_path=path,
+                                 **replay_options)
+        if not free_start:
+            return result.starts, result.signed[horizon]
+        stacked = np.stack([result.signed[h] for h in horizons], axis=1)
+        return result.starts, (stacked @ projector.T).ravel()
+
+    for _ in range(iterations):
+        kept, e0 = errors(x)
+        jac = []
+        for j, name in enumerate(names):
+            dx = np.zeros_like(x)
+            dx[j] = scale[name]
+            jac.append((errors(x + dx)[1] - e0) / scale[name])
+        jac = np.array(jac).T
+        ok = np.isfinite(e0) & np.all(np.isfinite(jac), axis=1)
+        step, *_ = np.linalg.lstsq(jac[ok], -e0[ok], rcond=None)
+        x = np.array([np.clip(v + d, *bounds[n]) for v, d, n in zip(x, step, names)])
+        if np.all(np.abs(step) < 0.01 * np.array([scale[n] for n in names])):
+            break
+    kept, e = errors(x)
+    ok = np.isfinite(e)
+    # with free starts each start keeps 3 of its 5 errors' degrees of freedom
+    dof = max(1, (int(ok.sum()) * 3) // 5 - len(names) if free_start else int(ok.sum()) - len(names))
+    sigma2 = float(np.sum(e[ok] ** 2)) / dof
+    covariance = sigma2 * np.linalg.pinv(jac[ok].T @ jac[ok]) if jac.shape[0] == e.size else np.full((len(names),) * 2, np.nan)
+    path = dataclasses.replace(initial, **dict(zip(names, (float(v) for v in x))))
+    return TorquePathFit(path, dict(zip(names, (float(v) for v in x))),
+                         dict(zip(names, (float(math.sqrt(max(c, 0.0))) for c in np.diag(covariance)))),
+                         float(np.sqrt(np.mean(e[ok] ** 2))), int(ok.sum()) // (5 if free_start else 1))
 
 
 def unactuated_residual(recording, params="ntnu2021", variant="centre", theta_window=0.02, camera_window=0.04,
