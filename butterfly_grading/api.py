@@ -389,10 +389,23 @@ def _kill_tree(process):
     process.wait()
 
 
+def _die_with_parent():
+    """A ``preexec_fn``: the child gets SIGKILL when the thread that started it ends (a killed autograde too).
+
+    The thread waits for the child (:func:`_run_limited`), so it ends only with the process. libc's
+    ``prctl`` is looked up here, in the parent: the child of a threaded process must not import.
+    """
+    import ctypes
+
+    prctl = ctypes.CDLL(None, use_errno=True).prctl
+    pr_set_pdeathsig, sigkill = 1, int(signal.SIGKILL)
+    return lambda: prctl(pr_set_pdeathsig, sigkill)
+
+
 def _run_limited(command, cwd, env, timeout):
     """Run ``command``; on ``timeout`` seconds kill it and all its children. Returns (rc, out, err, timed_out)."""
     process = subprocess.Popen(command, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True)
+                               start_new_session=True, preexec_fn=_die_with_parent())
     try:
         out, err = process.communicate(timeout=timeout)
         return process.returncode, out, err, False
@@ -607,8 +620,10 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
     private = None
     if options.sandboxed:
         # short path: an ipc socket path must fit in 107 bytes
+        # mkdtemp: a new 0700 folder of the grader's, never one that exists (sandbox.checked_runtime
+        # refuses anything else when the kernel starts)
         private = Path(tempfile.mkdtemp(prefix="s-", dir=template.parent))
-        (private / "rt").mkdir()
+        (private / "rt").mkdir(mode=0o700)
         args += client_arguments(private / "rt")
     uid = worker.uid if worker is not None else uid
     channel = None

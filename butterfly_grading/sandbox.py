@@ -45,7 +45,7 @@ import sys
 import tempfile
 
 __all__ = ['SANDBOX_UID_BASE', 'UNPRIVILEGED_UID', 'UidLease', 'environment_paths', 'sandbox_uid', 'bwrap_command',
-           'copy_folder', 'hand_over', 'probe', 'launch', 'main']
+           'copy_folder', 'hand_over', 'probe', 'checked_runtime', 'clear_runtime', 'launch', 'main']
 
 #: Root runs kernels as uids from ``SANDBOX_UID_BASE`` on (no passwd entry, own nothing outside a sandbox).
 SANDBOX_UID_BASE, SANDBOX_UID_SPAN = 1_900_000_000, 1_000_000
@@ -337,6 +337,48 @@ def probe(python=None, timeout=60):
         shutil.rmtree(work, ignore_errors=True)
 
 
+def checked_runtime(connection_file, root):
+    """The kernel's runtime folder (its connection file's folder), refused unless the grader alone controls it.
+
+    The folder and its parent must be real folders (not symlinks, no symlink on the way: ``realpath``
+    is the path itself) inside ``root``; the parent belongs to this user and nobody else may write
+    to either (a kernel of an earlier notebook owns the folder as the sandbox uid, never its parent);
+    the connection file is a regular file of this user. Otherwise the start ends with a one-line
+    reason: root would chown and bind whatever such a path points at.
+    """
+    path = os.path.abspath(connection_file)
+    runtime, root = os.path.dirname(path), os.path.realpath(root)
+    euid = os.geteuid()
+    if os.path.realpath(runtime) != runtime:
+        raise SystemExit(f"sandbox: the runtime folder {runtime} is reached through a symlink")
+    if not runtime.startswith(root + "/"):
+        raise SystemExit(f"sandbox: the runtime folder {runtime} is not inside the grading folder {root}")
+    for folder, owners in ((os.path.dirname(runtime), (euid,)), (runtime, None)):
+        info = os.lstat(folder)
+        if stat.S_ISLNK(info.st_mode) or not stat.S_ISDIR(info.st_mode):
+            raise SystemExit(f"sandbox: {folder} is not a plain folder (a symlink?)")
+        if owners is not None and info.st_uid not in owners:
+            raise SystemExit(f"sandbox: {folder} belongs to uid {info.st_uid}, not to the grader")
+        if info.st_mode & 0o022:
+            raise SystemExit(f"sandbox: {folder} is writable by others (mode {stat.S_IMODE(info.st_mode):o})")
+    info = os.lstat(path)
+    if not stat.S_ISREG(info.st_mode) or info.st_uid != euid:
+        raise SystemExit(f"sandbox: the connection file {path} is not a regular file of the grader")
+    return runtime
+
+
+def clear_runtime(runtime, keep):
+    """Remove everything but the file ``keep`` from ``runtime`` (what an earlier kernel left), never following links."""
+    with os.scandir(runtime) as entries:
+        for entry in entries:
+            if entry.name == keep and entry.is_file(follow_symlinks=False):
+                continue
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(entry.path)  # rmtree does not follow symlinks inside
+            else:
+                os.unlink(entry.path)
+
+
 def launch(config, connection_file):
     """The grading kernel's start (outside the sandbox): prepare the folders, then become ``bwrap``.
 
@@ -349,8 +391,8 @@ def launch(config, connection_file):
         settings = json.load(handle)
     root = os.path.realpath(settings["root"])
     cwd = os.path.realpath(os.getcwd())
-    connection_file = os.path.realpath(connection_file)
-    runtime = os.path.dirname(connection_file)
+    runtime = checked_runtime(connection_file, root)
+    connection_file = os.path.join(runtime, os.path.basename(connection_file))
     for what, path in (("working directory", cwd), ("connection file", connection_file)):
         if not path.startswith(root + "/"):
             raise SystemExit(f"sandbox: the kernel's {what} {path} is not inside the grading folder {root}")
@@ -358,6 +400,7 @@ def launch(config, connection_file):
         raise SystemExit("sandbox: the runtime folder and the working directory must be apart")
     privileged = os.geteuid() == 0
     uid = sandbox_uid(privileged=privileged)
+    clear_runtime(runtime, keep=os.path.basename(connection_file))
     scratch = tempfile.mkdtemp(prefix="box-", dir=os.path.dirname(runtime))
     skipped = copy_folder(cwd, scratch)
     if skipped:

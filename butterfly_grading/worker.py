@@ -19,6 +19,11 @@ that is not exactly that (malformed, or another job's) fails this one student by
 (:class:`ChannelError`) and the worker is killed, so no reply can ever be taken for
 another student's.
 
+A worker runs in a session of its own (a Ctrl-C in the terminal reaches only autograde, which
+then kills its workers), so a killed autograde (SIGKILL, SIGTERM) would leave it and the kernel
+it started running; each worker therefore watches its parent (:func:`watch_parent`) and kills
+everything it started, and itself, once the parent is gone.
+
 Examples
 --------
 >>> from butterfly_grading.worker import exit_code
@@ -41,11 +46,13 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import traceback
 from pathlib import Path
 
-__all__ = ['exit_code', 'run_nbgrader', 'serve', 'parse_reply', 'ChannelError', 'Worker']
+__all__ = ['exit_code', 'run_nbgrader', 'serve', 'watch_parent', 'kill_descendants', 'parse_reply', 'ChannelError',
+           'Worker']
 
 
 def exit_code(error):
@@ -78,6 +85,40 @@ def run_nbgrader(args):
         return 1
     finally:
         app.reset()
+
+
+def kill_descendants(pid=None):
+    """SIGKILL every process below ``pid`` (default: this one), the deepest first; returns how many."""
+    import psutil
+
+    try:
+        victims = psutil.Process(pid or os.getpid()).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return 0
+    for victim in reversed(victims):
+        try:
+            victim.send_signal(signal.SIGKILL)
+        except psutil.NoSuchProcess:
+            pass
+    return len(victims)
+
+
+def watch_parent(parent, interval=0.5):
+    """Start a thread that ends this process and all it started once ``parent`` is no longer its parent.
+
+    A reparented process (the parent died) sees another ``os.getppid()``; polling is used because
+    ``PR_SET_PDEATHSIG`` fires when the *thread* that forked exits, and autograde starts its
+    workers from pool threads.
+    """
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(interval)
+        kill_descendants()
+        os._exit(1)
+
+    thread = threading.Thread(target=watch, name="watch-parent", daemon=True)
+    thread.start()
+    return thread
 
 
 def serve(requests=None, replies=None):
@@ -146,7 +187,8 @@ class Worker:
 
     def _start(self):
         # stderr of the worker itself (not of the students) is dropped: nothing there is needed
-        self.process = subprocess.Popen([sys.executable, "-m", "butterfly_grading.worker"], env=self.env,
+        self.process = subprocess.Popen([sys.executable, "-m", "butterfly_grading.worker", "--parent",
+                                         str(os.getpid())], env=self.env,
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                         text=True, bufsize=1, start_new_session=True, cwd=tempfile.gettempdir())
 
@@ -221,4 +263,6 @@ class Worker:
 
 
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["--parent"]:
+        watch_parent(int(sys.argv[2]))
     serve()
