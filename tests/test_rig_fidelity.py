@@ -381,6 +381,24 @@ def test_torque_path_model():
         fit_torque_path(None, NTNU, ("mass",))
 
 
+def test_identify_cli_reports_the_torque_path_of_a_closed_loop_twin_log(rolling_log, tmp_path, capsys):
+    """The twin has no torque gain and a 1 ms current loop: gain 1 and a delay of about the lag's 1 ms, within
+    their standard errors (this smooth log hardly determines the delay: measured 0 +- 0.9 ms). The frame only
+    rocks there, so the 2-per-turn torque is not fitted."""
+    out = tmp_path / "preset.json"
+    assert main(["identify", str(rolling_log[0]), "--quick", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "Torque path from closed-loop logs" in text and "| rolling.txt | ripple" not in text
+    import json
+
+    fit = json.loads(out.read_text())["identification"]["torque_path"]["rolling.txt"]
+    values, errors = fit["values"], fit["standard_errors"]
+    assert set(values) == {"gain", "delay"}
+    assert abs(values["gain"] - 1.0) <= 3 * errors["gain"] and errors["gain"] < 0.03, fit
+    lag = NTNU.actuator.current_loop_time_constant
+    assert abs(values["delay"] - lag) <= 3 * errors["delay"] and errors["delay"] < 2e-3, fit
+
+
 def test_fidelity_cli_prints_tables(rolling_log, capsys):
     assert main(["fidelity", str(rolling_log[0]), "--latency", str(rolling_log[1])]) == 0
     text = capsys.readouterr().out
@@ -465,6 +483,23 @@ def test_rig_torque_path_fitted_on_one_half_holds_on_the_other_and_on_take_2():
                                    torque_path=p).statistic("model", "theta", 0.1)
                    for p in (DEFAULT_TORQUE_PATH, fit.path)]
         assert medians[1] < 0.8 * medians[0], (recording.name, medians)
+
+
+def test_identify_cli_finds_the_rig_torque_path(capsys, tmp_path):
+    """`rig identify` on the controlled run: the gain and 2-per-turn torque of NTNU2021_TORQUE_PATH, and the 4 ms delay."""
+    paths = needs_logs("working_controller_for_check.txt")
+    out = tmp_path / "rig.json"
+    assert main(["identify", *map(str, paths), "--quick", "--out", str(out)]) == 0
+    assert "| working_controller_for_check.txt | gain | 1.04" in capsys.readouterr().out
+    import json
+
+    fit = json.loads(out.read_text())["identification"]["torque_path"]["working_controller_for_check.txt"]
+    values, errors = fit["values"], fit["standard_errors"]
+    assert values["gain"] - 1 > 5 * errors["gain"]
+    # fitted on the whole log; NTNU2021_TORQUE_PATH on its first half (the other half judged it)
+    for name in ("gain", "ripple_cos", "ripple_sin"):
+        assert abs(values[name] - getattr(NTNU2021_TORQUE_PATH, name)) < 2.5 * errors[name], (name, fit)
+    assert abs(values["delay"] - 4e-3) < 0.5e-3
 
 
 def test_identify_from_the_rig_logs(tmp_path):

@@ -590,8 +590,9 @@ DEFAULT_TORQUE_PATH = TorquePath()
 #: The 2021 rig's torque path as its closed-loop log asks for it (:func:`fit_torque_path` on the first half of
 #: ``working_controller_for_check``, judged on the second half and on ``take_2``; FIDELITY.md): 4.2 +- 0.7 % more
 #: torque per command than the step response's J_f and the preset's ball give, and a torque of 0.81 +- 0.15 mN m
-#: twice per turn of the frame, ``0.36 cos 2 theta + 0.73 sin 2 theta`` mN m. The delay, a current-loop lag and the
-#: Coulomb friction fitted there agree with the defaults (4.1 +- 0.1 ms, 0.3 +- 0.4 ms, 2.2 +- 0.1 mN m).
+#: twice per turn of the frame, ``0.36 cos 2 theta + 0.73 sin 2 theta`` mN m. The delay and the Coulomb friction
+#: fitted there agree with the defaults (4.5 +- 0.4 ms, 2.2 +- 0.1 mN m); a current-loop lag on top of the delay is
+#: 0.4 +- 0.5 ms, and fitted together the two trade off (only their sum, about 4.2 ms, is determined).
 NTNU2021_TORQUE_PATH = TorquePath(gain=1.042, ripple_cos=-0.36e-3, ripple_sin=-0.73e-3)
 
 
@@ -818,7 +819,7 @@ def fit_torque_path(recording, params="ntnu2021", names=("gain",), start=None, h
     starts = np.arange(lo, hi, spacing)
     defaults = {"coulomb": model.params.actuator.coulomb_friction, "viscous": model.params.actuator.viscous_friction}
     x = np.array([getattr(initial, n) if getattr(initial, n) is not None else defaults[n] for n in names], dtype=float)
-    scale = {"gain": 1e-3, "coulomb": 1e-5, "viscous": 1e-6, "delay": 2e-4, "lag": 2e-4, "coulomb_cos": 1e-5,
+    scale = {"gain": 1e-3, "coulomb": 1e-5, "viscous": 1e-6, "delay": 1e-3, "lag": 1e-3, "coulomb_cos": 1e-5,
              "coulomb_sin": 1e-5, "ripple_cos": 1e-5, "ripple_sin": 1e-5}
     # delay and lag stay inside [0, 20 ms]: outside, the replay's torque path is not physical
     bounds = {"gain": (0.5, 2.0), "coulomb": (0.0, 0.05), "viscous": (0.0, 1e-3), "delay": (0.0, 0.02), "lag": (0.0, 0.02),

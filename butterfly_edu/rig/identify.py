@@ -28,6 +28,15 @@
   smoothed log over up to 10 s is matched by the simulated one from the same
   start (a grid of ratios simulated at once), and the period's standard
   error is propagated.
+* :func:`identify_torque_path`, from a closed-loop log with the ball (the
+  frame turning): the torque gain and delay of the path from the logged
+  command to the frame, and, where the frame turns at least two full turns,
+  a torque twice per turn, fitted by
+  :func:`~butterfly_edu.rig.fidelity.fit_torque_path` to the replay's
+  frame-angle errors at 0.1 s (standard errors from the residuals). The
+  preset has no field for them; they are reported, and a
+  :class:`~butterfly_edu.rig.fidelity.TorquePath` made from them is what the
+  replay uses (FIDELITY.md).
 * :func:`identify`: all of it from a set of logs (each used for what it
   holds) and the preset that results; :func:`save_preset_file` /
   :func:`load_preset_file` write and read it (JSON, the parameter block of
@@ -63,11 +72,12 @@ from ..parameters import NTNU2021_WAIST_FIT, ParameterError, RobotParameters, pr
 from ..solution import SolutionFileError
 from ..untrusted import MiB, UntrustedFileError, find_non_finite, read_bounded
 from .base import RigError
-from .fidelity import RollingModel, camera_state, load_contour, load_recording, split_runs
+from .fidelity import (RollingModel, TorquePath, camera_state, fit_torque_path, load_contour, load_recording,
+                       split_runs)
 
 __all__ = [
     "PRESET_SCHEMA", "FrameIdentification", "identify_frame", "fit_rolling_radius", "BallIdentification",
-    "identify_ball_inertia", "oscillation_period", "waist_shapes", "identify", "Identification",
+    "identify_ball_inertia", "oscillation_period", "waist_shapes", "identify", "Identification", "identify_torque_path",
     "save_preset_file", "load_preset_file", "with_rolling_radius",
 ]
 
@@ -500,6 +510,8 @@ class Identification:
     radius: dict
     ball: dict
     notes: list
+    #: log name -> TorquePathFit of :func:`identify_torque_path` (closed-loop logs; not stored in the preset).
+    torque_paths: dict = field(default_factory=dict)
 
     def report(self):
         """A JSON-ready summary (stored in the preset file)."""
@@ -507,6 +519,10 @@ class Identification:
                "ball_inertia_fit": {f"{k[0]} / {k[1]}": vars(v) for k, v in self.ball.items()}}
         if self.frame is not None:
             out["frame"] = {k: v for k, v in vars(self.frame).items()}
+        if self.torque_paths:
+            out["torque_path"] = {name: {"values": fit.values, "standard_errors": fit.standard_errors,
+                                         "rms": fit.rms, "starts": fit.starts}
+                                  for name, fit in self.torque_paths.items()}
         return _json_ready(out)
 
     def tables(self):
@@ -560,6 +576,17 @@ class Identification:
                     f"{centre.period_measured:.3f} | "
                     + (f"{edge.ratio:.3f} +- {edge.ratio_se:.3f} |" if edge else "- |"))
             lines.append("")
+        if self.torque_paths:
+            units = {"gain": (1.0, ""), "delay": (1e3, " ms"), "ripple_cos": (1e3, " mN m"), "ripple_sin": (1e3, " mN m")}
+            lines += ["Torque path from closed-loop logs (replay errors at 0.1 s; not stored in the preset; the 2-per-turn "
+                      "torque adds -(ripple_cos cos 2 theta + ripple_sin sin 2 theta)):", "",
+                      "| log | quantity | value | standard error |", "|---|---|---|---|"]
+            for name, fit in self.torque_paths.items():
+                for key, value in fit.values.items():
+                    scale, unit = units[key]
+                    lines.append(f"| {name} | {key} | {value * scale:.4g}{unit} | {fit.standard_errors[key] * scale:.2g} |")
+                lines.append(f"| {name} | theta RMS at 0.1 s, starts | {fit.rms * 1e3:.3g} mrad, {fit.starts} | |")
+            lines.append("")
         p = self.params
         lines += ["Resulting preset:", "",
                   f"J_f = {p.frame_inertia:.5g} kg m^2, Coulomb {p.actuator.coulomb_friction:g} N m, viscous "
@@ -568,6 +595,38 @@ class Identification:
                   f"(J_b/(m R^2) = {p.ball_inertia / (p.mass * p.rolling_radius**2):.3f})"]
         lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
+
+
+#: Least frame travel (rad) for the 2-per-turn torque to be fitted: below it, cos/sin 2 theta act like a spring.
+RIPPLE_MIN_TRAVEL = 4 * math.pi
+
+
+def identify_torque_path(recording, params, initial=None):
+    """The torque path (gain, delay, and a 2-per-turn torque) from a closed-loop log with the ball.
+
+    Parameters
+    ----------
+    recording : Recording
+        A log with camera frames in which the frame turns (not ``frame_still``).
+    params : RobotParameters
+        The model replayed (J_f, the ball, the axle friction).
+    initial : TorquePath, optional
+        Where the fit starts, and what it keeps (default: the preset's path).
+
+    Returns
+    -------
+    TorquePathFit
+        The ``ripple_cos``/``ripple_sin`` terms are fitted only when the
+        frame's travel is at least :data:`RIPPLE_MIN_TRAVEL`; over a smaller
+        travel they would act like a spring on theta and trade off with the
+        controller's own position feedback.
+    """
+    if not recording.has_ball or recording.frame_still:
+        raise RigError(f"{recording.name}: the torque path needs a log with the ball and the frame turning")
+    names = ("gain", "delay")
+    if float(np.ptp(recording.theta)) >= RIPPLE_MIN_TRAVEL:
+        names += ("ripple_cos", "ripple_sin")
+    return fit_torque_path(recording, params, names, initial=TorquePath() if initial is None else initial)
 
 
 def _dip_radius(shape):
@@ -585,12 +644,14 @@ def _json_ready(value):
 
 
 def identify(paths, contour=None, base="ntnu2021", coulomb=None, preset_shape="waist fit (preset)", shapes=None,
-             variants=("centre", "edge")):
+             variants=("centre", "edge"), torque_path=True):
     """Identify a preset from rig logs; each log is used for what it holds.
 
     Logs without a ball (``x = y = 0``) are torque steps (frame inertia and
     friction); logs with the frame still are free oscillations (ball
-    inertia); every log with a ball enters the rolling-radius fit.
+    inertia); every log with a ball enters the rolling-radius fit; logs with
+    the ball and the frame turning give the torque path
+    (:func:`identify_torque_path`, with the preset identified from the others).
 
     Parameters
     ----------
@@ -605,6 +666,8 @@ def identify(paths, contour=None, base="ntnu2021", coulomb=None, preset_shape="w
         Only these candidate shapes (:func:`waist_shapes` names); default all.
     variants : sequence of str
         Rolling models for the ball-inertia fit (``"centre"`` is the package's).
+    torque_path : bool
+        Fit the torque path on the closed-loop logs (a few seconds per log).
 
     Returns
     -------
@@ -661,5 +724,10 @@ def identify(paths, contour=None, base="ntnu2021", coulomb=None, preset_shape="w
             notes.append("no free-oscillation log: ball inertia kept as 2/3 m R_b^2")
     else:
         notes.append("no log with a ball: shape, rolling radius and ball inertia kept from the base preset")
+    torque_paths = {}
+    if torque_path:
+        for recording in balls:
+            if not recording.frame_still:
+                torque_paths[recording.name] = identify_torque_path(recording, params)
     params = params.replace(name=f"{params.name}-identified")
-    return Identification(params, frame, radius, ball, notes)
+    return Identification(params, frame, radius, ball, notes, torque_paths)
