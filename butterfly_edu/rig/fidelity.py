@@ -1,8 +1,9 @@
 """How faithful is the rolling model to the real rig? Short-horizon replay of recorded torque.
 
 A 2021 rig log (:func:`~butterfly_edu.rig.replay.parse_text_log`) is turned
-into a :class:`Recording`: strictly increasing log times (repeated lines are
-dropped), the encoder angle theta, the commanded torque, and the camera frames
+into a :class:`Recording`: every line timed by the control loop's own clock
+(:func:`loop_clock`; the printed times stall and burst, the encoder does
+not), the encoder angle theta, the commanded torque, and the camera frames
 (a frame is new when ``x, y`` change; capture time = arrival time - camera
 latency). The ball in frame coordinates is ``T(theta(t_c))^T (x, y)``, its
 polar angle ``phi = atan2(x, y) + theta(t_c)``.
@@ -12,9 +13,11 @@ state is taken from the log itself (theta, theta_d from a centred local
 quadratic fit of the encoder angle; the edge angle p and p_d from a centred
 local quadratic fit of the camera's p samples; the controller's logged
 ``dtheta``/``dphi`` are *not* used, :func:`check_logged_velocities` shows why),
-then the model is integrated with the logged torque, delayed by
-:data:`TORQUE_DELAY` and minus the axle friction of the parameters, by a
-fixed-step RK4 vectorised over all start times. The drift of theta, phi and
+then the model is integrated with the logged torque through a
+:class:`TorquePath` (by default delayed by :data:`TORQUE_DELAY`, minus the
+axle friction of the parameters; :data:`NTNU2021_TORQUE_PATH` is the 2021
+rig's, fitted by :func:`fit_torque_path`), by a fixed-step RK4 vectorised
+over all start times. The drift of theta, phi and
 the ball position from the recording after each horizon is compared with a
 constant-velocity predictor started from the same state.
 
