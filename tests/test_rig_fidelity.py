@@ -405,6 +405,16 @@ def test_fidelity_cli_prints_tables(rolling_log, capsys):
     assert "constant velocity" in text and "row-2 residual" in text
 
 
+def test_identify_refuses_a_step_log_without_a_time_span(tmp_path, capsys):
+    """40 lines printed at one time: the loop clock cannot time them, and identify says so in one line."""
+    path = tmp_path / "frozen.txt"
+    path.write_text("\n".join(_line(5.0, 0.05, 1e-3 * k, 0.0, 0.0) for k in range(40)))
+    assert main(["identify", str(path)]) == 1
+    err = capsys.readouterr().err
+    assert "frozen.txt#1: a torque-step run needs at least 20 log lines over a positive time span" in err
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_cli_reports_a_missing_log(capsys):
     assert main(["fidelity", "/no/such/log.txt"]) == 1
     assert "error" in capsys.readouterr().err

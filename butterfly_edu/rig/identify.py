@@ -273,6 +273,10 @@ def identify_frame(runs, coulomb=None):
     """
     if not runs:
         raise RigError("no torque-step runs to identify the frame from")
+    for r in runs:
+        if r.t.size < 20 or not np.ptp(r.t) > 0:
+            raise RigError(f"{r.name}: a torque-step run needs at least 20 log lines over a positive time span, "
+                           f"got {r.t.size}")
     if any(np.ptp(r.torque) > 1e-9 for r in runs):
         raise RigError("identify_frame needs runs each under one constant torque")
     torques = [float(r.torque[0]) for r in runs]
