@@ -542,6 +542,8 @@ class TorquePath:
                 raise ValueError(f"TorquePath.{name} must be finite and >= 0, got {value!r}")
         if self.smoothing <= 0:
             raise ValueError("TorquePath.smoothing must be > 0")
+        if not isinstance(self.harmonic, int) or self.harmonic < 1:
+            raise ValueError(f"TorquePath.harmonic must be a positive integer, got {self.harmonic!r}")
 
     def friction(self, params):
         """The axle friction torque of ``(theta, theta_d)`` (a callable) with these values or the parameters'."""
@@ -817,6 +819,8 @@ def fit_torque_path(recording, params="ntnu2021", names=("gain",), start=None, h
     allowed = ("gain", "coulomb", "viscous", "delay", "lag", "coulomb_cos", "coulomb_sin", "ripple_cos", "ripple_sin")
     if not names or any(n not in allowed for n in names):
         raise ValueError(f"names must be among {allowed}, got {names!r}")
+    if int(iterations) < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations!r}")
     spacing = horizon if spacing is None else spacing
     lo, hi = (recording.t[0], recording.t[-1]) if start is None else start
     starts = np.arange(lo, hi, spacing)
