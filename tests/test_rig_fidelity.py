@@ -520,3 +520,45 @@ def test_identify_from_the_rig_logs(tmp_path):
     params = load_preset_file(out)
     assert 9.0e-3 < params.rolling_radius < 11.5e-3
     be.ButterflyRobot(params)
+
+
+def test_rig_fidelity_command_replays_with_the_identified_torque_path(capsys):
+    """``rig fidelity`` on the controlled run: the identified torque path is the ntnu2021 default and
+    predicts the frame better than the nominal one (the command a TA runs, not just the library)."""
+    path = needs_logs("working_controller_for_check.txt")[0]
+
+    def theta_median(*options):
+        assert main(["fidelity", str(path), *options]) == 0
+        out = capsys.readouterr().out
+        row = next(line for line in out.splitlines() if line.endswith("|") and " centre | model |" in line)
+        return out.splitlines()[0], float(row.split("|")[3].split("/")[0])
+
+    header, identified = theta_median()
+    assert "torque path identified (gain 1.042)" in header
+    nominal_header, nominal = theta_median("--torque-path", "nominal")
+    assert "torque path nominal (gain 1)" in nominal_header
+    assert identified < 4.0 < nominal, (identified, nominal)
+
+
+def test_replay_rig_runs_on_the_loop_clock(rolling_log, tmp_path):
+    """``ReplayRig.from_text_log`` (``--rig replay:LOG``): an estimator replayed on a stalled log sees the
+    loop's steady period, not the printed 6 ms jumps (``clock="logged"`` keeps them)."""
+    from butterfly_edu.rig.replay import ReplayRig
+
+    path, _ = rolling_log
+    stalled_path = tmp_path / "stalled.txt"
+    stalled_path.write_text("\n".join(_stalled(path.read_text().splitlines())))
+
+    def steps(clock):
+        rig = ReplayRig.from_text_log(stalled_path, discard_before=0.0, clock=clock)
+        times = []
+        for _ in range(rig.samples):
+            times.append(rig.read().time)
+            rig.advance()
+        return np.diff(times)
+
+    loop, printed = steps("loop"), steps("logged")
+    assert loop.min() > 0 and np.ptp(loop) < 0.2e-3, (loop.min(), np.ptp(loop))
+    assert np.ptp(printed) > 5e-3
+    with pytest.raises(ValueError, match="clock must be"):
+        ReplayRig.from_text_log(stalled_path, clock="wall")

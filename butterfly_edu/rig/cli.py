@@ -105,6 +105,9 @@ def _parser():
     fidelity.add_argument("--contour", default=None, help="use this digitised contour (shape.json) as the shape")
     fidelity.add_argument("--rolling-radius", type=float, default=None, help="rolling radius R (m)")
     fidelity.add_argument("--delay", type=float, default=None, help="torque-to-motion delay (s), default 4 ms")
+    fidelity.add_argument("--torque-path", choices=("identified", "nominal"), default=None,
+                          help="identified: the 2021 rig's torque gain and twice-per-turn torque "
+                               "(FIDELITY.md; the default for ntnu2021); nominal: gain 1, friction only")
     fidelity.add_argument("--latency", type=float, default=None,
                           help="camera latency (s), default the log's own phi compensation")
     return parser
@@ -124,8 +127,8 @@ def _identify(args):
 
 def _fidelity(args):
     from ..parameters import preset
-    from .fidelity import (TORQUE_DELAY, compare_variants, format_fidelity_table, load_contour, load_recording,
-                           replay_fidelity, unactuated_residual)
+    from .fidelity import (DEFAULT_TORQUE_PATH, NTNU2021_TORQUE_PATH, TORQUE_DELAY, compare_variants,
+                           format_fidelity_table, load_contour, load_recording, replay_fidelity, unactuated_residual)
     from .identify import load_preset_file, with_rolling_radius
 
     params = load_preset_file(args.params) if args.params else preset(args.preset)
@@ -134,16 +137,19 @@ def _fidelity(args):
     if args.rolling_radius:
         params = with_rolling_radius(params, args.rolling_radius)
     delay = TORQUE_DELAY if args.delay is None else args.delay
+    identified = args.torque_path == "identified" or (args.torque_path is None and params.name == "ntnu2021")
+    torque_path = NTNU2021_TORQUE_PATH if identified else DEFAULT_TORQUE_PATH
     print(f"model: {params.name}, shape {type(params.shape).__name__}, R = {params.rolling_radius * 1e3:.3f} mm, "
           f"J_b/(m R^2) = {params.ball_inertia / (params.mass * params.rolling_radius**2):.3f}, "
-          f"torque delay {delay * 1e3:g} ms")
+          f"torque delay {delay * 1e3:g} ms, torque path {'identified' if identified else 'nominal'} "
+          f"(gain {torque_path.gain:g})")
     results, residuals = [], []
     for path in args.logs:
         recording = load_recording(path, latency=args.latency)
         if not recording.has_ball:
             print(f"{recording.name}: no ball in this log, skipped")
             continue
-        pair = [replay_fidelity(recording, params, variant, delay=delay,
+        pair = [replay_fidelity(recording, params, variant, delay=delay, torque_path=torque_path,
                                 label=f"{recording.name} {variant}") for variant in ("centre", "edge")]
         results += pair
         wins = compare_variants(*pair)

@@ -213,11 +213,20 @@ class ReplayRig(Rig):
         self.commands = []
 
     @classmethod
-    def from_text_log(cls, path, preset="ntnu2021", discard_before=5.0):
-        """From a 2021 text log."""
-        from ..parameters import preset as get_preset
+    def from_text_log(cls, path, preset="ntnu2021", discard_before=5.0, clock="loop"):
+        """From a 2021 text log, on the control loop's clock (``clock="loop"``) or the printed times (``"logged"``).
 
+        The printed ``t`` stalls and bursts while the encoder advances one loop period per line
+        (:func:`~butterfly_edu.rig.fidelity.loop_clock`): an estimator replayed on it sees 5 ms jumps.
+        """
+        from ..parameters import preset as get_preset
+        from .fidelity import loop_clock
+
+        if clock not in ("loop", "logged"):
+            raise ValueError(f"clock must be 'loop' or 'logged', not {clock!r}")
         data = parse_text_log(path, discard_before)
+        if clock == "loop" and data["t"].size > 1:
+            data["t"] = loop_clock(data["t"])
         params = get_preset(preset)
         resolution = params.sensors.encoder_resolution
         x, y = data["x"], data["y"]
