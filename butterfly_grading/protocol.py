@@ -20,7 +20,7 @@ What a course (a folder, ``grader/`` in this repository) must provide:
       for answers that are functions;
     * ``checks.core`` (:data:`CORE_MODULE`, optional): ``use_sources(list_of_cell_sources)``,
       the submitted code the anti-copy rule reads.
-``checks/answer_specs/<assignment>.json`` (:func:`spec_path`)
+``assignments/<assignment>/answer_spec.json`` (:func:`spec_path`, in the assignment's folder, :func:`assignment_folder`)
     which answers each item records: ``{"items": {item: {"answer": name, "kind": "value" |
     "function" | "file", "calls": [...]}}}``; the hidden inputs of function answers are in it
     (the kernel needs them), never a reference.
@@ -75,7 +75,8 @@ from pathlib import Path
 __all__ = ["COURSE_CONFIG", "CHECKS_PACKAGE", "CHECKS_MODULE", "HIDDEN_CALLS_MODULE", "CORE_MODULE",
            "VISIBLE_CHECKS", "HIDDEN_BEGIN", "HIDDEN_END", "HIDDEN_CALL", "CourseNotFound", "is_course",
            "find_course_root", "hidden_test_block", "hidden_item", "without_hidden_tests", "hidden_checks",
-           "masters_root", "master_folder", "assignments", "specs_folder", "spec_path", "state_folder", "records_path"]
+           "masters_root", "master_folder", "assignments", "assignment_folder", "spec_path", "state_folder",
+           "records_path", "ASSIGNMENTS_FOLDER", "SPEC_FILE"]
 
 #: nbgrader's settings file: with :data:`CHECKS_PACKAGE` beside it, it marks a course folder.
 COURSE_CONFIG = "nbgrader_config.py"
@@ -90,6 +91,8 @@ VISIBLE_CHECKS = "course_checks.py"
 HIDDEN_BEGIN, HIDDEN_END = "### BEGIN HIDDEN TESTS", "### END HIDDEN TESTS"
 #: The hidden-test call in a master's test cell, naming the item (what :func:`hidden_test_block` writes).
 HIDDEN_CALL = re.compile(r"""\.grade\(\s*(['"])(?P<item>\w+)\1\s*,\s*globals\(\)\s*\)""")
+#: The course's own folder per assignment (its master's text source, its answer spec), and the spec's name.
+ASSIGNMENTS_FOLDER, SPEC_FILE = "assignments", "answer_spec.json"
 #: Where the grading state of a course lives, inside the course folder.
 STATE_FOLDER = "grading"
 
@@ -180,14 +183,14 @@ def assignments(root):
     return sorted(p.name for p in masters_root(root).iterdir() if p.is_dir())
 
 
-def specs_folder(root):
-    """The folder of the answer specs (one ``<assignment>.json`` each, written by the course's build step)."""
-    return Path(root) / CHECKS_PACKAGE / "answer_specs"
+def assignment_folder(root, assignment):
+    """The course's own folder of an assignment (``assignments/<assignment>/``): its master's source, its answer spec."""
+    return Path(root) / ASSIGNMENTS_FOLDER / assignment
 
 
 def spec_path(root, assignment):
-    """The answer spec of an assignment (read by the grading kernel and by verify)."""
-    return specs_folder(root) / f"{assignment}.json"
+    """The answer spec of an assignment (written by the course's build step; read by the grading kernel and verify)."""
+    return assignment_folder(root, assignment) / SPEC_FILE
 
 
 def state_folder(root):

@@ -281,7 +281,7 @@ def test_master_notebooks_validate(graded):
 
 
 def test_committed_sources_and_exercises_match_the_build(tmp_path):
-    build_sources.write_sources(tmp_path / "source", tmp_path / "precomputed_references.json")
+    build_sources.write_sources(tmp_path / "source", tmp_path / "precomputed_references.json", specs=tmp_path)
     committed = GRADER / "checks" / "precomputed_references.json"
     assert committed.read_text() == (tmp_path / "precomputed_references.json").read_text(), (
         f"{committed} is out of date: run python grader/build_sources.py")
@@ -289,6 +289,10 @@ def test_committed_sources_and_exercises_match_the_build(tmp_path):
         committed = GRADER / "source" / path.relative_to(tmp_path / "source")
         assert committed.exists() and committed.read_text() == path.read_text(), (
             f"{committed} is out of date: run python grader/build_sources.py --release")
+        if path.name == "course_checks.py":  # a generated copy of the one source, which its first line names
+            header, _, body = path.read_text().partition("\n")
+            assert header == build_sources.GENERATED_HEADER.strip() and "edit that file, not this copy" in header
+            assert body == (GRADER / "checks" / "visible.py").read_text()
 
 
 def test_committed_exercises_match_generate_assignment(graded):

@@ -125,3 +125,81 @@ def test_visible_tests_raise_for_a_student_and_print_in_the_course(tmp_path):
                           timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("✗ visible test:"), done.stdout
+
+
+DEMO = '''---
+jupytext:
+  text_representation:
+    extension: .md
+    format_name: myst
+kernelspec:
+  display_name: Python 3
+  language: python
+  name: python3
+---
+
+# A new assignment
+
+```{code-cell}
+---
+nbgrader:
+  grade: false
+  solution: true
+  locked: false
+  grade_id: answer
+---
+### BEGIN SOLUTION
+x = 2
+### END SOLUTION
+```
+
+```{code-cell}
+---
+nbgrader:
+  grade: true
+  solution: false
+  locked: true
+  grade_id: test_x
+  points: 1
+---
+require("x", globals(), kind="number")
+```
+'''
+
+
+def _build_sources():
+    if str(GRADER) not in sys.path:
+        sys.path.insert(0, str(GRADER))
+    import build_sources
+
+    return build_sources
+
+
+def test_the_registry_is_the_assignment_folders_and_one_more_folder_is_one_more_assignment(tmp_path):
+    build_sources = _build_sources()
+    assert list(build_sources.ASSIGNMENTS) == protocol.assignments(GRADER)  # the built masters are the registry's
+    for assignment, (name, _) in build_sources.ASSIGNMENTS.items():
+        assert (protocol.assignment_folder(GRADER, assignment) / f"{name}.md").is_file()
+    course = tmp_path / "grader"
+    shutil.copytree(GRADER / protocol.ASSIGNMENTS_FOLDER, course / protocol.ASSIGNMENTS_FOLDER)
+    (course / protocol.ASSIGNMENTS_FOLDER / "a7_demo").mkdir()
+    (course / protocol.ASSIGNMENTS_FOLDER / "a7_demo" / "demo.md").write_text(DEMO)
+    found = build_sources.discover(course)
+    assert list(found) == [*build_sources.ASSIGNMENTS, "a7_demo"]
+    notebook = build_sources.build_notebook(found["a7_demo"][1])
+    test_cell = notebook.cells[-1]
+    assert test_cell.source == 'require("x", globals(), kind="number")\n' + protocol.hidden_test_block("x")
+    assert test_cell.metadata["nbgrader"] == {"grade": True, "solution": False, "locked": True, "grade_id": "test_x",
+                                              "schema_version": 3, "task": False, "points": 1}
+
+
+def test_a_folder_without_one_master_or_with_a_bad_test_cell_is_named(tmp_path):
+    build_sources = _build_sources()
+    folder = tmp_path / protocol.ASSIGNMENTS_FOLDER / "a9_empty"
+    folder.mkdir(parents=True)
+    (folder / "README.md").write_text("notes")
+    with pytest.raises(ValueError, match="a9_empty: expected one text master"):
+        build_sources.discover(tmp_path)
+    (folder / "demo.md").write_text(DEMO.replace("grade_id: test_x", "grade_id: x"))
+    with pytest.raises(ValueError, match="must be test_<item>"):
+        build_sources.discover(tmp_path)

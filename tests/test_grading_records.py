@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from butterfly_grading import records
+from butterfly_grading import protocol, records
 from butterfly_grading.recorder import input_key, make_record, public_files
 from butterfly_grading.records import Limits, RecordError, decode, encode
 
@@ -221,7 +221,7 @@ A1, NB = "a1_curve_geometry", "curve_geometry"
 
 
 def hostile_items():
-    spec = json.loads((GRADER / "checks" / "answer_specs" / f"{A1}.json").read_text())
+    spec = json.loads(protocol.spec_path(GRADER, A1).read_text())
     calls = len(spec["items"]["unit_tangent"]["calls"])
     attack = {"Function": "__import__", "args": [{"str": "os"}]}
     return {
@@ -243,7 +243,7 @@ def right_items():
         from checks import reference as ref
     finally:
         sys.path.remove(str(GRADER))
-    spec = json.loads((GRADER / "checks" / "answer_specs" / f"{A1}.json").read_text())
+    spec = json.loads(protocol.spec_path(GRADER, A1).read_text())
     namespace = {"unit_tangent": ref.unit_tangent, "degrees_of_freedom": (4, 2),
                  "centre_curve_length": ref.icra2015_lengths()["centre"]}
     items = {f"test_{item}": make_record(item, namespace, spec) for item in namespace}
@@ -296,20 +296,21 @@ def test_answer_specs_are_up_to_date():
     """The committed specs equal a fresh derivation from the checks (regenerate: python grader/build_sources.py)."""
     script = ("import json, sys; sys.path.insert(0, sys.argv[1]); from checks import hidden_calls; "
               "print(json.dumps({a: hidden_calls.derive(a) for a in sys.argv[2:]}, sort_keys=True))")
-    folders = sorted(p.stem for p in (GRADER / "checks" / "answer_specs").glob("*.json"))
-    assert folders == sorted(p.name for p in (GRADER / "source").iterdir() if p.is_dir())
+    folders = sorted(p.parent.name for p in (GRADER / protocol.ASSIGNMENTS_FOLDER).glob(f"*/{protocol.SPEC_FILE}"))
+    assert folders == protocol.assignments(GRADER) and len(folders) == 6
     done = subprocess.run([sys.executable, "-c", script, str(GRADER), *folders], capture_output=True, text=True,
                           timeout=600, check=True)
     fresh = json.loads(done.stdout)
     for folder in folders:
-        committed = json.loads((GRADER / "checks" / "answer_specs" / f"{folder}.json").read_text())
+        committed = json.loads(protocol.spec_path(GRADER, folder).read_text())
         assert committed == fresh[folder], f"{folder}: the answer spec is stale; run python grader/build_sources.py"
 
 
 def test_the_kernel_sees_only_the_public_files():
     files = public_files(GRADER, A1)
     assert set(files) == {"course_checks.py", "answer_spec.json"}
-    assert files["course_checks.py"].read_bytes() == (GRADER / "checks" / "visible.py").read_bytes()
+    # the released copy of the one visible-tests source, under its "generated, edit X" header
+    assert files["course_checks.py"].read_text().partition("\n")[2] == (GRADER / "checks" / "visible.py").read_text()
     spec = json.loads(files["answer_spec.json"].read_text())
     # inputs only: no expected value, message or mistake crosses into the sandbox
     assert {key for entry in spec["items"].values() for key in entry} <= {"answer", "kind", "calls"}

@@ -1,7 +1,7 @@
 """The answer spec of each assignment: what the kernel records, and the hidden inputs of function answers.
 
 Trusted side only (it imports the references). ``build_sources.py`` writes
-``checks/answer_specs/<assignment>.json`` with :func:`write_specs`; the grading kernel
+``assignments/<assignment>/answer_spec.json`` with :func:`write_specs`; the grading kernel
 sees that file (and nothing else of ``checks/``) and calls the student's functions on
 the inputs listed there (:mod:`butterfly_grading.recorder`).
 
@@ -154,12 +154,11 @@ def derive(assignment_folder):
     return spec
 
 
-def write_specs(folder, assignment_folders):
-    """Write ``<folder>/<assignment>.json`` for each assignment; return the paths."""
-    folder.mkdir(parents=True, exist_ok=True)
+def write_specs(paths_of):
+    """Write the answer spec of each assignment to its path (``{assignment: path}``); return the paths."""
     paths = []
-    for assignment in assignment_folders:
-        path = folder / f"{assignment}.json"
+    for assignment, path in paths_of.items():
+        path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(derive(assignment), indent=None, sort_keys=True) + "\n")
         paths.append(path)
     return paths
