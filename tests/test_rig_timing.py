@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from butterfly_edu.rig import SimRig, load_log, orbit_start_state, run_loop
+from butterfly_edu.rig.loop import orbit_speed_prior
 from butterfly_edu.rig.estimation import Estimate, StateEstimator
 from butterfly_edu.rig.timing import CLOCK_DRIFT, MAX_HORIZON, CommandTiming
 
@@ -106,3 +107,64 @@ def test_a_late_twin_that_says_so_is_held_as_well_as_a_prompt_one(solution, tmp_
     assert told < 1.25 * prompt, (prompt, told)
     controlled = np.isfinite(arrays["phi_hat"])
     assert arrays["horizon"][controlled] == pytest.approx(solution.robot.params.actuator.control_period)
+
+
+# -- the estimator's start: the orbit's speed at the first ball position --------------------
+def test_a_callable_prior_gets_the_first_measured_phi(solution):
+    robot = solution.robot
+    start = orbit_start_state(solution, phi=2.0)
+    twin = SimRig(robot, start, noise=False)
+    twin.open()
+    asked = []
+
+    def prior(phi):
+        asked.append(phi)
+        return 1.234
+
+    estimator = StateEstimator(twin.spec, frame_inertia=robot.params.frame_inertia, robot=robot, initial_phi_d=prior)
+    estimate = None
+    while estimate is None or not np.isfinite(estimate.phi):
+        estimate = estimator.update(twin.read())
+        twin.advance(1e-3)
+    assert len(asked) == 1 and asked[0] == pytest.approx(start[1], abs=0.02)  # the first frame's phi
+    assert estimate.phi_d == pytest.approx(1.234, abs=0.05)  # the prior, moved only by its latency step
+
+
+def test_orbit_speed_prior_is_the_orbits_speed(solution):
+    prior = orbit_speed_prior(solution.controller, solution.mean_speed)
+    for phi in (0.0, 1.0, 2.5, 4.0):
+        assert prior(phi) == pytest.approx(orbit_start_state(solution, phi)[3], rel=1e-12)
+    assert prior.typical == solution.mean_speed
+
+
+@pytest.fixture(scope="module")
+def ntnu_reference():
+    """The lab's reference orbit (nearly level, c = 0.0096 as ``plan --preset ntnu2021 --speed 2.0``
+    prints) and its default controller, without the 1-3 min planner."""
+    import butterfly_edu as be
+    from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+    from butterfly_edu.solution import Solution
+    from butterfly_edu.stabilization import OrbitalStabilizer
+
+    robot = be.ButterflyRobot.preset("ntnu2021")
+    orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.0096), mean_speed=2.0)
+    return Solution.from_orbit(robot, "nearly_level", (0.0096,), orbit,
+                               OrbitalStabilizer.design(robot, orbit, samples=200))
+
+
+def test_the_mean_speed_prior_slipped_a_light_frame_at_once(ntnu_reference, monkeypatch):
+    """Pre-flight seed 0 of 'J_f -20 %' on the reference plan starts where the orbit runs at 2.70 rad/s.
+    From the mean speed (2.0) the filter's first phi_d was 0.7 rad/s low, the feedback pushed at full
+    gain, and the ball slipped at t = 0.021 s (every seed of the case did, within 25 ms). From the
+    orbit's speed there it rolls on (it slips later, at 0.92 s, in the orbit's fast phase: see
+    docs/robustness.md)."""
+    from butterfly_edu.rig import preflight as pf
+
+    params = ntnu_reference.robot.params
+    case = pf.CASES["J_f -20 %"]
+    ran = pf.run_seed(ntnu_reference, params, case, seed=0, duration=0.3)
+    assert ran["success"], ran
+    # The old prior: the mean speed.
+    monkeypatch.setattr("butterfly_edu.rig.loop.orbit_speed_prior", lambda controller, typical: typical)
+    old = pf.run_seed(ntnu_reference, params, case, seed=0, duration=0.3)
+    assert old["kind"] == "slip" and float(old["detail"].split("t = ")[1].split(" s")[0]) < 0.05, old

@@ -594,7 +594,10 @@ def test_twenty_back_to_back_sessions_on_one_emulator(solution):
             rigs.append(rig)
     finally:
         code, err = _end(process)
-    failed = [f"session {i}: {r.summary()}" for i, r in enumerate(reports) if not r.ok]
+    # A failure names the worst wake-up lateness of this side: a WATCHDOG after a freeze of this
+    # process (the rig's drive trips after 20 ms without a command, as it must) shows there.
+    failed = [f"session {i}: {r.summary()}; worst lateness {r.extra['lateness_max'] * 1e3:.1f} ms"
+              for i, r in enumerate(reports) if not r.ok]
     assert not failed, "\n".join(failed + [err.splitlines()[-1] if err else "no emulator summary"])
     assert all(r.cycles == SOAK_SECONDS * 1000 for r in reports)
     events = _session_events(err)

@@ -145,8 +145,9 @@ class StateEstimator:
         Process noise of the two filters (rad/s^2).
     latency : float, optional
         Camera latency to compensate (s); defaults to ``spec.camera_latency``.
-    initial_phi_d : float
-        Prior ball speed (rad/s), e.g. the orbit's when starting on it.
+    initial_phi_d : float or callable(phi)
+        Prior ball speed (rad/s), e.g. the orbit's when starting on it; a
+        callable gets the first measured phi (the orbit's speed there).
     robot : ButterflyRobot, optional
         With a model, both filters predict with the model's accelerations
         under the commanded torque (and the axle friction) instead of the
@@ -166,7 +167,7 @@ class StateEstimator:
         self.phi_var = max((camera_accuracy / ball_radius_guess) ** 2, 1e-10)
         self.theta_accel_std = theta_accel_std
         self.phi_accel_std = phi_accel_std
-        self.initial_phi_d = float(initial_phi_d)
+        self.initial_phi_d = initial_phi_d if callable(initial_phi_d) else float(initial_phi_d)
         self._theta = None
         self._phi = None
         self._time = None
@@ -220,7 +221,8 @@ class StateEstimator:
                 capture = m.camera_time - self.latency
                 raw = frame_polar_angle(m.camera_x, m.camera_y, self._theta_at(capture))
                 if self._phi is None:
-                    self._phi = KalmanCV(raw, self.initial_phi_d, self.phi_var, 1.0, self.phi_accel_std)
+                    prior = self.initial_phi_d(raw) if callable(self.initial_phi_d) else self.initial_phi_d
+                    self._phi = KalmanCV(raw, prior, self.phi_var, 1.0, self.phi_accel_std)
                 else:
                     self._phi.predict(capture - self._phi_time, self._phi_dd)
                     predicted = self._phi.position

@@ -52,7 +52,9 @@ from .estimation import StateEstimator
 from .safety import ControllerGuard, SafetyLimits, SafetySupervisor
 from .timing import CommandTiming
 
-__all__ = ["RunReport", "run_loop", "resolve_controller", "orbit_start_state", "LOG_FIELDS", "load_log"]
+
+__all__ = ["RunReport", "run_loop", "resolve_controller", "orbit_start_state", "LOG_FIELDS", "load_log",
+           "orbit_speed_prior"]
 
 #: Per-cycle arrays of a run log, with their meaning.
 LOG_FIELDS = {
@@ -183,6 +185,33 @@ def orbit_start_state(solution, phi=0.0):
     return (Theta, phi, Theta_1 * phi_d, phi_d)
 
 
+def orbit_speed_prior(controller, typical):
+    """The estimator's prior ball speed: the orbit's at the first measured phi, ``sqrt(Y(phi))``.
+
+    A run starts near the orbit; the mean speed is a poor prior where the
+    orbit is fast or slow (ntnu2021 reference: 1.5-2.7 rad/s along it; from
+    the mean speed the filter's first phi_d was 0.7 rad/s off, and the
+    feedback acted on it). ``typical`` (e.g. the mean speed) is kept as the
+    function's ``typical`` attribute and returned where ``Y(phi) <= 0``.
+
+    Examples
+    --------
+    >>> class Orbit:
+    ...     def transverse_state(self, theta, phi, theta_d, phi_d):
+    ...         return phi_d**2 - (4.0 + phi), 0.0, 0.0
+    >>> prior = orbit_speed_prior(Orbit(), 2.0)
+    >>> prior(0.0), prior(-5.0), prior.typical
+    (2.0, 2.0, 2.0)
+    >>> round(prior(5.0), 3)
+    3.0
+    """
+    def prior(phi):
+        return math.sqrt(max(-controller.transverse_state(0.0, phi, 0.0, 0.0)[0], 0.0)) or typical
+
+    prior.typical = typical
+    return prior
+
+
 def _percentile(values, q):
     return float(np.percentile(values, q)) if len(values) else 0.0
 
@@ -243,8 +272,10 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
         and ``transverse`` None only while no camera frame has shown the ball.
     handle_signals : bool
         Turn SIGINT/SIGTERM into a safe stop (main thread only).
-    initial_phi_d : float, optional
-        Prior ball speed of the estimator; default the solution's mean speed, else 0.
+    initial_phi_d : float or callable(phi), optional
+        Prior ball speed of the estimator; default the orbit's speed at the first
+        measured phi (:func:`orbit_speed_prior`) for a controller with an orbit, else the
+        solution's mean speed, else 0.
 
     Returns
     -------
@@ -265,13 +296,16 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     if estimator is None:
         robot = rig.robot if rig.robot is not None else (solution.robot if solution is not None else None)
         prior = initial_phi_d if initial_phi_d is not None else (solution.mean_speed if solution is not None else 0.0)
+        if initial_phi_d is None and hasattr(controller, "transverse_state"):
+            prior = orbit_speed_prior(controller, prior)
+        speed = prior.typical if callable(prior) else prior
         accuracy = 1e-4
         if robot is not None:
             sensors = robot.params.sensors
             # A latency that varies from frame to frame smears phi by phi_d * spread: count it as
             # camera noise (uniform spread, std = width / sqrt 12), or the filter trusts late frames.
             spread = (sensors.camera_latency[1] - sensors.camera_latency[0]) / math.sqrt(12.0)
-            accuracy = math.hypot(sensors.camera_accuracy, 0.09 * abs(prior) * spread)
+            accuracy = math.hypot(sensors.camera_accuracy, 0.09 * abs(speed) * spread)
         estimator = StateEstimator(
             spec, frame_inertia=robot.params.frame_inertia if robot is not None else None,
             camera_accuracy=accuracy, theta_accel_std=5.0, phi_accel_std=5.0, initial_phi_d=prior, robot=robot)
@@ -416,7 +450,7 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
             saturation_share=supervisor.saturated_cycles / controller_cycles if controller_cycles else 0.0,
             log_path=str(log_path) if log_path is not None else None, solution_sha256=sha256,
             extra={"traceback": traceback_text, "rig": spec.name, "rate": rate,
-                   "fall_reason": rig.fall_reason},
+                   "fall_reason": rig.fall_reason, "lateness_max": float(lateness.max()) if lateness.size else 0.0},
         )
         if log_path is not None:
             _write_log(log_path, used, report, spec)

@@ -244,7 +244,7 @@ def run_seed(solution, rig_params, case, seed, duration, max_saturation=0.05):
         ``saturation``, ``min_phi_d``, ``ran`` (s), ``seed``, ``case``.
     """
     from ..robot import ButterflyRobot
-    from .loop import orbit_start_state, run_loop
+    from .loop import orbit_speed_prior, orbit_start_state, run_loop
     from .sim import SimRig
 
     rng = np.random.default_rng([int(seed), 0xB077E])
@@ -274,7 +274,7 @@ def run_seed(solution, rig_params, case, seed, duration, max_saturation=0.05):
 
     # Lock-step: a generous wall-clock deadline, so a busy machine cannot change the outcome.
     report = run_loop(rig, Watched(), duration, deadline=1.0, handle_signals=False,
-                      initial_phi_d=solution.mean_speed)
+                      initial_phi_d=orbit_speed_prior(controller, solution.mean_speed))
     kind, detail = _failure_kind(report, rig, lowest[0], report.saturation_share, max_saturation)
     return {"case": case.name, "seed": int(seed), "success": kind is None, "kind": kind, "detail": detail,
             "draw": draw, "saturation": float(report.saturation_share), "min_phi_d": float(lowest[0]),
