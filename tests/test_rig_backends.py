@@ -96,6 +96,21 @@ def test_rig_run_help_lists_the_registry_and_a_bad_rig_exits_2(solution_path):
         + ", ".join(backend_usages())]
 
 
+def test_rig_run_refuses_a_solution_planned_for_another_rig(solution_path):
+    """On a real rig (udp://) the file's parameters must be the lab rig's, as for rig check; one line, exit 2."""
+    command = ("rig", "run", str(solution_path), "--rig", "udp://127.0.0.1:9", "--duration", "0.1")
+    refused = butterfly_edu_command(*command, "--rig-preset", "ntnu2021")
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr, refused.stderr
+    [line] = refused.stderr.strip().splitlines()
+    assert line.startswith(f"butterfly-edu rig run: error: {solution_path}: planned for other parameters than "
+                           "the lab rig (ntnu2021): field 'parameters.") and line.endswith("(--any-preset runs it anyway)")
+    # The rig's own preset, or the override, go on to the network (nothing listens on port 9).
+    for extra in (("--rig-preset", "icra2015"), ("--rig-preset", "ntnu2021", "--any-preset")):
+        went_on = butterfly_edu_command(*command, *extra)
+        assert went_on.returncode == 1 and "no answer from the rig" in went_on.stdout, went_on.stdout + went_on.stderr
+        assert "planned for other parameters" not in went_on.stderr and "Traceback" not in went_on.stderr
+
+
 # -- capabilities -----------------------------------------------------------------------------
 class MinimalRig(Rig):
     """A lock-step rig with only the required methods: the frame held still, the ball seen at phi = 0.3 always."""

@@ -539,7 +539,8 @@ def test_rig_emulate_and_rig_run_as_commands_run_stop_run_again(solution_path, t
         for i in range(2):  # the second run on one emulator was the one that failed at cycle 1
             log = tmp_path / f"run{i}.npz"
             done = subprocess.run([*BUTTERFLY_EDU, "rig", "run", str(solution_path),
-                                   "--rig", f"udp://127.0.0.1:{port}", "--duration", "2", "--deadline", "0.05",
+                                   "--rig", f"udp://127.0.0.1:{port}", "--rig-preset", "icra2015",
+                                   "--duration", "2", "--deadline", "0.05",
                                    "--log", str(log)], capture_output=True, text=True, timeout=120)
             assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
             assert "run completed" in done.stdout and "Traceback" not in done.stderr
@@ -566,7 +567,8 @@ def test_rig_run_against_a_keyed_emulator(solution_path, tmp_path):
     process, port = _emulate("--key-file", str(key_file), env=env)
     try:
         command = [*BUTTERFLY_EDU, "rig", "run", str(solution_path),
-                   "--rig", f"udp://127.0.0.1:{port}", "--duration", "0.5", "--deadline", "0.05"]
+                   "--rig", f"udp://127.0.0.1:{port}", "--rig-preset", "icra2015", "--duration", "0.5",
+                   "--deadline", "0.05"]
         refused = subprocess.run(command, capture_output=True, text=True, timeout=120, env=env)
         assert refused.returncode == 1 and "requires a shared key" in refused.stdout + refused.stderr
         assert "Traceback" not in refused.stderr

@@ -2,7 +2,9 @@
 
 - ``rig run SOLUTION --rig sim|sim-realtime|udp://HOST:PORT|replay:LOG --duration 60 --log run.npz``:
   the loop with a live status line (time, phi, transverse error, torque, overruns); the rig is
-  opened by :func:`~butterfly_edu.rig.backends.open_rig`, whose registry lists the schemes;
+  opened by :func:`~butterfly_edu.rig.backends.open_rig`, whose registry lists the schemes; on a
+  real rig (``udp://``) a solution planned for parameters other than the lab rig's
+  (``--rig-preset``/``--rig-params``, as for ``check``) is refused in one line, unless ``--any-preset``;
 - ``rig emulate --port N [--preset P]``: the emulator in the foreground
   (prints ``listening on HOST:PORT``; Ctrl-C or SIGTERM end it);
 - ``rig check SOLUTION [--rig-preset ntnu2021 | --rig-params lab.json]``:
@@ -67,6 +69,12 @@ def _parser():
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--deadline", type=float, default=None, help="controller deadline (s), default one period")
     run.add_argument("--key-file", default=None, help="shared MAC key for udp:// (as for rig emulate)")
+    run_rig = run.add_mutually_exclusive_group()
+    run_rig.add_argument("--rig-preset", default=None,
+                         help=f"udp://: the lab rig's preset (default ${RIG_PRESET_VARIABLE} or {DEFAULT_RIG_PRESET})")
+    run_rig.add_argument("--rig-params", default=None, help="udp://: the lab rig's preset file (from 'rig identify --out')")
+    run.add_argument("--any-preset", action="store_true",
+                     help="udp://: run a solution planned for parameters other than the lab rig's")
     emulate = commands.add_parser("emulate", help="serve the digital twin over UDP")
     emulate.add_argument("--port", type=int, default=0)
     emulate.add_argument("--host", default="127.0.0.1")
@@ -411,6 +419,16 @@ def _run(args):
         return 2
     solution = load_solution(args.solution)
     options = {}
+    if entry.scheme == "udp" and not args.any_preset:
+        # A real rig: the solution must be planned and designed for the lab rig's parameters.
+        lab = rig_parameters(args.rig_preset, args.rig_params)
+        mismatch = parameter_mismatch(solution.robot.params, lab)
+        if mismatch:
+            where, theirs, ours = mismatch
+            print(f"butterfly-edu rig run: error: {args.solution}: planned for other parameters than the lab rig "
+                  f"({lab.name}): field '{where}' is {theirs}, the rig has {ours} (--any-preset runs it anyway)",
+                  file=sys.stderr)
+            return 2
     if entry.scheme == "udp":
         from .protocol import load_key
 
