@@ -101,8 +101,8 @@ def test_a_late_twin_that_says_so_is_held_as_well_as_a_prompt_one(solution, tmp_
     prompt, _ = _xi_rms(SimRig(solution.robot, start, seed=2), solution, tmp_path)
     blind, _ = _xi_rms(_LateTwin(solution.robot, start, seed=2, declares=False), solution, tmp_path)
     told, arrays = _xi_rms(_LateTwin(solution.robot, start, seed=2), solution, tmp_path)
-    # Measured (seeds 0-3, 5 s): prompt 0.13-0.14, one period late 0.32-0.34, late with the
-    # prediction 0.13-0.14. The bounds sit between those groups.
+    # Measured (seeds 0-3, these 3 s runs): prompt 0.11-0.12, one period late 0.27-0.29 (2.3-2.4x),
+    # late with the prediction 0.11-0.12 (1.00-1.05x). The bounds sit between those groups.
     assert blind > 1.8 * prompt, (prompt, blind)
     assert told < 1.25 * prompt, (prompt, told)
     controlled = np.isfinite(arrays["phi_hat"])
