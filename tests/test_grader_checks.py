@@ -90,7 +90,7 @@ def test_reduced_references_equal_the_library_coefficients(case):
 
 
 def test_hidden_zero_cases_have_zeros_and_none():
-    counts = [len(ref.reduced_functions(key)[1].alpha_zeros(lo, hi)) for key, lo, hi in items.ZERO_CASES]
+    counts = [len(ref.reduced_functions(key)[1].alpha_zeros(lo, hi)) for key, lo, hi in items.ASSIGNMENT_CHECKS["a4"].ZERO_CASES]
     assert counts[0] > 0 and counts[1] == 0 and counts[2] > 0
 
 
@@ -131,7 +131,7 @@ def test_lab_transverse_reference_equals_the_controllers_own_coordinates():
 
     lin = ref.lab_linearization()
     controller = OrbitalStabilizer.from_gains(ref.planning_robot(), ref.lab_orbit(), lin, np.zeros((lin.phi.size, 3)))
-    for state in items.lab._states():
+    for state in items.ASSIGNMENT_CHECKS["a6"]._states():
         assert np.allclose(ref.lab_transverse(*state), controller.transverse_state(*state), atol=2e-3)  # linear tables
 
 
@@ -211,10 +211,10 @@ def test_anti_copy_rule_ignores_comments_and_strings_and_follows_aliases():
                               forbidden) == "geometry"  # the same line as IPython's In holds it
     assert library_names_used(["geometry = 'mine'\nrobot = 3"], items.FORCE_NAMES) is None
     # anywhere=True (assignments 5-6): the name in code counts without an import, a comment does not
-    assert library_names_used(["plan = be.plan_orbit(robot)"], items.PLANNER_NAMES, anywhere=True) == "plan_orbit"
-    assert library_names_used(["# plan_orbit would do it for me, I did not call it"], items.PLANNER_NAMES,
+    assert library_names_used(["plan = be.plan_orbit(robot)"], items.ASSIGNMENT_CHECKS["a5"].PLANNER_NAMES, anywhere=True) == "plan_orbit"
+    assert library_names_used(["# plan_orbit would do it for me, I did not call it"], items.ASSIGNMENT_CHECKS["a5"].PLANNER_NAMES,
                               anywhere=True) is None
-    assert library_names_used(["design = 3"], items.lab.DESIGN_NAMES, anywhere=True) is None
+    assert library_names_used(["design = 3"], items.ASSIGNMENT_CHECKS["a6"].DESIGN_NAMES, anywhere=True) is None
 
 
 def test_a_comment_naming_the_library_costs_nothing_through_the_check(monkeypatch, capsys):
@@ -299,7 +299,7 @@ def test_polar_only_formulas_lose_the_points(capsys):
 
 
 def test_every_parameter_differs_between_the_hidden_robots_of_alpha_beta_gamma():
-    values = [ref.reduced_data(key)[0] for key in items.REDUCED_CASES]
+    values = [ref.reduced_data(key)[0] for key in items.ASSIGNMENT_CHECKS["a4"].REDUCED_CASES]
     for name in ("m", "J_b", "J_f", "R", "g"):
         assert len({float(v[name]) for v in values}) == len(values), name
 

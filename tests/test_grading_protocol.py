@@ -203,3 +203,41 @@ def test_a_folder_without_one_master_or_with_a_bad_test_cell_is_named(tmp_path):
     (folder / "demo.md").write_text(DEMO.replace("grade_id: test_x", "grade_id: x"))
     with pytest.raises(ValueError, match="must be test_<item>"):
         build_sources.discover(tmp_path)
+
+
+DEMO_CHECKS = '''from checks.core import graded
+
+
+@graded(1)
+def check_x(x):
+    print("✓ x is right" if x == 2 else "✗ x is not right")
+    return 1.0 if x == 2 else 0.0
+'''
+
+DEMO_MISTAKES = '''from checks.mistakes import Mistake
+
+CATALOGUE = (Mistake("a7.off_by_one", "x", lambda right, S: right + 1, "one too many"),)
+'''
+
+REGISTERED = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from checks import items, mistakes
+print(json.dumps({"points": items.POINTS.get(("a7", "x")), "score": items.grade("x", {"x": 2}),
+                  "wrong": items.grade("x", {"x": 3}), "mistakes": [m.id for m in mistakes.for_item("a7", "x")],
+                  "a1": len(items.checks_of("a1"))}))
+"""
+
+
+def test_one_more_folder_registers_its_checks_and_mistakes(tmp_path):
+    course = tmp_path / "grader"
+    shutil.copytree(GRADER, course, ignore=shutil.ignore_patterns("__pycache__", "gradebook.db", "source"))
+    demo = protocol.assignment_folder(course, "a7_demo")
+    demo.mkdir()
+    (demo / "demo.md").write_text(DEMO)
+    (demo / "checks.py").write_text(DEMO_CHECKS)
+    (demo / "mistakes.py").write_text(DEMO_MISTAKES)
+    done = subprocess.run([sys.executable, "-c", REGISTERED, str(course)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result == {"points": 1, "score": 1.0, "wrong": 0.0, "mistakes": ["a7.off_by_one"], "a1": 8}

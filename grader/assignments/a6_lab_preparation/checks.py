@@ -26,9 +26,9 @@ import os
 
 import numpy as np
 
-from . import mistakes as catalogue
-from . import reference as ref
-from .core import AnswerError, graded
+from checks import mistakes as catalogue
+from checks import reference as ref
+from checks.core import AnswerError, graded
 
 __all__ = ["check_transverse_coordinates", "check_convergence", "check_robustness", "check_solution_file",
            "FILE_ANSWERS", "ANSWER_OF"]
