@@ -90,11 +90,11 @@ def _reduced_coefficients(data):
     """alpha, beta, gamma of one robot and servo constraint, as the checks give them (cached per case)."""
     key = json.dumps(data, sort_keys=True)
     if key not in _BUILT:
+        from butterfly_edu.parameters import RobotParameters
         from butterfly_edu.planning import FAMILIES
         from butterfly_edu.robot import ButterflyRobot
-        from butterfly_edu.solution import _parameters_from, _Reader
 
-        robot = ButterflyRobot(_parameters_from(_Reader("answer spec", {"parameters": data["robot"]})))
+        robot = ButterflyRobot(RobotParameters.from_dict(data["robot"], "answer spec robot"))
         vhc = FAMILIES[data["family"]](robot, tuple(data["parameters"]))
         _BUILT[key] = robot.reduced_dynamics(vhc)
     return _BUILT[key]

@@ -32,18 +32,16 @@ _PREPARED = []
 
 def _constraint_family(vhc):
     """``(family, parameters)`` of a hidden servo constraint, as ``butterfly_edu.planning.FAMILIES`` builds it."""
-    origin = getattr(vhc, "_functions", (None,))[0]
+    origin = vhc.functions[0]
     qualname = getattr(origin, "__qualname__", "")
     family = "nearly_level" if qualname.startswith("nearly_level_constraint") else "fourier"
     return family, [float(v) for v in vhc.parameters]
 
 
 def _case_description(key):
-    from butterfly_edu.solution import _parameters_to_dict
-
     robot, vhc = ref.hidden_robots()[key]
     family, parameters = _constraint_family(vhc)
-    return {"robot": json.loads(json.dumps(_parameters_to_dict(robot.params))), "family": family,
+    return {"robot": json.loads(json.dumps(robot.params.to_dict())), "family": family,
             "parameters": parameters}
 
 
