@@ -34,8 +34,8 @@ sys.path.insert(0, str(ROOT / "lectures"))
 import butterfly_edu as be  # noqa: E402
 from butterfly_edu import drawing  # noqa: E402
 from butterfly_edu.geometry import BallCurve, Butterfly  # noqa: E402
-from butterfly_edu.planning import periodic_orbit  # noqa: E402
-from lecture_tools import CurveExplorer, ServoExplorer, _family  # noqa: E402
+from butterfly_edu.planning import family_named, periodic_orbit  # noqa: E402
+from lecture_tools import CurveExplorer, ServoExplorer  # noqa: E402
 
 TARGET = 0.100  # s per slider update
 
@@ -70,7 +70,7 @@ def curve_baseline(a_mm, b_mm, R_mm):
 
 def servo_baseline(robot, family, c, speed):
     figure, axes = plt.subplots(1, 3, figsize=(14, 4.5), dpi=96)
-    vhc = _family(robot, family, c)
+    vhc = family_named(family)(robot, (c,))
     reduced = robot.reduced_dynamics(vhc)
     drawing.plot_alpha_beta_gamma(reduced, phi_range=(0.0, np.pi), ax=axes[0], n=181)
     try:
