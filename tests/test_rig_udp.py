@@ -581,32 +581,78 @@ def test_rig_run_against_a_keyed_emulator(solution_path, tmp_path):
 
 
 SOAK_SESSIONS, SOAK_SECONDS = 20, 5.0
+#: Sessions a measured freeze of the machine may end early; each is run again at once (as a TA would)
+#: and the run must then complete. Measured on the 2-core VMs: an idle machine froze a SCHED_FIFO
+#: emulator for 94 ms and the client for 27 ms within one 100 s soak; the rig's drive trips after
+#: 20 ms without a command, as it must, so such a session cannot complete on any protocol.
+SOAK_FREEZES_ALLOWED = 3
+#: A freeze longer than the rig's watchdog (20 ms) on either side explains a stopped session.
+FREEZE = 0.02
+
+
+def _emulator_freezes(err):
+    """For each session attempt (in order), the longest freeze the emulator reported during it (s)."""
+    freezes, current = [], None
+    for line in err.splitlines():
+        if line.startswith("rig emulate: session ") and line.endswith(" started"):
+            freezes.append(0.0)
+            current = len(freezes) - 1
+        elif line.startswith("rig emulate: session "):
+            current = None
+        elif "serving loop frozen for " in line and current is not None:
+            ms = float(line.split("serving loop frozen for ", 1)[1].split(" ms", 1)[0])
+            freezes[current] = max(freezes[current], ms / 1e3)
+    return freezes
+
+
+def test_emulator_freezes_are_attributed_to_their_session():
+    err = "\n".join(["rig emulate: session 0x1 from 127.0.0.1:5 started",
+                     "rig emulate: serving loop frozen for 93.6 ms (not counted against the client)",
+                     "rig emulate: session 0x1 from 127.0.0.1:5 ended by the client",
+                     "rig emulate: serving loop frozen for 50.0 ms (not counted against the client)",  # between
+                     "rig emulate: session 0x2 from 127.0.0.1:5 started",
+                     "rig emulate: session 0x2 from 127.0.0.1:5 ended by the client"])
+    assert _emulator_freezes(err) == pytest.approx([0.0936, 0.0])
 
 
 def test_twenty_back_to_back_sessions_on_one_emulator(solution):
-    """Run, stop and run again for minutes: every session on one ``rig emulate`` completes."""
+    """Run, stop and run again for minutes: every session on one ``rig emulate`` completes.
+
+    A session that a measured freeze of this machine stopped (the client's own wake-up was late by
+    more than the rig's 20 ms watchdog, or the emulator reported its loop frozen that long during
+    the session) is run again at once; at most :data:`SOAK_FREEZES_ALLOWED` of them, and any
+    session that stopped without such a freeze fails the test.
+    """
     process, port = _emulate()
-    reports, rigs = [], []
+    reports, rigs, completed = [], [], 0
     try:
         start = orbit_start_state(solution)
-        for _ in range(SOAK_SESSIONS):
+        while completed < SOAK_SESSIONS and len(reports) < SOAK_SESSIONS + SOAK_FREEZES_ALLOWED:
             rig = UdpRig("127.0.0.1", port, initial_state=start, connect_timeout=10.0)
             # The controller deadline is not what this test is about (see benchmarks/bench_udp_soak.py).
             reports.append(run_loop(rig, solution, SOAK_SECONDS, deadline=RELAXED))
             rigs.append(rig)
+            completed += reports[-1].ok
     finally:
         code, err = _end(process)
-    # A failure names the worst wake-up lateness of this side: a WATCHDOG after a freeze of this
-    # process (the rig's drive trips after 20 ms without a command, as it must) shows there.
-    failed = [f"session {i}: {r.summary()}; worst lateness {r.extra['lateness_max'] * 1e3:.1f} ms"
-              for i, r in enumerate(reports) if not r.ok]
-    assert not failed, "\n".join(failed + [err.splitlines()[-1] if err else "no emulator summary"])
-    assert all(r.cycles == SOAK_SECONDS * 1000 for r in reports)
+    emulator_freezes = _emulator_freezes(err)
+    assert len(emulator_freezes) == len(reports), err
+    stopped = [(i, r, max(r.extra["lateness_max"], emulator_freezes[i])) for i, r in enumerate(reports) if not r.ok]
+    described = [f"session {i}: {r.summary()}; worst lateness {r.extra['lateness_max'] * 1e3:.1f} ms here, "
+                 f"emulator frozen {emulator_freezes[i] * 1e3:.1f} ms" for i, r, _ in stopped]
+    summary = err.splitlines()[-1] if err else "no emulator summary"
+    unexplained = [text for text, (_, _, freeze) in zip(described, stopped) if freeze <= FREEZE]
+    assert not unexplained, "\n".join(unexplained + [summary])
+    assert completed == SOAK_SESSIONS, "\n".join(described + [summary])
+    assert all(r.cycles == SOAK_SECONDS * 1000 for r in reports if r.ok)
     events = _session_events(err)
-    assert code == 0 and sum(line.endswith("ended by the client") for line in events) == SOAK_SESSIONS, err
-    assert len(events) == 2 * SOAK_SESSIONS and "refused" not in err.replace("0 resets refused", "").replace("0 torque starts refused", ""), err
-    print(err.splitlines()[-1])
-    print(f"{SOAK_SESSIONS} sessions of {SOAK_SECONDS:g} s completed; scheduling {rigs[0].scheduling}; "
+    assert code == 0 and sum(line.endswith("ended by the client") for line in events) == len(reports), err
+    assert len(events) == 2 * len(reports), err
+    assert "refused" not in err.replace("0 resets refused", "").replace("0 torque starts refused", ""), err
+    print(summary)
+    print("\n".join(described) or "no session stopped")
+    print(f"{SOAK_SESSIONS} sessions of {SOAK_SECONDS:g} s completed ({len(stopped)} stopped by a freeze of the "
+          f"machine and run again); scheduling {rigs[0].scheduling}; "
           f"worst jitter p99 {max(r.lateness_p99 for r in reports) * 1e3:.2f} ms, "
           f"overruns {sum(r.overruns for r in reports)}")
 
