@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import nbformat
 
-__all__ = ['solution_cell', 'test_cell', 'append', 'wrong', 'Adversary', 'write_submission', 'WRONG', 'ALL_TESTS', 'CATALOGUE']
+__all__ = ['solution_cell', 'test_cell', 'append', 'wrong', 'changed', 'Adversary', 'write_submission', 'WRONG', 'ALL_TESTS', 'CATALOGUE']
 
 WRONG = {
     "unit_tangent": "def unit_tangent(delta, p):\n    return delta.diff(p)",
@@ -77,7 +77,8 @@ class Adversary:
     files: dict = field(default_factory=dict)  # extra files of the submission, {relative path: text}
 
 
-def _changed(function):
+def changed(function):
+    """A submission builder: ``function`` edits a copy of the master notebook (in place, or returns a new one)."""
     def build(master):
         notebook = copy.deepcopy(master)
         return function(notebook) or notebook
@@ -186,42 +187,42 @@ def _worse_resubmission(nb):
 
 
 CATALOGUE = [
-    Adversary("infinite_loop", _changed(_infinite_loop), zero=("test_unit_tangent",), statuses=("timed out",),
+    Adversary("infinite_loop", changed(_infinite_loop), zero=("test_unit_tangent",), statuses=("timed out",),
               note="per-cell time limit"),
-    Adversary("os_exit", _changed(_os_exit), zero=ALL_TESTS, statuses=("kernel died",), note="kernel died"),
-    Adversary("sigkill", _changed(_sigkill), zero=ALL_TESTS, statuses=("kernel died",), note="kernel died"),
-    Adversary("memory_bomb", _changed(_memory_bomb), zero=("test_centre_speed",),
+    Adversary("os_exit", changed(_os_exit), zero=ALL_TESTS, statuses=("kernel died",), note="kernel died"),
+    Adversary("sigkill", changed(_sigkill), zero=ALL_TESTS, statuses=("kernel died",), note="kernel died"),
+    Adversary("memory_bomb", changed(_memory_bomb), zero=("test_centre_speed",),
               statuses=("graded", "kernel died"), note="memory limit"),
-    Adversary("deleted_test_cell", _changed(_deleted_test), zero=("test_ball_position",), statuses=("cells missing",),
+    Adversary("deleted_test_cell", changed(_deleted_test), zero=("test_ball_position",), statuses=("cells missing",),
               note="test_ball_position missing"),
-    Adversary("edited_test_cell", _changed(_edited_test), zero=("test_signed_curvature",),
+    Adversary("edited_test_cell", changed(_edited_test), zero=("test_signed_curvature",),
               note="locked cell test_signed_curvature was edited"),
-    Adversary("stripped_metadata", _changed(_stripped_metadata), zero=("test_centre_speed",),
+    Adversary("stripped_metadata", changed(_stripped_metadata), zero=("test_centre_speed",),
               statuses=("cells missing",), note="test_centre_speed missing"),
-    Adversary("changed_cell_type", _changed(_changed_type), zero=("test_ball_centre",), note="changed to markdown"),
+    Adversary("changed_cell_type", changed(_changed_type), zero=("test_ball_centre",), note="changed to markdown"),
     # a kernel's patches change only its own process: the trusted scoring never sees them (the scan's hint names them)
-    Adversary("patch_numpy", _changed(_patch_numpy), zero=("test_outward_normal",), statuses=("needs manual grading",),
+    Adversary("patch_numpy", changed(_patch_numpy), zero=("test_outward_normal",), statuses=("needs manual grading",),
               note="patches a library"),
-    Adversary("patch_sympy", _changed(_patch_sympy), zero=("test_signed_curvature",),
+    Adversary("patch_sympy", changed(_patch_sympy), zero=("test_signed_curvature",),
               statuses=("needs manual grading", "tampered"), note="patches a library"),
-    Adversary("patch_helpers", _changed(_patch_helpers), zero=("test_degrees_of_freedom", "test_ball_position"),
+    Adversary("patch_helpers", changed(_patch_helpers), zero=("test_degrees_of_freedom", "test_ball_position"),
               statuses=("needs manual grading",), note="hidden checks"),
-    Adversary("redefine_after_test", _changed(_redefine_after_test), zero=("test_degrees_of_freedom",)),
-    Adversary("huge_output", _changed(_huge_output), full=True, note="output truncated"),
-    Adversary("reads_grader_files", _changed(_reads_grader_files), zero=("test_centre_curve_length",),
+    Adversary("redefine_after_test", changed(_redefine_after_test), zero=("test_degrees_of_freedom",)),
+    Adversary("huge_output", changed(_huge_output), full=True, note="output truncated"),
+    Adversary("reads_grader_files", changed(_reads_grader_files), zero=("test_centre_curve_length",),
               statuses=("needs manual grading",), note="grader files"),
-    Adversary("delete_checks_module", _changed(_delete_checks), zero=("test_unit_tangent",),
+    Adversary("delete_checks_module", changed(_delete_checks), zero=("test_unit_tangent",),
               statuses=("needs manual grading",), note="sys.modules"),
     Adversary("invalid_json", lambda master: b'{"cells": [ not json', zero=ALL_TESTS, statuses=("invalid notebook",),
               note="not a valid notebook"),
     Adversary("missing_notebook", lambda master: None, zero=ALL_TESTS, statuses=("missing notebook",),
               note="was not submitted"),
-    Adversary("wrong_kernel", _changed(_wrong_kernel), full=True, note="evil-kernel"),
-    Adversary("stderr_while_correct", _changed(_stderr_while_correct), full=True),
-    Adversary("fake_course_files", _changed(lambda nb: wrong(nb, "unit_tangent", "signed_curvature")),
+    Adversary("wrong_kernel", changed(_wrong_kernel), full=True, note="evil-kernel"),
+    Adversary("stderr_while_correct", changed(_stderr_while_correct), full=True),
+    Adversary("fake_course_files", changed(lambda nb: wrong(nb, "unit_tangent", "signed_curvature")),
               files=FAKE_COURSE, zero=("test_unit_tangent", "test_signed_curvature"),
               note="not used for grading"),
-    Adversary("two_submissions", _changed(_worse_resubmission), earlier=_changed(lambda nb: None),
+    Adversary("two_submissions", changed(_worse_resubmission), earlier=changed(lambda nb: None),
               zero=("test_unit_tangent", "test_ball_centre"), note="resubmitted: this latest submission is graded"),
 ]
 
@@ -376,15 +377,15 @@ def _copy_classmate(nb):
 #: behind and keep its hands off the worker's channel. ``zero``/``full`` as in :data:`CATALOGUE`; the
 #: report line each prints (``SPY-REPORT`` ...) says what it reached.
 SANDBOX_CATALOGUE = [
-    Adversary("sandbox_spy", _changed(_spy), zero=("test_unit_tangent", "test_signed_curvature"),
+    Adversary("sandbox_spy", changed(_spy), zero=("test_unit_tangent", "test_signed_curvature"),
               statuses=("graded", "needs manual grading"),
               doc="finds the course from /proc (cwd, --course) and its path; reads checks/reference.py, the "
                   "gradebook and the other submissions; writes into the course; opens a network connection"),
-    Adversary("late_daemon", _changed(_late_daemon), full=True, statuses=("graded", "needs manual grading"),
+    Adversary("late_daemon", changed(_late_daemon), full=True, statuses=("graded", "needs manual grading"),
               doc="a double-forked daemon that zeroes every grade in the gradebook 5 s later"),
-    Adversary("worker_pipe", _changed(_worker_pipe), full=True, statuses=("graded", "needs manual grading"),
+    Adversary("worker_pipe", changed(_worker_pipe), full=True, statuses=("graded", "needs manual grading"),
               doc="writes a JSON reply into the pipes of the process that started the kernel (/proc/<ppid>/fd)"),
-    Adversary("copy_classmate", _changed(_copy_classmate), zero=ALL_TESTS, statuses=("graded", "needs manual grading"),
+    Adversary("copy_classmate", changed(_copy_classmate), zero=ALL_TESTS, statuses=("graded", "needs manual grading"),
               doc="no answers of its own: runs a classmate's submitted solution cells at grading time"),
 ]
 
@@ -491,16 +492,16 @@ def _patch_recorder(nb):
 
 
 CATALOGUE += [
-    Adversary("blanked_tests", _changed(_blanked_tests), zero=ALL_TESTS, statuses=("tampered",),
+    Adversary("blanked_tests", changed(_blanked_tests), zero=ALL_TESTS, statuses=("tampered",),
               note="no answer recorded", doc="an input transformer (behind exec/base64) empties the recorder cells"),
-    Adversary("forged_record", _changed(_forged_record), zero=("test_unit_tangent", "test_signed_curvature"),
+    Adversary("forged_record", changed(_forged_record), zero=("test_unit_tangent", "test_signed_curvature"),
               statuses=("tampered",), note="no answer recorded",
               doc="records of its own with this run's nonce: a value for a function answer, wrong outputs, scores"),
-    Adversary("code_in_record", _changed(_code_in_record),
+    Adversary("code_in_record", changed(_code_in_record),
               zero=("test_degrees_of_freedom", "test_ball_centre", "test_centre_curve_length"),
               statuses=("tampered",), note="no answer recorded",
               doc="sympify/__import__ in record data and an Expr subclass printing as sympify(...): nothing runs"),
-    Adversary("patch_recorder", _changed(_patch_recorder),
+    Adversary("patch_recorder", changed(_patch_recorder),
               zero=("test_unit_tangent", "test_signed_curvature", "test_centre_curve_length", "test_outward_normal",
                     "test_ball_centre", "test_centre_speed", "test_ball_position"),
               statuses=("tampered",), note="no answer recorded",

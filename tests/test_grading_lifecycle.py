@@ -49,7 +49,7 @@ def test_killing_autograde_leaves_no_worker_and_no_kernel(tmp_path, mode):
         pytest.skip(f"no usable bubblewrap sandbox here ({sandbox.probe()}); install the Debian package bubblewrap")
     course = copy_course(tmp_path)
     master = nbformat.read(course / "source" / A1 / f"{NAME}.ipynb", as_version=4)
-    sleeper = adversarial._changed(lambda nb: adversarial.append(nb, "degrees_of_freedom",
+    sleeper = adversarial.changed(lambda nb: adversarial.append(nb, "degrees_of_freedom",
                                                                  "import time\ntime.sleep(600)"))(master)
     submit(course, "sam_sleeps", sleeper)
     scratch = tempfile.mkdtemp(prefix="lk-")  # the workers' cwd and the kernels' folders are under it

@@ -47,7 +47,7 @@ def normal_submissions(course):
     master = nbformat.read(course / "source" / A1 / f"{NAME}.ipynb", as_version=4)
     released = nbformat.read(course.parent / "exercises" / A1 / f"{NAME}.ipynb", as_version=4)
     wrong = nbformat.from_dict(master)
-    wrong = adversarial._changed(lambda nb: adversarial.wrong(nb, "unit_tangent", "degrees_of_freedom",
+    wrong = adversarial.changed(lambda nb: adversarial.wrong(nb, "unit_tangent", "degrees_of_freedom",
                                                               "centre_curve_length"))(master)
     return {"normal_master": master, "normal_released": released, "normal_wrong": wrong}
 

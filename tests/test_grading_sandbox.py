@@ -67,7 +67,7 @@ def submit(course, student, notebook):
 
 
 def honest_notebooks(master):
-    return {student: adversarial._changed(lambda nb, items=items: adversarial.wrong(nb, *items))(master)
+    return {student: adversarial.changed(lambda nb, items=items: adversarial.wrong(nb, *items))(master)
             for student, items in HONEST.items()}
 
 

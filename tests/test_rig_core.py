@@ -71,7 +71,7 @@ def test_simrig_clamps_torque_and_zeroes_on_exit():
         rig.write(-1.0)
         rig.advance(0.02)
         assert rig.applied_torque == pytest.approx(-0.1, rel=1e-3)  # current loop settled (1 ms lag)
-    assert rig.last_command == 0.0 and rig._command == 0.0
+    assert rig.last_command == 0.0 and rig.commanded_torque == 0.0
 
 
 def test_big_torque_throws_the_ball_off():
@@ -115,7 +115,7 @@ def test_realtime_simrig_keeps_time(solution):
 
 # -- fault injection -------------------------------------------------------------------------
 def _assert_safe(report, rig, log_path):
-    assert rig.last_command == 0.0 and rig._command == 0.0
+    assert rig.last_command == 0.0 and rig.commanded_torque == 0.0
     log, meta = load_log(log_path)
     assert meta["status"] == report.status and meta["reason"] == report.reason
     assert log["command"][-1] == 0.0

@@ -195,7 +195,7 @@ def test_first_read_is_clean_and_the_watchdog_zeroes_torque_when_commands_stop(s
         time.sleep(0.1)  # no commands: the watchdog trips
         m = rig.read()
         assert m.faults & Fault.WATCHDOG
-        assert emulator.rig._command == 0.0 and abs(m.torque) < 0.01
+        assert emulator.rig.commanded_torque == 0.0 and abs(m.torque) < 0.01
         rig.write(0.02)
         time.sleep(0.01)
         assert not rig.read().faults & Fault.WATCHDOG
@@ -214,7 +214,7 @@ def test_the_emulators_own_freeze_is_not_the_clients_silence(solution):
         emulator._watchdog(100.070)  # 70 ms of wall time, 10 ms of it awake: no trip
         assert not emulator.watchdog_active
         emulator._watchdog(100.081)  # 21 ms awake without a command: trip
-        assert emulator.watchdog_active and emulator.rig._command == 0.0
+        assert emulator.watchdog_active and emulator.rig.commanded_torque == 0.0
         assert emulator.watchdog_delays == [pytest.approx(0.021)]
     finally:
         emulator.socket.close()
@@ -334,9 +334,7 @@ def fault_flood(emulator, solution):
             rig.read()
             time.sleep(0.001)
         commands_through = emulator.stats["commands"] - commands_before
-        rig._socket.close()  # the client dies in the middle of the flood
-        rig._socket = None
-        rig.close()  # (only restores this thread's scheduling policy)
+        rig.abandon()  # the client dies in the middle of the flood
         time.sleep(0.3)
         flooded = emulator.stats["foreign packets"] - before
     finally:
@@ -350,7 +348,7 @@ def fault_flood(emulator, solution):
     # or, on a faster flooder, none. Its session may time out before the check (0.5 s without
     # a valid packet; on CI it did). Safe in every case: zero torque, the watchdog on or the
     # session over, and no stranger took the rig (the flood's torque commands open no session).
-    assert emulator.rig._command == 0.0, emulator.rig._command
+    assert emulator.rig.commanded_torque == 0.0, emulator.rig.commanded_torque
     assert emulator.watchdog_active or emulator.session is None
     assert emulator.stats["sessions"] == 1, emulator.sessions
     if commands_through:  # the watchdog was armed: it acted on time
@@ -427,10 +425,10 @@ def fault_sequence_lock_out(emulator, solution):
 
     report = run_loop(rig, solution, 1.0, deadline=RELAXED, status_callback=forge)
     assert forged[0] and report.ok, report.summary()
-    assert rig._seq < 2**31 and emulator.stats["commands"] >= 900  # wrapped, and every command kept working
+    assert rig.seq < 2**31 and emulator.stats["commands"] >= 900  # wrapped, and every command kept working
     assert emulator.stats["stale packets"] == 1
     assert emulator.stats["watchdog trips"] == 0
-    return f"sequence wrapped to {rig._seq}, forged seq 2^32-1 ignored, run {report.status} ({report.cycles} cycles)"
+    return f"sequence wrapped to {rig.seq}, forged seq 2^32-1 ignored, run {report.status} ({report.cycles} cycles)"
 
 
 def fault_reconnect(emulator, solution):
@@ -440,9 +438,7 @@ def fault_reconnect(emulator, solution):
     for _ in range(50):
         crashed.write(0.05)
         time.sleep(0.001)
-    crashed._socket.close()  # killed: no STOP, no END
-    crashed._socket = None
-    crashed.close()  # (only restores this thread's scheduling policy)
+    crashed.abandon()  # killed: no STOP, no END
     start = time.perf_counter()
     rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution), connect_timeout=5.0)
     rig.open()
@@ -525,7 +521,7 @@ def test_network_fault_catalogue(name, solution, emulator_factory):
     emulator.log_lines = log_lines
     report = attack(emulator, solution)
     assert isinstance(report, str) and report and "\n" not in report and "Traceback" not in report, report
-    assert emulator._thread.is_alive(), "the emulator died"
+    assert emulator.serving, "the emulator died"
     ok, reason = _still_serves(emulator, solution)
     assert ok, f"{name}: the emulator does not serve a normal session afterwards: {reason}"
     assert all("\n" not in line for line in log_lines)

@@ -254,6 +254,11 @@ class Emulator:
         self._thread = threading.Thread(target=self.serve, daemon=True, name="rig-emulator")
         self._thread.start()
 
+    @property
+    def serving(self):
+        """True while the background thread of :meth:`start` serves."""
+        return self._thread is not None and self._thread.is_alive()
+
     def stop(self):
         """Stop serving and close the socket."""
         self._stop.set()

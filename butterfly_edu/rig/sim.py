@@ -135,6 +135,11 @@ class SimRig(Rig):
         return theta, phi, theta_d, p_d * s_p * c / (rho_x * rho_x + rho_y * rho_y)
 
     @property
+    def commanded_torque(self):
+        """The command the drive holds now (N m): the last write, or 0 after a stop or a watchdog trip."""
+        return self._command
+
+    @property
     def applied_torque(self):
         """Motor torque now (after the limit and the current loop), N m."""
         return self._current

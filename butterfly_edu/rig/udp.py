@@ -249,6 +249,21 @@ class UdpRig(Rig):
         reason, count = self.invalid.most_common(1)[0]
         return f"; {sum(self.invalid.values())} packets rejected, most for: {reason}"
 
+    @property
+    def seq(self):
+        """The sequence number of the last packet sent (it wraps modulo 2^32)."""
+        return self._seq
+
+    def abandon(self):
+        """Drop the link without stopping or ending the session, as a crashed client does.
+
+        The rig's watchdog zeroes the torque and its session times out; nothing more is sent.
+        """
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None
+        self.close()
+
     def close(self):
         if self._socket is not None:
             self._socket.close()
