@@ -286,8 +286,4 @@ def test_the_rig_package_imports_no_private_names_across_modules():
             if isinstance(node, ast.ImportFrom) and node.module != "__future__":
                 found += [f"{path.name}: {alias.name}" for alias in node.names
                           if alias.name.startswith("_") and not alias.name.startswith("__")]
-    assert found == [] or set(found) <= KNOWN_PRIVATE_IMPORTS, sorted(set(found) - KNOWN_PRIVATE_IMPORTS)
-
-
-#: Left for their owners (the emulator builds its twin through the twin's private robot factory).
-KNOWN_PRIVATE_IMPORTS = {"emulator.py: _as_robot"}
+    assert found == [], found

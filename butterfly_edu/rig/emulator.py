@@ -68,7 +68,7 @@ from .protocol import (
     MeasurementPacket, ProtocolError, Refusal, Reset, is_newer, pack, seq_add, unpack,
 )
 from .safety import SafetyLimits
-from .sim import SimRig, _as_robot
+from .sim import SimRig, robot_of
 from .udp import request_realtime_priority
 
 __all__ = ["Emulator", "Impairment", "MAX_PACKETS_PER_CYCLE", "RECEIVE_BUDGET", "MAX_RESET_ANGLE", "STALL_GAP"]
@@ -205,7 +205,7 @@ class Emulator:
 
     def __init__(self, robot="icra2015", port=0, host="127.0.0.1", seed=0, watchdog=0.02, impairment=None,
                  noise=True, key=None, session_timeout=0.5, log=None, realtime_priority=True, initial_seq=None):
-        self.robot = _as_robot(robot)
+        self.robot = robot_of(robot)
         self.seed = seed
         self.noise = noise
         self.key = key or None

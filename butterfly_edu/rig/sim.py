@@ -44,14 +44,21 @@ from ..robot import ButterflyRobot, contact_force_terms
 from .base import Fault, Measurement, Rig, RigError, RigSpec
 from .sensors import CameraModel, Encoder
 
-__all__ = ["SimRig", "COULOMB_SMOOTHING"]
+__all__ = ["SimRig", "COULOMB_SMOOTHING", "robot_of"]
 
 #: Frame speed (rad/s) below which Coulomb friction is ramped linearly instead
 #: of switching sign, so the fixed-step integrator does not chatter at rest.
 COULOMB_SMOOTHING = 0.01
 
 
-def _as_robot(robot):
+def robot_of(robot):
+    """The :class:`ButterflyRobot` of a robot, its parameters or a preset name (what a twin accepts).
+
+    Examples
+    --------
+    >>> robot_of("ntnu2021").params.name
+    'ntnu2021'
+    """
     if isinstance(robot, ButterflyRobot):
         return robot
     if isinstance(robot, RobotParameters):
@@ -91,7 +98,7 @@ class SimRig(Rig):
 
     def __init__(self, robot="icra2015", initial_state=(0.0, 0.0, 0.0, 0.0), seed=0, realtime=False,
                  substeps=None, noise=True):
-        self.robot = _as_robot(robot)
+        self.robot = robot_of(robot)
         params = self.robot.params
         sensors, actuator = params.sensors, params.actuator
         rng = np.random.default_rng(seed)
