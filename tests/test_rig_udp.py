@@ -274,12 +274,24 @@ def test_no_rig_at_the_address_is_a_clear_error():
 
 
 # -- the network fault-injection catalogue --------------------------------------------------
-def _still_serves(emulator, solution):
-    """A normal 0.3 s session right after an attack: the emulator is healthy."""
-    rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution), key=emulator.key or b"",
-                 connect_timeout=5.0)
-    report = run_loop(rig, solution, 0.3, deadline=RELAXED)
-    return report.ok and rig.stats["measurements"] > 0, report.reason
+def _still_serves(emulator, solution, attempts=3):
+    """A normal 0.3 s session right after an attack: the emulator is healthy.
+
+    A session that a measured freeze of the machine stopped (this process's wake-up, or the
+    emulator's serving loop, late by more than the rig's 20 ms watchdog: see the soak below) is
+    run again, ``attempts`` in all; one that stopped without such a freeze fails at once.
+    """
+    for _ in range(attempts):
+        emulator.worst_stall = 0.0  # the emulator's longest freeze during this session
+        rig = UdpRig(*emulator.address, initial_state=orbit_start_state(solution), key=emulator.key or b"",
+                     connect_timeout=5.0)
+        report = run_loop(rig, solution, 0.3, deadline=RELAXED)
+        if report.ok and rig.stats["measurements"] > 0:
+            return True, report.reason
+        freeze = max(report.extra["lateness_max"], emulator.worst_stall)
+        if freeze <= FREEZE:
+            return False, f"{report.reason} (no freeze of the machine: worst {freeze * 1e3:.1f} ms)"
+    return False, f"{report.reason} ({attempts} sessions, each stopped by a freeze of the machine)"
 
 
 def _wait_for(condition, timeout=5.0):
