@@ -25,7 +25,7 @@ True
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -122,6 +122,34 @@ class ReducedDynamics:
     def coefficients(self, phi: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(alpha, beta, gamma)`` at phi."""
         return alpha_beta_gamma(self.robot, self.vhc, phi)
+
+    def coefficient_functions(self) -> tuple[Callable, Callable, Callable]:
+        """Callables ``alpha(phi)``, ``beta(phi)``, ``gamma(phi)`` that share one evaluation per float phi.
+
+        A right-hand side of the reduced dynamics asks for the three at the same phi in turn;
+        for a scalar phi they are computed once (arrays are evaluated each time).
+
+        Examples
+        --------
+        >>> import butterfly_edu as be
+        >>> from butterfly_edu.planning import nearly_level_constraint
+        >>> robot = be.ButterflyRobot()
+        >>> reduced = robot.reduced_dynamics(nearly_level_constraint(robot, 0.05))
+        >>> alpha, beta, gamma = reduced.coefficient_functions()
+        >>> [float(f(0.3)) for f in (alpha, beta, gamma)] == [float(c) for c in reduced.coefficients(0.3)]
+        True
+        """
+        last: dict = {}
+
+        def coefficient(phi, k):
+            if isinstance(phi, float) or np.ndim(phi) == 0:
+                phi = float(phi)
+                if last.get("phi") != phi:
+                    last.update(phi=phi, values=self.coefficients(phi))
+                return last["values"][k]
+            return self.coefficients(phi)[k]
+
+        return tuple((lambda phi, k=k: coefficient(phi, k)) for k in range(3))  # type: ignore[return-value]
 
     # -- singularity -------------------------------------------------------
     def alpha_zeros(self, phi_min: float = 0.0, phi_max: float = 2 * np.pi, samples: int = 4096) -> np.ndarray:

@@ -87,7 +87,7 @@ _BUILT = {}
 
 
 def _reduced_coefficients(data):
-    """alpha, beta, gamma of one robot and servo constraint, as the checks give them (cached per case)."""
+    """alpha, beta, gamma of one robot and servo constraint as callables sharing one evaluation per phi (cached per case)."""
     key = json.dumps(data, sort_keys=True)
     if key not in _BUILT:
         from butterfly_edu.parameters import RobotParameters
@@ -96,25 +96,12 @@ def _reduced_coefficients(data):
 
         robot = ButterflyRobot(RobotParameters.from_dict(data["robot"], "answer spec robot"))
         vhc = FAMILIES[data["family"]](robot, tuple(data["parameters"]))
-        _BUILT[key] = robot.reduced_dynamics(vhc)
+        _BUILT[key] = robot.reduced_dynamics(vhc).coefficient_functions()  # the same closures as the checks'
     return _BUILT[key]
 
 
 def _coefficient_function(data):
-    import numpy as np
-
-    reduced, index, last = _reduced_coefficients(data["case"]), int(data["index"]), {}
-
-    def coefficient(phi):
-        # a right-hand side asks alpha, beta, gamma at one phi in turn: compute the three once
-        if isinstance(phi, float) or np.ndim(phi) == 0:
-            phi = float(phi)
-            if last.get("phi") != phi:
-                last.update(phi=phi, values=reduced.coefficients(phi))
-            return last["values"][index]
-        return reduced.coefficients(phi)[index]
-
-    return coefficient
+    return _reduced_coefficients(data["case"])[int(data["index"])]
 
 
 #: Builders of function-valued hidden inputs: ``{"callable": name, "data": ...}`` -> a function.

@@ -36,7 +36,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from export_slides import (HIDDEN_INPUT_TAGS, ExportError, copy_assets, executed_notebook,  # noqa: E402  (a sibling script)
+from export_slides import (HIDDEN_INPUT_TAGS, ExportError, copy_assets, executed_notebook, lecture_sources,  # noqa: E402  (a sibling script)
                            export_deck, web_assets)
 
 #: The reveal.js frame (nbconvert's default width and height, in CSS pixels of the slide).
@@ -264,13 +264,8 @@ def main(argv=None):
     parser.add_argument("--fast", action="store_true", help="execute with BUTTERFLY_EDU_FAST=1 (smaller grids)")
     parser.add_argument("--only", choices=("slides", "site"), help="write only the decks or only the site")
     args = parser.parse_intermixed_args(argv)
-    available = sorted(p.name for p in HERE.glob("[0-9][0-9]_*.md"))
-    wanted = [n if n.endswith(".md") else n + ".md" for n in args.names] or available
-    unknown = [n for n in wanted if n not in available]
     try:
-        if unknown:
-            raise ExportError(f"no lecture {unknown[0]} in {HERE} (have: {', '.join(available)})")
-        build(Path(args.out), wanted, fast=args.fast, slides=args.only in (None, "slides"),
+        build(Path(args.out), lecture_sources(args.names), fast=args.fast, slides=args.only in (None, "slides"),
               site=args.only in (None, "site"))
     except (ExportError, OSError) as exc:
         print(f"build_site: error: {exc}", file=sys.stderr)

@@ -140,19 +140,25 @@ def export_deck(notebook, target):
     return target
 
 
+def lecture_sources(names):
+    """The lecture sources ``NN_name.md`` that ``names`` ask for (all when empty); ExportError for an unknown one."""
+    available = sorted(p.name for p in HERE.glob("[0-9][0-9]_*.md"))
+    wanted = [n if n.endswith(".md") else n + ".md" for n in names] or available
+    unknown = [n for n in wanted if n not in available]
+    if unknown:
+        raise ExportError(f"no lecture {unknown[0]} in {HERE} (have: {', '.join(available)})")
+    return wanted
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("out", help="output folder (made if missing)")
     parser.add_argument("names", nargs="*", help="lectures to export, e.g. 01_overview (default: all)")
     parser.add_argument("--fast", action="store_true", help="execute with BUTTERFLY_EDU_FAST=1 (smaller grids)")
     args = parser.parse_intermixed_args(argv)
-    available = sorted(p.name for p in HERE.glob("[0-9][0-9]_*.md"))
-    wanted = [n if n.endswith(".md") else n + ".md" for n in args.names] or available
-    unknown = [n for n in wanted if n not in available]
     out = Path(args.out)
     try:
-        if unknown:
-            raise ExportError(f"no lecture {unknown[0]} in {HERE} (have: {', '.join(available)})")
+        wanted = lecture_sources(args.names)
         copy_assets(web_assets(), out / "_static")
         for name in wanted:
             try:

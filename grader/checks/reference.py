@@ -417,18 +417,7 @@ def reduced_functions(key):
     """Vectorised callables alpha(phi), beta(phi), gamma(phi) of one hidden case, from the library."""
     robot, vhc = hidden_robots()[key]
     reduced = robot.reduced_dynamics(vhc)
-    last = {}
-
-    def coefficient(phi, k):
-        # a student's right-hand side asks alpha, beta, gamma at the same phi in turn: compute the three once
-        if isinstance(phi, float) or np.ndim(phi) == 0:
-            phi = float(phi)
-            if last.get("phi") != phi:
-                last.update(phi=phi, values=reduced.coefficients(phi))
-            return last["values"][k]
-        return reduced.coefficients(phi)[k]
-
-    return tuple((lambda phi, k=k: coefficient(phi, k)) for k in range(3)), reduced
+    return reduced.coefficient_functions(), reduced
 
 
 # -- assignments 5 and 6: the rig the students plan for --------------------------------------
