@@ -26,6 +26,8 @@ def margins_table(margins, requirements=None):
         ("torque limit [N m]", margins["torque_limit"], None),
         ("min |alpha| / max |alpha|", margins["min_abs_alpha_ratio"], margins.get("min_abs_alpha_at")),
     ]
+    if "min_speed_ratio" in margins:   # orbits carry it; a hand-made margins dict may not
+        rows.append(("min phi_d / mean speed", margins["min_speed_ratio"], margins.get("min_speed_at")))
     lines = [f"{'margin':28s} {'value':>10s} {'at phi [rad]':>13s}", "-" * 53]
     for name, value, where in rows:
         at = "" if where is None else f"{where:13.3f}"

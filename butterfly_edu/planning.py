@@ -71,40 +71,58 @@ def sinusoidal_constraint(c):
     return fourier_constraint([c], name=f"phi + {c:g} sin 2phi")
 
 
-def fourier_constraint(coefficients, name=None):
+def fourier_constraint(coefficients, name=None, cosines=None):
     """``Theta(phi) = phi + sum_k c_k sin(2 k phi)``: the odd, pi-symmetric Fourier family.
 
     Parameters
     ----------
     coefficients : sequence of float
         ``c_1, c_2, ...``.
+    cosines : sequence of float, optional
+        ``b_1, b_2, ...`` of even terms ``+ sum_k b_k cos(2 k phi)``. Then ``Theta - phi`` is no
+        longer odd, the reduced dynamics of a symmetric frame are no longer conservative, and
+        a motion in general does not return to its speed after a half turn.
 
     Examples
     --------
     >>> vhc = fourier_constraint([0.1, 0.02])
     >>> round(float(vhc(1.0 + np.pi) - vhc(1.0)), 12) == round(np.pi, 12)
     True
+    >>> skewed = fourier_constraint([0.1], cosines=[0.01])
+    >>> round(float(skewed(0.0)), 6), skewed.parameters, skewed.cosines
+    (0.01, (0.1,), (0.01,))
     """
     c = np.asarray(coefficients, dtype=float)
     if c.ndim != 1 or c.size == 0 or not np.all(np.isfinite(c)):
         raise ValueError(f"coefficients must be a non-empty 1-D sequence of finite numbers, got {coefficients!r}")
-    k = 2.0 * np.arange(1, c.size + 1)
+    b = np.asarray(() if cosines is None else cosines, dtype=float)
+    if b.ndim != 1 or not np.all(np.isfinite(b)):
+        raise ValueError(f"cosines must be a 1-D sequence of finite numbers, got {cosines!r}")
+    size = max(c.size, b.size)
+    c, b = np.pad(c, (0, size - c.size)), np.pad(b, (0, size - b.size))
+    k = 2.0 * np.arange(1, size + 1)
 
     def theta(phi):
         phi = np.asarray(phi, dtype=float)
-        return phi + np.sin(np.multiply.outer(phi, k)) @ c
+        angles = np.multiply.outer(phi, k)
+        return phi + np.sin(angles) @ c + np.cos(angles) @ b
 
     def theta_1(phi):
         phi = np.asarray(phi, dtype=float)
-        return 1.0 + np.cos(np.multiply.outer(phi, k)) @ (c * k)
+        angles = np.multiply.outer(phi, k)
+        return 1.0 + np.cos(angles) @ (c * k) - np.sin(angles) @ (b * k)
 
     def theta_2(phi):
         phi = np.asarray(phi, dtype=float)
-        return -(np.sin(np.multiply.outer(phi, k)) @ (c * k * k))
+        angles = np.multiply.outer(phi, k)
+        return -(np.sin(angles) @ (c * k * k)) - np.cos(angles) @ (b * k * k)
 
-    label = name or "phi + " + " + ".join(f"{v:g} sin {int(w)}phi" for v, w in zip(c, k))
+    terms = [f"{v:g} sin {int(w)}phi" for v, w in zip(c, k) if v or not b.any()]
+    terms += [f"{v:g} cos {int(w)}phi" for v, w in zip(b, k) if v]
+    label = name or "phi + " + " + ".join(terms)
     vhc = ServoConstraint(theta, theta_1, theta_2, name=label)
-    vhc.parameters = tuple(c.tolist())
+    vhc.parameters = tuple(np.asarray(coefficients, dtype=float).tolist())
+    vhc.cosines = tuple(b.tolist()) if cosines is not None else ()
     return vhc
 
 
@@ -229,8 +247,16 @@ class PeriodicOrbit:
         return np.sqrt(self.Y_spline()(reduced))
 
 
-def orbit_margins(robot, phi, F_n, F_t, torque, alpha):
+def orbit_margins(robot, phi, F_n, F_t, torque, alpha, phi_d=None):
     """Constraint margins along an orbit.
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    phi, F_n, F_t, torque, alpha : ndarray
+        On one grid over a period.
+    phi_d : ndarray, optional
+        The orbit's speed on the grid; with it the speed margin is given too.
 
     Returns
     -------
@@ -238,14 +264,30 @@ def orbit_margins(robot, phi, F_n, F_t, torque, alpha):
         ``min_normal_force`` (N), ``min_normal_force_ratio`` (``F_n / m g``),
         ``max_friction_usage`` (``|F_t| / mu_eff F_n``), ``max_torque`` (N m),
         ``torque_limit``, ``min_abs_alpha_ratio`` (``min|alpha| / max|alpha|``),
-        and the phi where each binds (``*_at``).
+        with ``phi_d`` also ``min_speed_ratio`` (``min phi_d`` over the mean speed in time,
+        ``period in phi / int dphi / phi_d``), and the phi where each binds (``*_at``).
+
+    Examples
+    --------
+    >>> import butterfly_edu as be
+    >>> robot = be.ButterflyRobot.preset("icra2015")
+    >>> orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.1), mean_speed=0.5)
+    >>> round(orbit.margins["min_speed_ratio"], 4)       # the ball all but stops once per half turn
+    0.0014
     """
     params = robot.params
     usage = robot.friction_usage(F_n, F_t)
     weight = params.mass * params.gravity
     i_n, i_t, i_u, i_a = (int(np.argmin(F_n)), int(np.argmax(usage)), int(np.argmax(np.abs(torque))),
                           int(np.argmin(np.abs(alpha))))
+    speed = {}
+    if phi_d is not None:
+        phi_d = np.asarray(phi_d, dtype=float)
+        i_v = int(np.argmin(phi_d))
+        mean_speed = float(phi[-1] - phi[0]) / float(np.trapezoid(1.0 / phi_d, phi))
+        speed = {"min_speed_ratio": float(phi_d[i_v] / mean_speed), "min_speed_at": float(phi[i_v])}
     return {
+        **speed,
         "min_normal_force": float(F_n[i_n]),
         "min_normal_force_ratio": float(F_n[i_n] / weight),
         "min_normal_force_at": float(phi[i_n]),
@@ -394,7 +436,7 @@ def _build_orbit(robot, reduced, phi, alpha, beta, gamma, Y, phi_period, time_sa
     phi_d_t = np.sqrt(CubicSpline(phi, Y, bc_type="periodic")(phi_t))
     Theta, Theta_1, _ = vhc.derivatives(phi_t)
     torque_t = reduced.servo_torque(phi_t, phi_d_t)
-    margins = orbit_margins(robot, phi, F_n, F_t, torque, alpha)
+    margins = orbit_margins(robot, phi, F_n, F_t, torque, alpha, phi_d)
     return PeriodicOrbit(vhc, phi, phi_d, Y, float(phi_period), period, time_of_phi, t, Theta, phi_t,
                          Theta_1 * phi_d_t, phi_d_t, torque_t, F_n, F_t, torque, alpha, beta, gamma, margins)
 
@@ -420,6 +462,11 @@ class PlanRequirements:
         ``|F_t| <= usage * mu_eff F_n`` everywhere (0.7 by default).
     min_alpha_ratio : float
         ``|alpha| >= ratio * max|alpha|`` (bounded away from 0).
+    min_speed_ratio : float
+        ``phi_d >= ratio * mean speed`` everywhere (0.25 by default): a ball that all but stops
+        once per half turn is not a rolling the rig's camera and estimator can follow (at
+        0.001 rad/s the ball stands still for a second), and near a stop the slightest
+        disturbance rolls it back.
     torque_limit : float or None
         Defaults to the preset's actuator limit.
     ball_inertia_ratios : tuple of float
@@ -435,6 +482,7 @@ class PlanRequirements:
     min_normal_force_ratio: float = 0.2
     max_friction_usage: float = 0.7
     min_alpha_ratio: float = 0.1
+    min_speed_ratio: float = 0.25
     torque_limit: float | None = None
     ball_inertia_ratios: tuple = ()
 
@@ -457,6 +505,7 @@ class PlanRequirements:
                          m["max_friction_usage_at"]),
             "torque": ((limit - m["max_torque"]) / limit, m["max_torque_at"]),
             "alpha": ((m["min_abs_alpha_ratio"] - self.min_alpha_ratio), m["min_abs_alpha_at"]),
+            "speed": ((m["min_speed_ratio"] - self.min_speed_ratio) / self.min_speed_ratio, m["min_speed_at"]),
         }
 
 
@@ -586,6 +635,9 @@ def _violation(name, margins, requirements, robot):
     if name == "torque":
         limit = requirements.torque_limit if requirements.torque_limit is not None else robot.params.actuator.torque_limit
         return f"the motor would need {margins['max_torque']:.3g} N m (its limit is {limit:g} N m)"
+    if name == "speed":
+        return (f"the ball all but stops: min phi_d is {margins['min_speed_ratio']:.3g} of the mean speed "
+                f"(at least {requirements.min_speed_ratio:g} needed)")
     return (f"the reduced dynamics come close to singular: min |alpha| / max |alpha| = "
             f"{margins['min_abs_alpha_ratio']:.3g} (at least {requirements.min_alpha_ratio:g} needed)")
 
