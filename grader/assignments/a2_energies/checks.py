@@ -8,12 +8,12 @@ from checks import reference as ref
 from checks.common import LECTURE_SYMBOLS, MODEL_NAMES, _allowed, _matrix, _scalar, item
 
 
-@item("a2", "K", 2, MODEL_NAMES)
+@item("a2", "K", 7, MODEL_NAMES)
 def check_K(K):
     return _scalar("a2", "K", K, ref.lecture_terms().K, _allowed(*LECTURE_SYMBOLS))
 
 
-@item("a2", "M", 5, MODEL_NAMES)
+@item("a2", "M", 2, MODEL_NAMES)
 def check_M(M):
     return _matrix("a2", "M", M, ref.lecture_terms().M, _allowed(*LECTURE_SYMBOLS),
                    "q = (theta, s, w, psi) has four coordinates", symmetric=True)
