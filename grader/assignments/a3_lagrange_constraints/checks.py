@@ -15,7 +15,7 @@ from checks.common import (FORCE_NAMES, LECTURE_SYMBOLS, MODEL_NAMES, _allowed, 
 from checks.core import AnswerError, as_expression, equivalent, rename_to
 
 
-@item("a3", "C", 4, MODEL_NAMES)
+@item("a3", "C", 3, MODEL_NAMES)
 def check_C(C):
     return _matrix("a3", "C", C, ref.lecture_terms().C, _allowed(*LECTURE_SYMBOLS, "kappa_s"),
                    "q = (theta, s, w, psi) has four coordinates", symmetric=False)
@@ -29,7 +29,7 @@ def check_F_n(F_n):
     return _scalar("a3", "F_n", F_n, ref.contact_forces()[0], _allowed(*FORCE_SYMBOLS))
 
 
-@item("a3", "F_t", 2, FORCE_NAMES)
+@item("a3", "F_t", 3, FORCE_NAMES)
 def check_F_t(F_t):
     return _scalar("a3", "F_t", F_t, ref.contact_forces()[1], _allowed(*FORCE_SYMBOLS))
 
@@ -43,7 +43,7 @@ def check_M_rolling(M_rolling):
                    "the rolling model has the two coordinates (theta, s)", symmetric=True)
 
 
-@item("a3", "G_rolling", 2, MODEL_NAMES)
+@item("a3", "G_rolling", 1, MODEL_NAMES)
 def check_G_rolling(G_rolling):
     return _matrix("a3", "G_rolling", G_rolling, ref.rolling_terms_s().G, _allowed(*ROLLING_SYMBOLS),
                    "G has one entry per coordinate of (theta, s) (a column)", symmetric=False)
