@@ -28,6 +28,9 @@ from pathlib import Path
 __all__ = ['install_grading_kernel', 'client_arguments', 'grading_environment', 'KERNEL_NAME', 'KERNEL_ENV', 'SANDBOX_ENV']
 
 KERNEL_NAME = "butterfly-edu-grading"
+#: Every grading kernel records the student code's calls into butterfly_edu (:mod:`.library_calls`); the
+#: sandbox's launch adds the same option.
+RECORD_CALLS = "--IPKernelApp.extensions=butterfly_grading.library_calls"
 
 #: Environment of the grading kernel (and of the verify interpreter).
 KERNEL_ENV = {
@@ -81,7 +84,7 @@ def install_grading_kernel(folder, memory_mb=2000, cpu_seconds=120, name=KERNEL_
             argv += ["--memory-mb", str(int(memory_mb))]
         if cpu_seconds:
             argv += ["--cpu-seconds", str(int(cpu_seconds))]
-        spec["argv"] = argv + ["--", python, "-m", "ipykernel_launcher", "-f", "{connection_file}"]
+        spec["argv"] = argv + ["--", python, "-m", "ipykernel_launcher", "-f", "{connection_file}", RECORD_CALLS]
     else:
         from .sandbox import environment_paths
 

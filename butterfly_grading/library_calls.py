@@ -84,6 +84,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import re
 import importlib.abc
 import importlib.machinery
 import sys
@@ -92,6 +93,7 @@ from collections import namedtuple
 from pathlib import Path
 
 __all__ = ["LIBRARY", "MAX_RECORDED", "COURSE_MODULES", "CallRecorder", "install", "uninstall", "recorded_calls", "active_recorder", "snapshot",
+           "mark_test_cell", "call_answer", "derived_forbidden_set",
            "load_ipython_extension", "unload_ipython_extension", "call_graph", "forbidden_set", "reaching_path",
            "public_names",
            "Finding", "judge", "calls_from_record", "CallRecordError"]
@@ -193,6 +195,9 @@ class CallRecorder:
         self._library_globals = set()  # ids of the library modules' __dict__ (they live in sys.modules)
         self._seen = {}  # (name, cell, line) -> None, in the order first seen
         self.truncated = False
+        #: cells that are the course's: test cells (their visible tests) and the recorder cells, which call
+        #: the student's answer on the hidden inputs (``{cell: answer name}``)
+        self.test_cells, self.answer_cells = set(), {}
         self._replaced = []  # (holder, attribute, original) to undo
         self._wrappers = {}  # id(original) -> wrapper
         self._originals = []  # keeps the originals alive, so their ids stay theirs
@@ -244,6 +249,12 @@ class CallRecorder:
         """Forget the calls recorded so far."""
         self._seen.clear()
         self.truncated = False
+        self.test_cells.clear()
+        self.answer_cells.clear()
+
+    def current_cell(self):
+        """The execution count of the cell running now."""
+        return int(self._current_cell())
 
     # -- seeing a call ------------------------------------------------------------------
     def _student_location(self, frame):
@@ -444,7 +455,9 @@ def snapshot():
     """The fields an answer record carries: the calls so far, or ``None`` when this kernel does not record.
 
     ``None`` (the extension did not load) must not read as "called nothing": the trusted side
-    reports it instead of judging.
+    reports it instead of judging. ``test_cells`` and ``answer_cells`` are the course's cells
+    (:func:`mark_test_cell`, :func:`call_answer`): a test cell's own calls are not the student's,
+    and a call in an answer cell is the student's answer called on a hidden input.
 
     Examples
     --------
@@ -454,7 +467,39 @@ def snapshot():
     recorder = active_recorder()
     if recorder is None:
         return {"library_calls": None}
-    return {"library_calls": recorder.calls(), "library_calls_truncated": recorder.truncated}
+    return {"library_calls": recorder.calls(), "library_calls_truncated": recorder.truncated,
+            "test_cells": sorted(recorder.test_cells),
+            "answer_cells": [[cell, name] for cell, name in sorted(recorder.answer_cells.items())]}
+
+
+def mark_test_cell():
+    """Called first in each test cell at autograde: the cell's own calls (its visible tests) are the course's.
+
+    A student function that the test cell calls is recorded where the function was written, so
+    nothing of the student's is hidden by this. No-op in a kernel that does not record.
+    """
+    recorder = active_recorder()
+    if recorder is not None:
+        recorder.test_cells.add(recorder.current_cell())
+
+
+#: Code of the frame that calls a student's answer on a hidden input; made a function of the
+#: notebook's namespace by :func:`call_answer`, so that the recorder sees the call as the student's.
+_ANSWER_CALL = (lambda function, args: function(*args)).__code__
+
+
+def call_answer(function, args, namespace, name):
+    """``function(*args)`` as a call of the notebook's code, from the recorder cell that records answer ``name``.
+
+    An answer that *is* a library callable (``alpha_zeros = robot.reduced_dynamics(vhc).alpha_zeros``,
+    ``transverse_coordinates = controller.transverse_state``, a ``functools.partial`` of one) is then
+    recorded when the recorder calls it, at this cell, which :func:`snapshot` names as the answer's.
+    """
+    recorder = active_recorder()
+    if recorder is None or namespace is not recorder.user_ns:
+        return function(*args)
+    recorder.answer_cells[recorder.current_cell()] = str(name)[:100]
+    return types.FunctionType(_ANSWER_CALL, namespace, "answer_call")(function, args)
 
 
 def load_ipython_extension(ipython):
@@ -880,6 +925,26 @@ def forbidden_set(targets, graph=None, allowed=()):
     return frozenset(found - set(allowed))
 
 
+@functools.lru_cache(maxsize=64)
+def derived_forbidden_set(targets, allowed=()):
+    """:func:`forbidden_set` of this interpreter's library, cached per ``(targets, allowed)`` (tuples).
+
+    Every allowed name must be in the derived set: allowing a name the set does not hold is a
+    typo or a stale rule, and says nothing.
+
+    Examples
+    --------
+    >>> "butterfly_edu.stabilization.periodic_lqr_gains" in derived_forbidden_set(
+    ...     ("butterfly_edu.stabilization.periodic_riccati",))
+    True
+    """
+    derived = forbidden_set(targets)
+    stray = sorted(set(allowed) - derived)
+    if stray:
+        raise ValueError(f"allowed but not in the forbidden set of {', '.join(targets)}: {', '.join(stray)}")
+    return derived - frozenset(allowed)
+
+
 def reaching_path(source, targets, graph=None):
     """One shortest chain of calls ``[source, ..., target]`` in the graph, or None: why ``source`` is forbidden.
 
@@ -914,6 +979,10 @@ class CallRecordError(ValueError):
     """The recorded calls of a record are not the plain data they must be."""
 
 
+#: A recorded name: ``butterfly_edu`` and dotted identifiers (a qualified name of the library).
+_DOTTED_NAME = re.compile(r"butterfly_edu(?:\.[A-Za-z_][A-Za-z0-9_]*){0,12}\Z")
+
+
 def calls_from_record(data, limit=MAX_RECORDED):
     """Strictly parse recorded calls (hostile data): ``[[str, int, int], ...]`` -> list of tuples.
 
@@ -934,7 +1003,7 @@ def calls_from_record(data, limit=MAX_RECORDED):
     for i, entry in enumerate(data):
         if not (isinstance(entry, list) and len(entry) == 3 and type(entry[0]) is str and type(entry[1]) is int
                 and type(entry[2]) is int and 0 < len(entry[0]) <= MAX_NAME and 0 <= entry[1] < 2**31
-                and 0 <= entry[2] < 2**31):
+                and 0 <= entry[2] < 2**31 and _DOTTED_NAME.match(entry[0])):
             raise CallRecordError(f"library_calls[{i}]: expected [name, cell, line]")
         parsed.append((entry[0], entry[1], entry[2]))
     return parsed
@@ -946,9 +1015,16 @@ _FindingBase = namedtuple("_FindingBase", "name cell line")
 class Finding(_FindingBase):
     """One call of the library that computes a graded quantity: where it was made."""
 
-    def message(self):
-        """Feedback that names the call and its place (no accusation)."""
-        return (f"this answer calls {self.name} (In [{self.cell}], line {self.line}), which computes the graded "
+    def message(self, answer_cells=None):
+        """Feedback that names the call and its place (no accusation).
+
+        ``answer_cells`` (``{cell: answer name}``): a call made in such a cell was made by the
+        answer itself when the grader called it on a hidden input (the answer is a library callable).
+        """
+        answer = (answer_cells or {}).get(self.cell)
+        where = (f"made by your answer {answer} when the grader called it on a hidden input" if answer is not None
+                 else f"In [{self.cell}], line {self.line}")
+        return (f"this answer calls {self.name} ({where}), which computes the graded "
                 "quantity; the rule in the first cell asks you to compute it yourself")
 
 

@@ -45,6 +45,8 @@ from .recorder import MIME
 __all__ = ['is_test_cell', 'records_path', 'RecordAnswers', 'HarvestAnswers', 'TruncateOutputs', 'HarmlessStderr',
            'ScrubTracebacks', 'TRUNCATION_NOTE', 'HIDDEN_BEGIN', 'HIDDEN_END', 'without_hidden_tests']
 
+#: First line of each test cell at autograde (:func:`butterfly_grading.library_calls.mark_test_cell`).
+MARK_TEST_CELL = '__import__("butterfly_grading.library_calls", fromlist=["mark_test_cell"]).mark_test_cell()\n'
 #: Largest answer record kept (a file answer is at most 5 MB; a record is data, never more than this).
 MAX_RECORD_CHARS = 12_000_000
 TRUNCATION_NOTE = "\n... [output truncated by the grader: {dropped} characters dropped]\n"
@@ -85,7 +87,8 @@ class RecordAnswers(Preprocessor):
             if match:
                 grade_id = _meta(cell).get("grade_id")
                 originals[grade_id] = cell.source
-                cell.source = without_hidden_tests(cell.source)
+                # the test cell's own library calls (its visible tests) are the course's, not the student's
+                cell.source = MARK_TEST_CELL + without_hidden_tests(cell.source)
                 recorder = new_code_cell(f'__import__("butterfly_grading.recorder", fromlist=["record"]).record('
                                          f'{match["item"]!r}, globals(), nonce={nonce!r})')
                 recorder.metadata["butterfly_edu"] = {"recorder": match["item"], "grade_id": grade_id}

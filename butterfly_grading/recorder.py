@@ -11,6 +11,11 @@ which emits one display output of MIME type :data:`MIME`:
   inputs, and only the outputs (record trees, or the error's one-line text) are kept;
 * a file answer (e.g. a solution file's path): the file's content (bounded).
 
+Every record also carries :func:`butterfly_grading.library_calls.snapshot`: the calls into
+``butterfly_edu`` that student code made before it (and while the recorder called a function
+answer), with the course's own cells named, from which the trusted side judges the anti-copy
+rule; ``None`` when the kernel did not load the recording extension.
+
 The hidden inputs come from the assignment's *answer spec* (:data:`SPEC_NAME`, next to
 the notebook), plain data derived on the trusted side from the checks
 (``grader/checks/hidden_calls.py``); inputs that are functions (a4's ``alpha(phi)``)
@@ -36,6 +41,7 @@ import os
 import shutil
 from pathlib import Path
 
+from . import library_calls
 from .protocol import HIDDEN_CALL, VISIBLE_CHECKS, master_folder, spec_path
 from .records import RecordError, decode, encode
 
@@ -162,6 +168,7 @@ def make_record(item, namespace, spec, nonce=""):
     answer = record["answer"] = entry["answer"]
     if answer not in namespace:
         record["kind"] = "missing"
+        record.update(library_calls.snapshot())
         return record
     value = namespace[answer]
     if entry["kind"] == "function" and callable(value) and not isinstance(value, type):
@@ -174,7 +181,7 @@ def make_record(item, namespace, spec, nonce=""):
                 continue
             try:
                 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-                    result = value(*args)
+                    result = library_calls.call_answer(value, args, namespace, answer)
             except Exception as error:  # noqa: BLE001 - the student's function failing is its output
                 outputs.append({"error": _text(error)})
                 continue
@@ -197,6 +204,7 @@ def make_record(item, namespace, spec, nonce=""):
             record.update(kind="value", value=encoded["value"])
         else:
             record.update(kind="unrecordable", error=encoded["unrecordable"])
+    record.update(library_calls.snapshot())  # after the function answer ran: its calls count too
     return record
 
 

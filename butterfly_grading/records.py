@@ -37,8 +37,9 @@ import builtins
 import keyword
 import math
 import re
+from collections import namedtuple
 
-__all__ = ["RecordError", "encode", "decode", "Limits", "LIMITS"]
+__all__ = ["RecordError", "encode", "decode", "Limits", "LIMITS", "LibraryCalls", "library_calls_of"]
 
 
 class RecordError(ValueError):
@@ -543,3 +544,65 @@ def decode(data, limits=LIMITS, path="value"):
         return decoder.node(data, path, 0)
     except RecursionError:
         raise RecordError(f"{path}: nested too deeply") from None
+
+
+# -- the library calls an answer record carries (the anti-copy rule) -----------------------
+#: Most course cells (test and recorder cells) a record may name.
+MAX_COURSE_CELLS = 1000
+_ANSWER_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,99}\Z")
+
+LibraryCalls = namedtuple("LibraryCalls", "calls truncated test_cells answer_cells")
+LibraryCalls.__doc__ = """The calls a record carries: ``[(name, cell, line)]``, whether the kernel stopped
+recording (too many), the test cells (the course's own calls) and ``{cell: answer}`` of the recorder cells."""
+
+
+def _cell(value, path):
+    if type(value) is not int or not 0 <= value < 2**31:
+        raise RecordError(f"{path}: expected a cell number (an integer >= 0)")
+    return value
+
+
+def library_calls_of(record):
+    """The library calls of an answer record (hostile data), strictly parsed; None if the kernel recorded none.
+
+    ``library_calls`` is ``[[qualified name, cell, line], ...]`` (bounded, names dotted identifiers
+    under ``butterfly_edu``, cell and line integers >= 0); ``None`` or absent means the kernel did not
+    record (the extension was not loaded), which is not "called nothing".
+
+    Examples
+    --------
+    >>> library_calls_of({"library_calls": [["butterfly_edu.planning.plan_orbit", 4, 2]],
+    ...                   "library_calls_truncated": False, "test_cells": [5], "answer_cells": [[6, "gains"]]})
+    LibraryCalls(calls=[('butterfly_edu.planning.plan_orbit', 4, 2)], truncated=False, test_cells={5}, answer_cells={6: 'gains'})
+    >>> library_calls_of({"library_calls": [["os.system", 4, 2]]})
+    Traceback (most recent call last):
+    ...
+    butterfly_grading.records.RecordError: library_calls[0]: expected [name, cell, line]
+    >>> library_calls_of({"kind": "value"}) is None
+    True
+    """
+    from .library_calls import CallRecordError, calls_from_record
+
+    data = record.get("library_calls")
+    if data is None:
+        return None
+    try:
+        calls = calls_from_record(data)
+    except CallRecordError as error:
+        raise RecordError(str(error)) from None
+    truncated = record.get("library_calls_truncated", False)
+    if type(truncated) is not bool:
+        raise RecordError("library_calls_truncated: expected true or false")
+    tests, answers = record.get("test_cells", []), record.get("answer_cells", [])
+    if not isinstance(tests, list) or len(tests) > MAX_COURSE_CELLS:
+        raise RecordError(f"test_cells: expected a list of at most {MAX_COURSE_CELLS} cell numbers")
+    if not isinstance(answers, list) or len(answers) > MAX_COURSE_CELLS:
+        raise RecordError(f"answer_cells: expected a list of at most {MAX_COURSE_CELLS} [cell, answer]")
+    test_cells = {_cell(v, f"test_cells[{i}]") for i, v in enumerate(tests)}
+    answer_cells = {}
+    for i, entry in enumerate(answers):
+        if not (isinstance(entry, list) and len(entry) == 2 and isinstance(entry[1], str)
+                and _ANSWER_NAME.match(entry[1])):
+            raise RecordError(f"answer_cells[{i}]: expected [cell, answer name]")
+        answer_cells[_cell(entry[0], f"answer_cells[{i}][0]")] = entry[1]
+    return LibraryCalls(calls, truncated, test_cells, answer_cells)

@@ -409,7 +409,9 @@ def launch(config, connection_file):
         hand_over(scratch, uid)
         os.chmod(runtime, 0o700)
         hand_over(runtime, uid)  # the connection file (0600) and the kernel's ipc sockets
-    kernel = [settings["python"], "-m", "ipykernel_launcher", "-f", connection_file]
+    # the kernel records the student code's calls into butterfly_edu (the anti-copy rule, judged on the trusted side)
+    kernel = [settings["python"], "-m", "ipykernel_launcher", "-f", connection_file,
+              "--IPKernelApp.extensions=butterfly_grading.library_calls"]
     command = _inner_command(settings["python"], settings["launcher"], settings.get("limits", {}),
                              uid if privileged else None, kernel)
     argv = bwrap_command(cwd, scratch, runtime, settings["readonly"], settings.get("public", {}),

@@ -171,7 +171,8 @@ def test_the_record_is_plain_data_of_name_cell_line(copy):
         assert type(entry[0]) is str and type(entry[1]) is int and type(entry[2]) is int
     assert json.loads(json.dumps(calls)) == calls
     assert calls_from_record(calls) == [tuple(entry) for entry in calls]
-    assert final["snapshot"] == {"library_calls": calls, "library_calls_truncated": False}
+    assert final["snapshot"] == {"library_calls": calls, "library_calls_truncated": False, "test_cells": [],
+                                 "answer_cells": []}
 
 
 def test_a_kernel_that_does_not_record_is_not_a_kernel_whose_student_called_nothing():
