@@ -82,7 +82,7 @@ check_unit_tangent = _register_curve_item("unit_tangent", 1)
 check_outward_normal = _register_curve_item("outward_normal", 1)
 check_signed_curvature = _register_curve_item("signed_curvature", 2)
 check_ball_centre = _register_curve_item("ball_centre", 1)
-check_centre_speed = _register_curve_item("centre_speed", 2)
+check_centre_speed = _register_curve_item("centre_speed", 1)
 check_ball_position = _register_curve_item("ball_position", 1)
 
 
@@ -103,7 +103,7 @@ def check_degrees_of_freedom(degrees_of_freedom):
     return sum(right) / 2
 
 
-@item("a1", "centre_curve_length", 1, GEOMETRY_NAMES + ("preset", "RobotParameters"))
+@item("a1", "centre_curve_length", 2, GEOMETRY_NAMES + ("preset", "RobotParameters"))
 def check_centre_curve_length(centre_curve_length):
     if isinstance(centre_curve_length, sp.Basic):
         if centre_curve_length.free_symbols:
@@ -120,6 +120,7 @@ def check_centre_curve_length(centre_curve_length):
     message = _first_matching_mistake("a1", "centre_curve_length", lambda m: math.isclose(
         centre_curve_length, m.produce(lengths["centre"], None), rel_tol=1e-6))
     if message is None and math.isclose(centre_curve_length, lengths["centre"], rel_tol=1e-3):
-        message = "close, but not to 6 digits: integrate more accurately (the integrand is smooth and periodic)"
+        message = ("close, but not to 6 significant digits (a relative error below 1e-6): integrate more accurately "
+                   "(the integrand is smooth and periodic)")
     print("✗ centre_curve_length is not correct" + (f": {message}" if message else ""))
     return 0.0
