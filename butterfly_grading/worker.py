@@ -2,7 +2,7 @@
 
 Starting ``python -m nbgrader`` costs about 2 s of CPU (imports) per student, a third
 to a half of grading one notebook of this course, while nbgrader's own serial
-``autograde`` pays it once. :func:`butterfly_grading.api.autograde` therefore
+``autograde`` pays it once. :func:`butterfly_grading.autograde.autograde` therefore
 keeps at most ``jobs`` :class:`Worker` processes and hands each the next student.
 Isolation: student code runs only in the kernel that nbgrader starts for each
 notebook, inside the bubblewrap sandbox (:mod:`.sandbox`: its own PID namespace, so
@@ -50,6 +50,8 @@ import threading
 import time
 import traceback
 from pathlib import Path
+
+from .results import WorkerReply
 
 __all__ = ['exit_code', 'run_nbgrader', 'serve', 'watch_parent', 'kill_descendants', 'parse_reply', 'ChannelError',
            'Worker']
@@ -147,7 +149,7 @@ def serve(requests=None, replies=None):
                 os.dup2(saved[1], 2)
                 os.close(saved[0])
                 os.close(saved[1])
-        replies.write(json.dumps({"job": request["job"], "returncode": returncode}) + "\n")
+        replies.write(json.dumps(WorkerReply(request["job"], returncode).to_json()) + "\n")
         replies.flush()
 
 
@@ -156,18 +158,19 @@ class ChannelError(RuntimeError):
 
 
 def parse_reply(line, job):
-    """The return code in a worker's reply ``line`` to ``job``; :class:`ChannelError` unless it is exactly that."""
+    """The return code in a worker's reply ``line`` to ``job``; :class:`ChannelError` unless it is exactly that.
+
+    The line must be the JSON form of a :class:`~butterfly_grading.results.WorkerReply` (read
+    strictly: a missing, extra or mistyped field is named) for this very job.
+    """
     try:
-        reply = json.loads(line)
-    except ValueError:
-        raise ChannelError(f"the worker's reply is not JSON: {line[:80]!r}") from None
-    if not isinstance(reply, dict) or set(reply) != {"job", "returncode"}:
-        raise ChannelError(f"the worker's reply has the wrong form: {line[:80]!r}")
-    if reply["job"] != job:
-        raise ChannelError(f"the worker's reply is for job {str(reply['job'])[:40]!r}, not for this job")
-    if type(reply["returncode"]) is not int:
-        raise ChannelError(f"the worker's reply has no integer return code: {line[:80]!r}")
-    return reply["returncode"]
+        reply = WorkerReply.from_json(json.loads(line))
+    except ValueError as error:  # not JSON, or ResultFormatError (a ValueError) naming the field
+        what = "is not JSON" if isinstance(error, json.JSONDecodeError) else f"has the wrong form ({error})"
+        raise ChannelError(f"the worker's reply {what}: {line[:80]!r}") from None
+    if reply.job != job:
+        raise ChannelError(f"the worker's reply is for job {reply.job[:40]!r}, not for this job")
+    return reply.returncode
 
 
 class Worker:
