@@ -929,8 +929,8 @@ def forbidden_set(targets, graph=None, allowed=()):
 def derived_forbidden_set(targets, allowed=()):
     """:func:`forbidden_set` of this interpreter's library, cached per ``(targets, allowed)`` (tuples).
 
-    Every allowed name must be in the derived set: allowing a name the set does not hold is a
-    typo or a stale rule, and says nothing.
+    An allowed name that the derived set does not hold changes nothing (the course's tests check
+    that every allowed name of a rule is in its derived set, so a stale one is seen there, not at grading).
 
     Examples
     --------
@@ -938,11 +938,7 @@ def derived_forbidden_set(targets, allowed=()):
     ...     ("butterfly_edu.stabilization.periodic_riccati",))
     True
     """
-    derived = forbidden_set(targets)
-    stray = sorted(set(allowed) - derived)
-    if stray:
-        raise ValueError(f"allowed but not in the forbidden set of {', '.join(targets)}: {', '.join(stray)}")
-    return derived - frozenset(allowed)
+    return forbidden_set(targets) - frozenset(allowed)
 
 
 def reaching_path(source, targets, graph=None):

@@ -18,8 +18,9 @@ What a course (a folder, ``grader/`` in this repository) must provide:
     * ``checks.hidden_calls`` (:data:`HIDDEN_CALLS_MODULE`, optional): ``prepare()`` (build
       the hidden inputs) and ``encode_call(args)`` (the record form of one call's arguments),
       for answers that are functions;
-    * ``checks.core`` (:data:`CORE_MODULE`, optional): ``use_sources(list_of_cell_sources)``,
-      the submitted code the anti-copy rule reads.
+    * ``checks.items.forbidden_of(item)`` (optional): the anti-copy rule, the set of qualified
+      names of ``butterfly_edu`` callables whose call by student code costs the item; the trusted
+      re-check judges the calls each answer record carries against it (:mod:`.library_calls`).
 ``assignments/<assignment>/answer_spec.json`` (:func:`spec_path`, in the assignment's folder, :func:`assignment_folder`)
     which answers each item records: ``{"items": {item: {"answer": name, "kind": "value" |
     "function" | "file", "calls": [...]}}}``; the hidden inputs of function answers are in it

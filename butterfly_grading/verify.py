@@ -12,6 +12,12 @@ spec's hidden inputs). The checks and the answer spec are read from the course f
 the command line (never from the submission). An item without a valid record scores 0 with the
 note "no answer recorded"; the printed message of the check is kept for the feedback.
 
+The anti-copy rule is judged here, before an item's check: ``checks.items.forbidden_of(item)``
+(the library callables that compute the item's graded quantity, derived from the library's
+source) against the calls into ``butterfly_edu`` that the record says student code made
+(:func:`butterfly_grading.library_calls.judge`, test cells excluded). A hit scores 0 with a message
+naming the call and its cell and line; a record without recorded calls is scored and noted.
+
 Examples
 --------
 >>> from butterfly_grading.verify import Replay
@@ -30,13 +36,16 @@ import sys
 import tempfile
 import warnings
 
-from .records import RecordError, decode
-from .protocol import CHECKS_MODULE, CORE_MODULE, HIDDEN_CALLS_MODULE, hidden_item, master_folder, spec_path
+from .library_calls import judge
+from .records import RecordError, decode, library_calls_of
+from .protocol import CHECKS_MODULE, HIDDEN_CALLS_MODULE, hidden_item, master_folder, spec_path
 from .recorder import MAX_FILE_BYTES, input_key
 
 __all__ = ["verify_records", "expected_items", "score_record", "Replay", "NO_RECORD", "main"]
 
 NO_RECORD = "no answer recorded"
+#: Note of an item with an anti-copy rule whose record carries no library calls (the kernel did not record).
+NOT_JUDGED = "the library calls were not recorded: the rule of the first cell was not judged"
 MAX_MESSAGE = 2000
 
 
@@ -109,12 +118,23 @@ def score_record(checks, item, record, entry, encode_call=None):
     if record.get("kind") == "unrecordable":
         return {"item": item, "score": 0.0, "note": "the answer could not be recorded",
                 "message": f"✗ {answer} cannot be graded: {str(record.get('error', ''))[:300]}"}
-    if record.get("kind") != "missing":
-        try:
+    try:
+        if record.get("kind") != "missing":
             namespace[answer] = _value_of(record, entry, encode_call)
-        except RecordError as error:
-            return {"item": item, "score": 0.0, "message": f"✗ {NO_RECORD}: the answer record is invalid",
-                    "note": f"{NO_RECORD} (invalid record: {str(error)[:200]})"}
+        calls = library_calls_of(record)
+    except RecordError as error:
+        return {"item": item, "score": 0.0, "message": f"✗ {NO_RECORD}: the answer record is invalid",
+                "note": f"{NO_RECORD} (invalid record: {str(error)[:200]})"}
+    forbidden = checks.forbidden_of(item) if hasattr(checks, "forbidden_of") else frozenset()
+    if forbidden and calls is None:
+        note = NOT_JUDGED
+    elif forbidden:
+        finding = judge(calls.calls, forbidden, calls.test_cells)
+        if finding is not None:  # the rule of the first cell: the check does not run
+            return {"item": item, "score": 0.0, "message": f"✗ {finding.message(calls.answer_cells)}"[:MAX_MESSAGE]}
+        if calls.truncated:
+            note = "the kernel recorded only the first library calls (too many): the rule of the first cell " \
+                   "was judged on those"
     out = io.StringIO()
     try:
         with contextlib.redirect_stdout(out), warnings.catch_warnings():
@@ -141,13 +161,6 @@ def _course_checks(course, module):
         return checks, None, None
     calls.prepare()
     return checks, calls, calls.encode_call
-
-
-def _use_sources(module, sources):
-    """Give the checks the submitted code cells (the anti-copy rule reads them instead of IPython's ``In``)."""
-    core = importlib.import_module(f"{module.split('.')[0]}.{CORE_MODULE.partition('.')[2]}")
-    if hasattr(core, "use_sources"):
-        core.use_sources([s for s in sources if isinstance(s, str)] if isinstance(sources, list) else [])
 
 
 def expected_items(course, assignment, notebook):
@@ -180,16 +193,12 @@ def verify_records(course, records, assignment, notebook, module=CHECKS_MODULE):
         spec = json.load(handle)
     records = records if isinstance(records, dict) else {}
     items = records.get("items") if isinstance(records.get("items"), dict) else {}
-    _use_sources(module, records.get("sources", []))
     results = {}
-    try:
-        for grade_id, item in expected.items():
-            record = items.get(grade_id)
-            if isinstance(record, dict) and record.get("item") != item:
-                record = None  # a record of another item under this id is no record of this one
-            results[grade_id] = score_record(checks, item, record, spec["items"].get(item), encode_call)
-    finally:
-        _use_sources(module, [])
+    for grade_id, item in expected.items():
+        record = items.get(grade_id)
+        if isinstance(record, dict) and record.get("item") != item:
+            record = None  # a record of another item under this id is no record of this one
+        results[grade_id] = score_record(checks, item, record, spec["items"].get(item), encode_call)
     return results
 
 

@@ -1,10 +1,13 @@
-"""What the checks of several assignments share: library names that cost an item, and the scoring of
-symbolic answers (scalars and matrices, with the catalogue's messages).
+"""What the checks of several assignments share: the item decorator (points and the anti-copy rule), and the
+scoring of symbolic answers (scalars and matrices, with the catalogue's messages).
 
 Examples
 --------
->>> "ButterflyRobot" in MODEL_NAMES
-True
+>>> @item("a0", "x", 2, computes=["butterfly_edu.reduced.alpha_beta_gamma"])
+... def check_x(x):
+...     return 1.0
+>>> check_x.points, check_x.item, "butterfly_edu.reduced.ReducedDynamics.coefficients" in check_x.forbidden()
+(2, 'x', True)
 """
 from __future__ import annotations
 
@@ -16,18 +19,16 @@ from . import reference as ref
 from .core import AnswerError, as_expression, as_matrix, equivalent, graded, rename_to, report_entries, sample_points
 
 
-#: Library names that implement a graded quantity; using them through butterfly_edu costs the item.
-GEOMETRY_NAMES = ("BallCurve", "edge_geometry", "CosineSeries", "Butterfly", "CurvePoint", "geometry")
-MODEL_NAMES = ("lecture_model", "rolling_model", "polar_rolling_model", "inertia_matrix", "christoffel_matrix",
-               "gravity_vector", "LectureModel", "ButterflyRobot", "symbolic", "contact_force", "robot")
-FORCE_NAMES = MODEL_NAMES + ("effective_friction", "is_feasible", "friction_usage", "preset", "RobotParameters")
+def item(assignment, name, points, computes=(), allowed=()):
+    """A check of item ``name`` worth ``points`` (``checks.items`` registers it from its assignment's folder).
 
-
-def item(assignment, name, points, forbidden=(), anywhere=False):
-    """A check of item ``name`` worth ``points`` (``checks.items`` registers it from its assignment's folder)."""
+    ``computes``: the library function(s) computing the graded quantity; calling anything that
+    reaches them (derived from the library's source, less ``allowed``) costs the item
+    (:func:`checks.core.graded`).
+    """
 
     def decorate(check):
-        wrapped = graded(points, forbidden, anywhere)(check)
+        wrapped = graded(points, computes, allowed)(check)
         wrapped.assignment, wrapped.item = assignment, name
         return wrapped
 

@@ -16,7 +16,6 @@ nbgrader reads as the cell's partial credit (the cell's last expression).
 """
 from __future__ import annotations
 
-import ast
 import contextlib
 import functools
 import signal
@@ -183,176 +182,42 @@ def entries_equal(answer, reference, symbols):
     )
 
 
-# -- guarding against copying the library ----------------------------------------
-_SOURCES = []
+# -- the anti-copy rule: which library callables compute an item's graded quantity ----------
+def forbidden_calls(computes, allowed=()):
+    """The library callables an answer may not call: everything that reaches ``computes`` (derived), less ``allowed``.
 
-
-def use_sources(sources):
-    """Judge the anti-copy rule on these code cells (the trusted re-check passes the submitted notebook's)."""
-    _SOURCES[:] = list(sources)
-
-
-def executed_sources():
-    """The code cells set by :func:`use_sources`, else those run so far in this kernel (IPython's ``In``)."""
-    if _SOURCES:
-        return list(_SOURCES)
-    try:
-        shell = get_ipython()  # noqa: F821 - defined inside IPython only
-    except NameError:
-        return []
-    return [source for source in shell.user_ns.get("In", []) if isinstance(source, str)]
-
-
-LIBRARY = "butterfly_edu"
-
-
-MAGIC_CALLS = ("run_line_magic", "run_cell_magic")
-
-
-def _parse(source):
-    """The ``ast`` of a cell, or None. Raw IPython lines are read as their code: ``%time x = f()`` as
-    ``x = f()``; shell lines (``!ls``) and cell-magic lines are dropped."""
-    lines = []
-    for line in source.splitlines():
-        stripped = line.lstrip()
-        if stripped.startswith("%") and not stripped.startswith("%%"):
-            parts = stripped.split(None, 1)
-            line = parts[1] if len(parts) > 1 else ""
-        elif stripped.startswith(("!", "%%")):
-            line = ""
-        lines.append(line)
-    for text in (source, "\n".join(lines)):
-        try:
-            return ast.parse(text)
-        except (SyntaxError, ValueError):
-            continue
-    return None
-
-
-def _magic_payloads(tree):
-    """Code that IPython's transformed input runs through a magic (``get_ipython().run_line_magic('time', code)``)."""
-    for node in ast.walk(tree):
-        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in MAGIC_CALLS
-                and node.args and isinstance(node.args[-1], ast.Constant) and isinstance(node.args[-1].value, str)):
-            yield node.args[-1].value
-
-
-def code_identifiers(source):
-    """What a cell's *code* names: ``(names, attributes, library_aliases, imports_library)``.
-
-    Comments and strings are not code, so they never count: ``# not using butterfly_edu.geometry``
-    and ``"BallCurve"`` name nothing. ``names`` holds variables, imported names and module path parts;
-    ``attributes`` the ``x.attr`` names; ``library_aliases`` the names an import of ``butterfly_edu``
-    binds (``be`` in ``import butterfly_edu as be``). A cell that does not parse is read by
-    :mod:`tokenize`, which still skips comments and strings.
+    Derived from ``butterfly_edu``'s source by :func:`butterfly_grading.library_calls.forbidden_set`
+    (nobody keeps a list of names); the trusted re-check judges the calls the kernel recorded
+    against it. Code, comments, strings and the student's own names are never read.
 
     Examples
     --------
-    >>> names, attributes, aliases, imports = code_identifiers(
-    ...     "import butterfly_edu as be; c = be.geometry.CurvePoint  # BallCurve would be cheating")
-    >>> sorted(attributes), sorted(aliases), imports, "BallCurve" in names
-    (['CurvePoint', 'geometry'], ['be'], True, False)
+    >>> forbidden = forbidden_calls(["butterfly_edu.stabilization.periodic_riccati"])
+    >>> "butterfly_edu.stabilization.periodic_lqr_gains" in forbidden
+    True
+    >>> forbidden_calls([])
+    frozenset()
     """
-    names, attributes, aliases, imports = set(), set(), set(), False
-    tree = _parse(source)
-    if tree is None:
-        return _token_names(source), set(), set(), LIBRARY in _token_names(source)
-    for payload in _magic_payloads(tree):  # e.g. %time import butterfly_edu.geometry, as IPython stores it
-        more = code_identifiers(payload)
-        names |= more[0]
-        attributes |= more[1]
-        aliases |= more[2]
-        imports = imports or more[3]
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Name):
-            names.add(node.id)
-        elif isinstance(node, ast.Attribute):
-            attributes.add(node.attr)
-        elif isinstance(node, ast.Import):
-            for alias in node.names:
-                parts = alias.name.split(".")
-                names.update(parts)
-                if parts[0] == LIBRARY:
-                    imports = True
-                    aliases.add(alias.asname or parts[0])
-        elif isinstance(node, ast.ImportFrom):
-            parts = (node.module or "").split(".")
-            names.update(part for part in parts if part)
-            for alias in node.names:
-                names.add(alias.name)
-            if node.level == 0 and parts[0] == LIBRARY:
-                imports = True
-                aliases.update(alias.asname or alias.name for alias in node.names)
-    return names, attributes, aliases, imports
+    if not computes:
+        return frozenset()
+    from butterfly_grading.library_calls import derived_forbidden_set
 
-
-def _token_names(source):
-    """NAME tokens of a source that ``ast`` cannot parse (comments and strings are other tokens)."""
-    import io
-    import tokenize
-
-    found = set()
-    try:
-        for token in tokenize.generate_tokens(io.StringIO(source).readline):
-            if token.type == tokenize.NAME:
-                found.add(token.string)
-    except (tokenize.TokenError, IndentationError, SyntaxError):
-        pass
-    return found
-
-
-def library_names_used(sources, forbidden, anywhere=False):
-    """The first ``forbidden`` name that the code of ``sources`` uses, or None (pure; see below).
-
-    A token is an identifier (``"BallCurve"``: any use as a name, an imported name, a module part or an
-    attribute) or ``".name("`` / ``".name"`` (only as an attribute, e.g. ``controller.design(...)``).
-    With ``anywhere=False`` only cells that reach ``butterfly_edu`` count: a cell that imports it, or
-    that uses a name which an import of it bound in any cell. Only code counts, never comments or strings.
-
-    Examples
-    --------
-    >>> library_names_used(["# BallCurve is in butterfly_edu, I wrote my own", "x = 'BallCurve'"], ["BallCurve"])
-    >>> library_names_used(["from butterfly_edu.geometry import BallCurve"], ["BallCurve"])
-    'BallCurve'
-    >>> library_names_used(["import butterfly_edu as be", "c = be.geometry"], ["geometry"])
-    'geometry'
-    >>> library_names_used(["gains = lqr.design(Q)"], [".design("], anywhere=True)
-    '.design('
-    """
-    parsed = [code_identifiers(source) for source in sources]
-    aliases = set().union(*(entry[2] for entry in parsed)) if parsed else set()
-    for names, attributes, _, imports in parsed:
-        if not anywhere and not imports and not (names & aliases):
-            continue
-        for token in forbidden:
-            bare = token.strip(".(")
-            if token.startswith("."):
-                if bare in attributes:
-                    return token
-            elif bare in names or bare in attributes:
-                return token
-    return None
-
-
-def uses_library_implementation(forbidden, anywhere=False):
-    """The first forbidden name that executed student code uses (:func:`library_names_used` of the cells run).
-
-    The notebooks of assignments 1-4 never import ``butterfly_edu``; so a cell
-    that does, and whose code names the library's implementation of the graded
-    quantity, is taken as calling it instead of deriving it. Assignments 5-6
-    import the library in their setup cell, so there (``anywhere=True``) any
-    executed cell whose code names a forbidden function counts, e.g. ``be.plan_orbit``.
-    """
-    return library_names_used(executed_sources(), forbidden, anywhere)
+    return derived_forbidden_set(tuple(computes), tuple(allowed))
 
 
 # -- scoring -----------------------------------------------------------------------
-def graded(points, forbidden=(), anywhere=False):
+def graded(points, computes=(), allowed=()):
     """Decorator: run a check quietly and return the points it awards.
 
     The wrapped function returns the fraction earned (0..1) and prints its own
     messages. Warnings are silenced: nbgrader gives 0 points to a cell that
     writes to stderr.
+
+    ``computes`` names the library function(s) that compute the graded quantity
+    (``"butterfly_edu.reduced.alpha_beta_gamma"``) and ``allowed`` the entry points that reach
+    them but that the notebook may call (a planning helper it provides): the item's anti-copy
+    rule is :func:`forbidden_calls` of them (``run.forbidden()``), judged by the trusted re-check
+    on the calls the kernel recorded, before the check runs.
     """
 
     def decorate(check):
@@ -360,23 +225,19 @@ def graded(points, forbidden=(), anywhere=False):
         def run(*args, **kwargs):
             with warnings.catch_warnings(), np.errstate(all="ignore"):
                 warnings.simplefilter("ignore")
-                token = uses_library_implementation(forbidden, anywhere) if forbidden else None
-                if token is not None:
-                    print(f"✗ this answer uses butterfly_edu's implementation ({token}); "
-                          "the item asks for your own derivation, so it earns no points")
+                try:
+                    fraction = float(check(*args, **kwargs))
+                except AnswerError as error:
+                    print(f"✗ {error}")
                     fraction = 0.0
-                else:
-                    try:
-                        fraction = float(check(*args, **kwargs))
-                    except AnswerError as error:
-                        print(f"✗ {error}")
-                        fraction = 0.0
-                    except Exception as error:  # noqa: BLE001 - any failure of student code is feedback
-                        print(f"✗ evaluating your answer failed with {type(error).__name__}: {error}")
-                        fraction = 0.0
+                except Exception as error:  # noqa: BLE001 - any failure of student code is feedback
+                    print(f"✗ evaluating your answer failed with {type(error).__name__}: {error}")
+                    fraction = 0.0
             return round(points * min(max(fraction, 0.0), 1.0), 6)
 
         run.points = points
+        run.computes, run.allowed = tuple(computes), tuple(allowed)
+        run.forbidden = lambda: forbidden_calls(run.computes, run.allowed)
         return run
 
     return decorate

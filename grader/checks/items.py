@@ -9,7 +9,6 @@ assignment adds no line here.
 from __future__ import annotations
 
 from . import registry
-from .common import FORCE_NAMES, GEOMETRY_NAMES, MODEL_NAMES  # noqa: F401 - part of this interface
 
 #: ``{(assignment, item): points}``, ``{item: notebook variable}`` where an item judges another answer, and
 #: the items whose answer is a file.
@@ -46,3 +45,13 @@ def grade(name, namespace):
 def checks_of(assignment):
     """``{item: check}`` of one assignment."""
     return {c.item: c for c in globals().values() if callable(c) and getattr(c, "assignment", None) == assignment}
+
+
+def forbidden_of(name):
+    """The anti-copy rule of item ``name``: the library callables whose call costs it (empty: no rule).
+
+    The trusted re-check (:mod:`butterfly_grading.verify`) judges the calls recorded in the
+    student's kernel against this set; see :func:`checks.core.forbidden_calls`.
+    """
+    check = globals().get(f"check_{name}")
+    return check.forbidden() if check is not None and hasattr(check, "forbidden") else frozenset()

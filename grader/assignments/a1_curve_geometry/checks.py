@@ -10,9 +10,13 @@ import numpy as np
 import sympy as sp
 
 from checks import reference as ref
-from checks.common import (GEOMETRY_NAMES, _first_matching_mistake,
-                           item)
+from checks.common import _first_matching_mistake, item
 from checks.core import AnswerError, as_expression, as_matrix
+
+
+#: The library functions that compute this assignment's curve geometry: calling anything that reaches them
+#: (derived from the library's source) costs the item (the rule in the notebook's first cell).
+GEOMETRY = ("butterfly_edu.geometry.edge_geometry", "butterfly_edu.geometry.BallCurve.at_phi")
 
 
 # -- assignment 1: functions of a curve, tried on curves the student has not seen ----------
@@ -72,7 +76,7 @@ def _curve_function(name, function):
 
 
 def _register_curve_item(name, points):
-    check = item("a1", name, points, GEOMETRY_NAMES)(lambda function: _curve_function(name, function))
+    check = item("a1", name, points, computes=GEOMETRY)(lambda function: _curve_function(name, function))
     check.__name__ = f"check_{name}"
     check.__doc__ = f"Points for the student's ``{name}`` on hidden curves."
     return check
@@ -103,7 +107,7 @@ def check_degrees_of_freedom(degrees_of_freedom):
     return sum(right) / 2
 
 
-@item("a1", "centre_curve_length", 2, GEOMETRY_NAMES + ("preset", "RobotParameters"))
+@item("a1", "centre_curve_length", 2, computes=GEOMETRY)
 def check_centre_curve_length(centre_curve_length):
     if isinstance(centre_curve_length, sp.Basic):
         if centre_curve_length.free_symbols:

@@ -10,31 +10,31 @@ import numpy as np
 import sympy as sp
 
 from checks import reference as ref
-from checks.common import (MODEL_NAMES, _allowed, _first_matching_mistake,
-                           _matrix, item)
+from checks.common import _allowed, _first_matching_mistake, _matrix, item
 from checks.core import AnswerError, as_expression, rename_to
 
 
 # -- assignment 4: the rolling model in (theta, phi) and the reduced dynamics --------------
 PHI_SYMBOLS = ("theta", "phi", "theta_d", "phi_d", "m", "J_b", "J_f", "R", "g", "rho_t", "rho_n", "zeta", "kappa",
                "kappa_s", "s_phi", "s_phiphi")
-REDUCED_NAMES = MODEL_NAMES + ("alpha_beta_gamma", "ReducedDynamics", "reduced_dynamics", "reduced", "alpha_zeros",
-                               "integral_of_motion", "integrate", "servo", "ServoConstraint")
+#: The library functions that compute the rolling model in (theta, phi) and the reduced dynamics (the rule in
+#: the notebook's first cell): calling anything that reaches them, derived from the library's source, costs the item.
+REDUCED = ("butterfly_edu.reduced.alpha_beta_gamma", "butterfly_edu.symbolic.rolling_model")
 
 
-@item("a4", "M_phi", 1.5, REDUCED_NAMES)
+@item("a4", "M_phi", 1.5, computes=REDUCED)
 def check_M_phi(M_phi):
     return _matrix("a4", "M_phi", M_phi, ref.rolling_terms_phi().M, _allowed(*PHI_SYMBOLS),
                    "the rolling model has the two coordinates (theta, phi)", symmetric=True)
 
 
-@item("a4", "C_phi", 3, REDUCED_NAMES)
+@item("a4", "C_phi", 3, computes=REDUCED)
 def check_C_phi(C_phi):
     return _matrix("a4", "C_phi", C_phi, ref.rolling_terms_phi().C, _allowed(*PHI_SYMBOLS),
                    "the rolling model has the two coordinates (theta, phi)", symmetric=False)
 
 
-@item("a4", "G_phi", 1, REDUCED_NAMES)
+@item("a4", "G_phi", 1, computes=REDUCED)
 def check_G_phi(G_phi):
     return _matrix("a4", "G_phi", G_phi, ref.rolling_terms_phi().G, _allowed(*PHI_SYMBOLS),
                    "G has one entry per coordinate of (theta, phi) (a column)", symmetric=False)
@@ -90,19 +90,19 @@ def _reduced_symbols_message(answer, name):
                               f"data; it still contains {', '.join(left)}")
 
 
-@item("a4", "alpha", 1, REDUCED_NAMES)
+@item("a4", "alpha", 1, computes=REDUCED)
 def check_alpha(alpha):
     _reduced_symbols_message(alpha, "alpha")
     return _reduced_item("alpha", 0, alpha)
 
 
-@item("a4", "beta", 2, REDUCED_NAMES)
+@item("a4", "beta", 2, computes=REDUCED)
 def check_beta(beta):
     _reduced_symbols_message(beta, "beta")
     return _reduced_item("beta", 1, beta)
 
 
-@item("a4", "gamma", 1, REDUCED_NAMES)
+@item("a4", "gamma", 1, computes=REDUCED)
 def check_gamma(gamma):
     _reduced_symbols_message(gamma, "gamma")
     return _reduced_item("gamma", 2, gamma)
@@ -126,7 +126,7 @@ def _same_zeros(a, b):
     return a.shape == b.shape and bool(np.allclose(a, b, rtol=0, atol=1e-7))
 
 
-@item("a4", "alpha_zeros", 1.5, REDUCED_NAMES)
+@item("a4", "alpha_zeros", 1.5, computes=REDUCED)
 def check_alpha_zeros(alpha_zeros):
     if not callable(alpha_zeros):
         raise AnswerError(f"alpha_zeros must be a function of (alpha, phi_min, phi_max), got a {type(alpha_zeros).__name__}")
@@ -160,7 +160,7 @@ def _final_state(function, key, phi0, phi_d0, t_final):
     return state
 
 
-@item("a4", "integrate_reduced", 1.5, REDUCED_NAMES)
+@item("a4", "integrate_reduced", 1.5, computes=REDUCED)
 def check_integrate_reduced(integrate_reduced):
     if not callable(integrate_reduced):
         raise AnswerError("integrate_reduced must be a function of (alpha, beta, gamma, phi0, phi_d0, t_final)")
@@ -199,7 +199,7 @@ def _integral_values(function, key, phi0, phi_d0, t_final):
     return along, at_random, reduced.integral_of_motion(random_phi, random_phi_d, phi0)
 
 
-@item("a4", "integral_of_motion", 3.5, REDUCED_NAMES)
+@item("a4", "integral_of_motion", 3.5, computes=REDUCED)
 def check_integral_of_motion(integral_of_motion):
     if not callable(integral_of_motion):
         raise AnswerError("integral_of_motion must be a function of (alpha, beta, gamma, phi0, phi, phi_d)")

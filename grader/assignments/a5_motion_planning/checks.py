@@ -17,7 +17,12 @@ from checks.core import AnswerError
 #: Items that grade another notebook variable than their own name (several items judge one answer).
 ANSWER_OF = {name: "servo_choice" for name in ("alpha_margin", "closure", "normal_force_margin", "friction_margin",
                                                "torque_margin")}
-PLANNER_NAMES = ("plan_orbit", "plan_cli")
+#: The anti-copy rules (stated in the notebook's first cell): the library functions that compute the graded
+#: quantity; calling anything that reaches them (derived from the library's source) costs the item, except the
+#: notebook's own tool, ``periodic_orbit`` (behind ``orbit_of``), which computes an orbit's margins for the student.
+#: The plan: the margins of an orbit, which the planner (plan_orbit, feasible_speeds) searches over.
+PLANNER = ("butterfly_edu.planning.orbit_margins",)
+ORBIT_TOOL = ("butterfly_edu.planning.periodic_orbit",)
 #: The requirements of assignment 5 (the defaults of butterfly_edu.planning.PlanRequirements).
 MIN_ALPHA_RATIO, MIN_NORMAL_FORCE_RATIO, MAX_FRICTION_USAGE = 0.1, 0.2, 0.7
 ALPHA_MESSAGE = "alpha comes too close to zero on the orbit (the reduced dynamics are nearly singular)"
@@ -83,21 +88,21 @@ def _margin_item(servo_choice, name, passes, message, describe):
     return 0.0
 
 
-@item("a5", "alpha_margin", 1, PLANNER_NAMES, anywhere=True)
+@item("a5", "alpha_margin", 1, computes=PLANNER, allowed=ORBIT_TOOL)
 def check_alpha_margin(servo_choice):
     return _margin_item(servo_choice, "alpha_margin", lambda o: o.margins["min_abs_alpha_ratio"] >= MIN_ALPHA_RATIO,
                         ALPHA_MESSAGE, lambda o: f"min |alpha| / max |alpha| = {o.margins['min_abs_alpha_ratio']:.3f}, "
                         f"at least {MIN_ALPHA_RATIO} required")
 
 
-@item("a5", "closure", 1, PLANNER_NAMES, anywhere=True)
+@item("a5", "closure", 1, computes=PLANNER, allowed=ORBIT_TOOL)
 def check_closure(servo_choice):
     return _margin_item(servo_choice, "closure", lambda o: o.closure_error <= 1e-6 and float(np.min(o.phi_d)) > 0,
                         CLOSURE_MESSAGE, lambda o: f"relative closure error {o.closure_error:.1e}, "
                         f"min phi_d = {float(np.min(o.phi_d)):.3f} rad/s")
 
 
-@item("a5", "normal_force_margin", 1, PLANNER_NAMES, anywhere=True)
+@item("a5", "normal_force_margin", 1, computes=PLANNER, allowed=ORBIT_TOOL)
 def check_normal_force_margin(servo_choice):
     return _margin_item(servo_choice, "normal_force_margin",
                         lambda o: o.margins["min_normal_force_ratio"] >= MIN_NORMAL_FORCE_RATIO, NORMAL_FORCE_MESSAGE,
@@ -105,7 +110,7 @@ def check_normal_force_margin(servo_choice):
                         f"{o.margins['min_normal_force_at']:.3f} rad")
 
 
-@item("a5", "friction_margin", 1, PLANNER_NAMES, anywhere=True)
+@item("a5", "friction_margin", 1, computes=PLANNER, allowed=ORBIT_TOOL)
 def check_friction_margin(servo_choice):
     return _margin_item(servo_choice, "friction_margin",
                         lambda o: o.margins["max_friction_usage"] <= MAX_FRICTION_USAGE, FRICTION_MESSAGE,
@@ -113,7 +118,7 @@ def check_friction_margin(servo_choice):
                         f"{o.margins['max_friction_usage_at']:.3f} rad")
 
 
-@item("a5", "torque_margin", 1, PLANNER_NAMES, anywhere=True)
+@item("a5", "torque_margin", 1, computes=PLANNER, allowed=ORBIT_TOOL)
 def check_torque_margin(servo_choice):
     return _margin_item(servo_choice, "torque_margin", lambda o: o.margins["max_torque"] <= o.margins["torque_limit"],
                         TORQUE_MESSAGE, lambda o: f"max |u| = {o.margins['max_torque']:.4f} N m, limit "

@@ -33,9 +33,19 @@ from checks.core import AnswerError, graded
 __all__ = ["check_transverse_coordinates", "check_convergence", "check_robustness", "check_solution_file",
            "FILE_ANSWERS", "ANSWER_OF"]
 
-#: Executed code naming these calls the library's own controller design instead of the student's.
-DESIGN_NAMES = ("periodic_riccati", ".design(", "from_plan", "plan_orbit", "plan_cli")
-TRANSVERSE_NAMES = ("transverse_state", "_lookup", "orbit_start_state")
+#: The anti-copy rules (stated in the notebook's first cell): the library functions that compute the graded
+#: quantity; calling anything that reaches them (derived from the library's source) costs the item.
+#: The gains: the periodic Riccati sweep (periodic_lqr_gains, OrbitalStabilizer.design, Solution.from_plan reach it).
+DESIGN = ("butterfly_edu.stabilization.periodic_riccati",)
+#: The transverse coordinates: the controller's own (orbit_start_state and the law reach them).
+TRANSVERSE = ("butterfly_edu.stabilization.OrbitalStabilizer.transverse_state",
+              "butterfly_edu.stabilization.OrbitalStabilizer._lookup")
+#: ... but running a controller is allowed: simulate and the rig loop call its torque, which computes the
+#: coordinates inside (the call graph puts them in); they return runs, not coordinates.
+RUNS_A_CONTROLLER = ("butterfly_edu.simulation.simulate", "butterfly_edu.simulation.simulate_sampled",
+                     "butterfly_edu.stabilization.OrbitalStabilizer.__call__",
+                     "butterfly_edu.stabilization.OrbitalStabilizer.torque", "butterfly_edu.rig.loop.run_loop",
+                     "butterfly_edu.rig.rehearsal.rehearse", "butterfly_edu.solution.load_solution")
 #: Answers that are file paths: the tamper record keeps the file's content (see the recorder).
 FILE_ANSWERS = ("solution_file",)
 ANSWER_OF = {"convergence": "gains", "robustness": "gains"}
@@ -89,7 +99,7 @@ def _close(a, b):
     return np.abs(a - b) <= 1e-4 * (1.0 + np.abs(b))
 
 
-@graded(3, TRANSVERSE_NAMES, anywhere=True)
+@graded(3, computes=TRANSVERSE, allowed=RUNS_A_CONTROLLER)
 def check_transverse_coordinates(transverse_coordinates):
     if not callable(transverse_coordinates):
         raise AnswerError(f"transverse_coordinates must be a function, got a {type(transverse_coordinates).__name__}")
@@ -148,7 +158,7 @@ def _transverse_norm(controller, x):
     return math.sqrt(sum(v * v for v in controller.transverse_state(*x)))
 
 
-@graded(2, DESIGN_NAMES, anywhere=True)
+@graded(2, computes=DESIGN)
 def check_convergence(gains):
     from butterfly_edu.simulation import simulate
 
@@ -200,7 +210,7 @@ def _twin_run(controller, changes):
     return report.ok, report.reason, max(errors, default=math.inf)
 
 
-@graded(2, DESIGN_NAMES, anywhere=True)
+@graded(2, computes=DESIGN)
 def check_robustness(gains):
     controller = _controller(gains)
     passed = 0
