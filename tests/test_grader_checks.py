@@ -313,7 +313,7 @@ def test_the_presets_numbers_substituted_lose_the_point(name):
                S.R: params.rolling_radius}
     reference = getattr(ref.reduced_terms(), name)
     check = getattr(items, f"check_{name}")
-    assert check(reference) == 1.0
+    assert check(reference) == check.points
     for symbol, value in numbers.items():
         if reference.has(symbol):
             assert check(reference.xreplace({symbol: ref.exact(value)})) == 0.0, symbol
@@ -333,7 +333,7 @@ def test_visible_tests_accept_what_the_hidden_tests_accept(monkeypatch, capsys):
     assert items.check_degrees_of_freedom([4, 2]) == 1.0
     visible.require("degrees_of_freedom", {"degrees_of_freedom": [4, 2]}, kind="pair")
     length = ref.icra2015_lengths()["centre"]
-    assert items.check_centre_curve_length(sp.Float(length, 20)) == 1.0
+    assert items.check_centre_curve_length(sp.Float(length, 20)) == items.check_centre_curve_length.points
     for number in (sp.Float(length, 20), np.float64(length), length):
         visible.require("centre_curve_length", {"centre_curve_length": number}, kind="number")
     visible.require("gains", {"gains": [[0.0] * 3] * ref.LAB_SAMPLES}, kind="array")

@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = {"a1_curve_geometry": "curve_geometry", "a2_energies": "energies",
              "a3_lagrange_constraints": "lagrange_constraints", "a4_reduced_dynamics": "reduced_dynamics"}
 
-# -- assignment 1 (10 points): dof 1, tangent 1, normal 1, curvature 2, centre 1, speed 2, position 1, length 1
+# -- assignment 1 (10 points): dof 1, tangent 1, normal 1, curvature 2, centre 1, speed 1, position 1, length 2
 A1_POLAR_ONLY = '''
 def unit_tangent(delta, p):
     # the tangent of r(p) (sin p, cos p), with r = |delta|: right for polar curves only
@@ -133,7 +133,7 @@ centre_curve_length = quad(speed, 0, 2 * math.pi, limit=200, epsabs=1e-13, epsre
 '''}, {"test_centre_curve_length": 0, "test_degrees_of_freedom": 0.5}),
 }
 
-# -- assignment 2 (10 points): K 2, M 5 (0.5 per distinct entry), U 1, G 2 (0.5 per entry)
+# -- assignment 2 (12 points): K 7, M 2 (0.2 per distinct entry), U 1, G 2 (0.5 per entry)
 A2 = {
     "correct_jacobian": ({"K": '''
 # velocity = Jacobian (d/dtheta, d/ds along the curve, d/dw, d/dpsi) of the position times q_dot
@@ -159,7 +159,7 @@ K = _kinetic
 kinetic: sp.Expr = sp.expand(m / 2 * velocity.dot(velocity)) + J_b / 2 * (theta_d + psi_d) ** 2 + J_f / 2 * theta_d**2
 K: sp.Expr = kinetic
 '''}, {}),
-    "mistake_one_inertia_entry_sign": ({"M": "M = M.copy()\nM[0, 2] = -M[0, 2]\nM[2, 0] = -M[2, 0]"}, {"test_M": 4.5}),
+    "mistake_one_inertia_entry_sign": ({"M": "M = M.copy()\nM[0, 2] = -M[0, 2]\nM[2, 0] = -M[2, 0]"}, {"test_M": 1.8}),
     "mistake_normal_not_rotated_in_U": ({"U": "U = m * g * ((T * rho)[1] + w * n[1])"}, {"test_U": 0}),
     "mistake_velocity_without_w_d": ({"K": '''
 def _without_w_d(expr):
@@ -172,8 +172,8 @@ K = sp.expand(m / 2 * _v.dot(_v) + J_b / 2 * (theta_d + psi_d) ** 2 + J_f / 2 * 
     }, {"test_G": 1.5}),
 }
 
-# -- assignment 3 (15 points): C 4 (0.25 per entry), F_n 2, F_t 2, M_rolling 3 (1 per distinct entry),
-#    G_rolling 2 (1 per entry), mu_eff 1, rolling_is_feasible 1
+# -- assignment 3 (14 points): C 3 (3/16 per entry), F_n 2, F_t 3, M_rolling 3 (1 per distinct entry),
+#    G_rolling 1 (0.5 per entry), mu_eff 1, rolling_is_feasible 1
 A3 = {
     "correct_christoffel_loops_and_numpy_bool": ({
         "C": '''
@@ -230,11 +230,11 @@ M_rolling = (Q.T * M * Q).subs(w, 0)
     "mistake_friction_and_cosine": ({
         "feasibility": "mu_eff = mu * R_b / sp.sqrt(R_b**2 + r_f**2)",
         "rolling_model": "G_rolling = sp.Matrix([G_rolling[0], m * g * sp.cos(theta + zeta)])",
-    }, {"test_mu_eff": 0, "test_G_rolling": 1}),
+    }, {"test_mu_eff": 0, "test_G_rolling": 0.5}),
 }
 
-# -- assignment 4 (16 points): M_phi 3 (1 per distinct entry), C_phi 4 (1 per entry), G_phi 2 (1 per entry),
-#    alpha 1, beta 1, gamma 1, alpha_zeros 1, integrate_reduced 1, integral_of_motion 2
+# -- assignment 4 (16 points): M_phi 1.5 (0.5 per distinct entry), C_phi 3 (0.75 per entry), G_phi 1 (0.5 per entry),
+#    alpha 1, beta 2, gamma 1, alpha_zeros 1.5, integrate_reduced 1.5, integral_of_motion 3.5
 A4 = {
     "correct_explicit_and_annotated": ({
         "M_phi": '''
@@ -310,7 +310,7 @@ def integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final):
     "mistake_off_diagonal_and_preset_numbers": ({
         "M_phi": "M_phi = sp.Matrix([[_inertia[0, 0], _inertia[0, 1] / s_phi], [_inertia[1, 0] / s_phi, _inertia[1, 1]]])",
         "reduced": "alpha = alpha.xreplace({m: sp.Rational(3, 1000), J_b: sp.Rational(548, 10**9)})  # the preset's",
-    }, {"test_M_phi": 2, "test_alpha": 0}),
+    }, {"test_M_phi": 1, "test_alpha": 0}),
     "mistake_beta_without_Theta_2_and_gamma_off_constraint": ({
         "reduced": "beta = beta.subs(Theta_2, 0)\ngamma = _gravity[1]",
     }, {"test_beta": 0, "test_gamma": 0}),
@@ -344,14 +344,14 @@ GROUPS = {
 #: Points of every graded item, from the notebooks' task texts.
 RUBRIC = {
     "a1_curve_geometry": {"test_degrees_of_freedom": 1, "test_unit_tangent": 1, "test_outward_normal": 1,
-                          "test_signed_curvature": 2, "test_ball_centre": 1, "test_centre_speed": 2,
-                          "test_ball_position": 1, "test_centre_curve_length": 1},
-    "a2_energies": {"test_K": 2, "test_M": 5, "test_U": 1, "test_G": 2},
-    "a3_lagrange_constraints": {"test_C": 4, "test_F_n": 2, "test_F_t": 2, "test_M_rolling": 3, "test_G_rolling": 2,
+                          "test_signed_curvature": 2, "test_ball_centre": 1, "test_centre_speed": 1,
+                          "test_ball_position": 1, "test_centre_curve_length": 2},
+    "a2_energies": {"test_K": 7, "test_M": 2, "test_U": 1, "test_G": 2},
+    "a3_lagrange_constraints": {"test_C": 3, "test_F_n": 2, "test_F_t": 3, "test_M_rolling": 3, "test_G_rolling": 1,
                                 "test_mu_eff": 1, "test_rolling_is_feasible": 1},
-    "a4_reduced_dynamics": {"test_M_phi": 3, "test_C_phi": 4, "test_G_phi": 2, "test_alpha": 1, "test_beta": 1,
-                            "test_gamma": 1, "test_alpha_zeros": 1, "test_integrate_reduced": 1,
-                            "test_integral_of_motion": 2},
+    "a4_reduced_dynamics": {"test_M_phi": 1.5, "test_C_phi": 3, "test_G_phi": 1, "test_alpha": 1, "test_beta": 2,
+                            "test_gamma": 1, "test_alpha_zeros": 1.5, "test_integrate_reduced": 1.5,
+                            "test_integral_of_motion": 3.5},
 }
 FORMS = {"a1_curve_geometry": A1, "a2_energies": A2, "a3_lagrange_constraints": A3, "a4_reduced_dynamics": A4}
 

@@ -286,7 +286,7 @@ def test_right_records_score_full_and_a_function_is_replayed_from_its_outputs(tr
     scores = trusted["right"]
     assert {k: scores[k]["score"] for k in ("test_unit_tangent", "test_degrees_of_freedom", "test_centre_curve_length",
                                             "test_outward_normal")} == {
-        "test_unit_tangent": 1.0, "test_degrees_of_freedom": 1.0, "test_centre_curve_length": 1.0,
+        "test_unit_tangent": 1.0, "test_degrees_of_freedom": 1.0, "test_centre_curve_length": 2.0,
         "test_outward_normal": 0.0}
     assert "✓ unit_tangent is correct" in scores["test_unit_tangent"]["message"]
     assert "✗ outward_normal is wrong" in scores["test_outward_normal"]["message"]

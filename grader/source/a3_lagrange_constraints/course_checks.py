@@ -3,7 +3,10 @@
 
 ``build_sources.py`` copies this file into each ``source/<assignment>/``, so
 nbgrader releases it next to the notebook. It holds no reference answer: it
-only says clearly when an answer is missing or has the wrong type or shape.
+says clearly when an answer is missing or has the wrong type or shape, and gives
+the notebooks cheap structural tests that every correct answer passes (a symmetric
+inertia matrix, ``K = 1/2 q_dot^T M q_dot``, ``M_dot - 2 C`` skew-symmetric), compared
+by symbol name and to a relative tolerance, as the hidden tests compare.
 The hidden checks are found by the hidden tests themselves
 (``butterfly_grading.protocol.hidden_checks``, in the instructor's course only).
 """
@@ -51,20 +54,92 @@ def expect(condition, message):
         _fail(message)
 
 
-def vanishes(expression, tolerance=1e-9):
+def vanishes(expression, tolerance=1e-9, scale=None):
     """True when a sympy expression (or every entry of a matrix) is ~0 at two fixed points.
 
     Cheaper than ``simplify`` for a visible test: each free symbol takes the values
-    ``0.31 + 0.17 k`` and ``1.23 - 0.11 k`` (k its index by name).
+    ``0.31 + 0.17 k`` and ``1.23 - 0.11 k`` (k its index by name). With ``scale`` (an
+    expression or matrix) the test is relative, as the hidden tests' comparison is:
+    every entry must be below ``tolerance * max(1, largest |scale| entry)`` at each point.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x, y = sp.symbols("x y")
+    >>> vanishes(sp.sin(x) ** 2 + sp.cos(x) ** 2 - 1), vanishes(x - y)
+    (True, False)
+    >>> vanishes(1e-5 * x, tolerance=1e-6, scale=1e3 * x)
+    True
     """
     import sympy as sp
 
-    entries = list(expression) if isinstance(expression, sp.MatrixBase) else [sp.sympify(expression)]
-    symbols = sorted(set().union(*(e.free_symbols for e in entries)), key=str)
+    entries = _entries(expression)
+    scales = _entries(scale) if scale is not None else []
+    symbols = sorted(set().union(*(e.free_symbols for e in entries + scales)), key=str)
     for point in ({x: 0.31 + 0.17 * k for k, x in enumerate(symbols)}, {x: 1.23 - 0.11 * k for k, x in enumerate(symbols)}):
-        if any(abs(complex(e.xreplace(point).evalf())) > tolerance for e in entries):
+        size = max([1.0] + [abs(complex(sp.N(e.xreplace(point)))) for e in scales])
+        if any(not abs(complex(sp.N(e.xreplace(point)))) <= tolerance * size for e in entries):
             return False
     return True
+
+
+def _entries(expression):
+    import sympy as sp
+
+    return [sp.sympify(e) for e in expression] if isinstance(expression, sp.MatrixBase) else [sp.sympify(expression)]
+
+
+def by_name(expression, namespace):
+    """``expression`` with each free symbol replaced by the namespace's symbol of the same name.
+
+    The hidden tests match symbols by name, so an answer written with a student's own
+    ``sp.Symbol("m")`` (other assumptions than the notebook's) is accepted there; the
+    visible tests compare the same way. ``namespace`` is the notebook's ``globals()``.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> m = sp.Symbol("m", positive=True)
+    >>> by_name(2 * sp.Symbol("m"), {"m": m}) == 2 * m
+    True
+    """
+    import sympy as sp
+
+    known = {v.name: v for v in namespace.values() if isinstance(v, sp.Symbol)}
+    return expression.xreplace({s: known[s.name] for s in expression.free_symbols if s.name in known})
+
+
+def uses_only(expression, names):
+    """True when every free symbol of ``expression`` has one of ``names`` (a space-separated string)."""
+    return {str(s) for s in expression.free_symbols} <= set(names.split())
+
+
+def symmetric(matrix, tolerance=1e-6):
+    """True when ``matrix`` equals its transpose, relative to its size (see :func:`vanishes`)."""
+    return vanishes(matrix - matrix.T, tolerance, scale=matrix)
+
+
+def skew_symmetric(matrix, scale, tolerance=1e-6):
+    """True when ``matrix + matrix.T`` vanishes relative to the size of ``scale``."""
+    return vanishes(matrix + matrix.T, tolerance, scale=scale)
+
+
+def time_derivative(expression, coordinates, rates, d_dq):
+    """``sum_i d_dq(expression, q_i) q_dot_i`` for a matrix or an expression; ``d_dq(e, q)`` differentiates."""
+    import sympy as sp
+
+    if isinstance(expression, sp.MatrixBase):
+        return sum((expression.applyfunc(lambda e, q=q: d_dq(e, q)) * rate for q, rate in zip(coordinates, rates)),
+                   sp.zeros(*expression.shape))
+    return sum(d_dq(expression, q) * rate for q, rate in zip(coordinates, rates))
+
+
+def quadratic_form(matrix, rates):
+    """``r^T M r`` for the rates ``r`` (a sequence of symbols)."""
+    import sympy as sp
+
+    column = sp.Matrix(list(rates))
+    return (column.T * matrix * column)[0]
 
 
 def require(name, namespace, kind=None, shape=None):
