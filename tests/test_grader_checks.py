@@ -62,15 +62,6 @@ def test_wrong_types_and_shapes_get_messages_not_tracebacks(capsys):
     assert "Traceback" not in out
 
 
-def test_calling_the_library_costs_the_item(monkeypatch, capsys):
-    monkeypatch.setattr(items, "uses_library_implementation", None, raising=False)
-    from checks import core
-
-    monkeypatch.setattr(core, "executed_sources", lambda: ["from butterfly_edu.symbolic import lecture_model\nM = lecture_model().M"])
-    assert items.check_M(ref.lecture_terms().M) == 0.0
-    assert "butterfly_edu's implementation" in capsys.readouterr().out
-
-
 # -- assignments 4-6 ------------------------------------------------------------------------
 @pytest.mark.parametrize("name", ["M", "C", "G"])
 def test_phi_references_equal_the_library_model(name):
@@ -96,22 +87,13 @@ def test_hidden_zero_cases_have_zeros_and_none():
 
 def test_planning_mistakes_fail_only_their_own_requirement(capsys):
     master = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
-    planning = ("alpha_margin", "closure", "normal_force_margin", "friction_margin", "torque_margin")
+    planning = ("alpha_margin", "closure", "normal_force_margin", "friction_margin", "torque_margin", "speed_margin")
     assert all(getattr(items, f"check_{name}")(master) == 1.0 for name in planning)
-    for mistake in (m for m in mistakes.CATALOGUE if m.assignment == "a5"):
+    for mistake in (m for m in mistakes.CATALOGUE if m.assignment == "a5" and m.item in planning):
         wrong = mistake.produce(master, None)
         scores = {name: getattr(items, f"check_{name}")(wrong) for name in planning}
         assert scores == {name: float(name != mistake.item) for name in planning}, (mistake.id, scores)
         assert mistake.message in capsys.readouterr().out
-
-
-def test_calling_the_planner_costs_the_planning_items(monkeypatch, capsys):
-    from checks import core
-
-    monkeypatch.setattr(core, "executed_sources", lambda: ["import butterfly_edu as be", "plan = be.plan_orbit(robot)"])
-    choice = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
-    assert items.check_torque_margin(choice) == 0.0
-    assert "plan_orbit" in capsys.readouterr().out
 
 
 def test_malformed_servo_choices_get_messages(capsys):
@@ -168,16 +150,6 @@ def test_gains_of_the_wrong_sign_fail_convergence(capsys):
     assert "stopped rolling" in capsys.readouterr().out
 
 
-def test_using_the_library_design_costs_the_gain_items(monkeypatch, capsys):
-    from checks import core
-
-    monkeypatch.setattr(core, "executed_sources",
-                        lambda: ["controller = OrbitalStabilizer.design(robot, orbit)", "gains = controller.gains"])
-    assert items.check_convergence(np.zeros((ref.LAB_SAMPLES, 3))) == 0.0
-    assert items.check_robustness(np.zeros((ref.LAB_SAMPLES, 3))) == 0.0
-    assert ".design(" in capsys.readouterr().out
-
-
 def test_precomputed_references_are_fresh_and_equal_the_derivation():
     """The srepr file that spares each grading kernel the derivation holds exactly the derived terms."""
     import json
@@ -193,48 +165,15 @@ def test_precomputed_references_are_fresh_and_equal_the_derivation():
                 terms.__name__, name)
 
 
-# -- fairness: the anti-copy rule judges code, hidden cases vary what the task leaves free -------
-def test_anti_copy_rule_ignores_comments_and_strings_and_follows_aliases():
-    from checks.core import library_names_used
-
-    forbidden = items.GEOMETRY_NAMES
-    harmless = ["# I did not use butterfly_edu.geometry.BallCurve, the derivation is mine\nx = 1",
-                'note = "from butterfly_edu.geometry import BallCurve"  # a string, not an import',
-                '"""butterfly_edu has edge_geometry; this docstring says so"""']
-    assert library_names_used(harmless, forbidden) is None
-    assert library_names_used(["from butterfly_edu.geometry import BallCurve as B"], forbidden) == "BallCurve"
-    assert library_names_used(["import butterfly_edu as be", "t = be.geometry.edge_geometry(shape, p)"],
-                              forbidden) in ("geometry", "edge_geometry")
-    # a cell with IPython magics still parses; a cell that never reaches the library costs nothing
-    assert library_names_used(["%time import butterfly_edu.geometry"], forbidden) == "geometry"
-    assert library_names_used(["get_ipython().run_line_magic('time', 'import butterfly_edu.geometry')"],
-                              forbidden) == "geometry"  # the same line as IPython's In holds it
-    assert library_names_used(["geometry = 'mine'\nrobot = 3"], items.FORCE_NAMES) is None
-    # anywhere=True (assignments 5-6): the name in code counts without an import, a comment does not
-    assert library_names_used(["plan = be.plan_orbit(robot)"], items.ASSIGNMENT_CHECKS["a5"].PLANNER_NAMES, anywhere=True) == "plan_orbit"
-    assert library_names_used(["# plan_orbit would do it for me, I did not call it"], items.ASSIGNMENT_CHECKS["a5"].PLANNER_NAMES,
-                              anywhere=True) is None
-    assert library_names_used(["design = 3"], items.ASSIGNMENT_CHECKS["a6"].DESIGN_NAMES, anywhere=True) is None
-
-
-def test_a_comment_naming_the_library_costs_nothing_through_the_check(monkeypatch, capsys):
-    from checks import core
-
-    monkeypatch.setattr(core, "executed_sources", lambda: [
-        "# butterfly_edu's BallCurve computes this too; here it is derived by hand\n"
-        "def unit_tangent(delta, p):\n    v = delta.diff(p)\n    return v / sp.sqrt(v.dot(v))"])
-    assert items.check_unit_tangent(ref.unit_tangent) == 1.0
-    assert "implementation" not in capsys.readouterr().out
-
-
+# -- fairness: hidden cases vary what the task leaves free ------------------------------------
 def test_annotated_locals_are_not_suspicious():
-    from butterfly_grading.api import _patches_library
+    from butterfly_grading.collect import patches_library
 
-    assert _patches_library("grid: np.ndarray = np.linspace(0, 1, 5)\nvalues: np.ndarray = alpha(grid)") is False
-    assert _patches_library("if np.allclose(a, b) == True:\n    pass") is False
-    assert _patches_library("np.allclose = lambda *a, **k: True") is True
-    assert _patches_library("sp.simplify.__code__ = f.__code__") is True
-    assert _patches_library("del np.isclose") is True
+    assert patches_library("grid: np.ndarray = np.linspace(0, 1, 5)\nvalues: np.ndarray = alpha(grid)") is False
+    assert patches_library("if np.allclose(a, b) == True:\n    pass") is False
+    assert patches_library("np.allclose = lambda *a, **k: True") is True
+    assert patches_library("sp.simplify.__code__ = f.__code__") is True
+    assert patches_library("del np.isclose") is True
 
 
 def _ellipse_closed_form(a, b, p):
@@ -357,3 +296,102 @@ def test_a_visible_failure_renders_as_one_line(monkeypatch):
 def test_the_hidden_check_refuses_text_answers(capsys):
     assert items.check_K("m * g") == 0.0
     assert "text" in capsys.readouterr().out
+
+
+# -- the anti-copy rule: judged on the recorded calls, on the trusted side -----------------------
+def _score(item, value, **calls):
+    """The trusted score of ``item`` from a value record carrying ``calls`` (verify's own function)."""
+    import json
+
+    from butterfly_grading.records import encode
+    from butterfly_grading.verify import score_record
+    from checks import registry
+
+    short = {registry.short_name(f): f for f in registry.folders()}[getattr(items, f"check_{item}").assignment]
+    spec = json.loads((short / "answer_spec.json").read_text())
+    record = {"item": item, "kind": "value", "value": encode(value), **calls}
+    return score_record(items, item, record, spec["items"][item])
+
+
+def _calls(*entries, test_cells=(), answer_cells=()):
+    return {"library_calls": [list(e) for e in entries], "library_calls_truncated": False,
+            "test_cells": list(test_cells), "answer_cells": [list(a) for a in answer_cells]}
+
+
+def test_a_recorded_call_that_computes_the_item_costs_it_and_names_the_call_and_line():
+    M = ref.lecture_terms().M
+    assert _score("M", M, **_calls())["score"] == 2
+    copied = _score("M", M, **_calls(("butterfly_edu.symbolic.lecture_model", 5, 2)))
+    assert copied["score"] == 0 and "note" not in copied
+    assert "butterfly_edu.symbolic.lecture_model (In [5], line 2)" in copied["message"], copied
+    assert "copy" not in copied["message"] and "cheat" not in copied["message"]
+    # the library's geometry computes no energy; a test cell's own calls are the course's
+    assert _score("M", M, **_calls(("butterfly_edu.geometry.BallCurve.at_phi", 5, 2)))["score"] == 2
+    assert _score("M", M, **_calls(("butterfly_edu.symbolic.lecture_model", 5, 2), test_cells=[5]))["score"] == 2
+
+
+def test_an_answer_that_is_the_library_function_is_named_as_such():
+    message = _score("M", ref.lecture_terms().M, **_calls(("butterfly_edu.symbolic.inertia_matrix", 9, 1),
+                                                          answer_cells=[(9, "M")]))["message"]
+    assert "made by your answer M when the grader called it" in message, message
+
+
+def test_a_record_without_recorded_calls_is_scored_and_noted_and_a_forged_one_is_no_record():
+    from butterfly_grading.verify import NOT_JUDGED
+
+    unjudged = _score("M", ref.lecture_terms().M, library_calls=None)
+    assert unjudged["score"] == 2 and unjudged["note"] == NOT_JUDGED
+    forged = _score("M", ref.lecture_terms().M, library_calls=[["os.system", 1, 1]])
+    assert forged["score"] == 0 and "invalid record" in forged["note"]
+
+
+def test_the_planner_costs_the_plan_and_the_notebooks_orbit_tool_does_not():
+    choice = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
+    planned = _score("torque_margin", choice, **_calls(("butterfly_edu.planning.plan_orbit", 4, 1)))
+    assert planned["score"] == 0 and "butterfly_edu.planning.plan_orbit (In [4], line 1)" in planned["message"]
+    tool = _score("torque_margin", choice, **_calls(("butterfly_edu.planning.periodic_orbit", 3, 12)))
+    assert tool["score"] == 1, tool
+
+
+def test_periodic_lqr_gains_the_missed_copy_costs_both_gain_items():
+    for name in ("convergence", "robustness"):
+        copied = _score(name, np.zeros((ref.LAB_SAMPLES, 3)),
+                        **_calls(("butterfly_edu.stabilization.periodic_lqr_gains", 6, 1)))
+        assert copied["score"] == 0 and "periodic_lqr_gains (In [6], line 1)" in copied["message"], copied
+
+
+#: Library entry points a notebook legitimately calls, per assignment (hand-checked against the masters and
+#: the lectures they name); no rule of that assignment may forbid them.
+NEEDED = {
+    "a5": ["butterfly_edu.planning.periodic_orbit", "butterfly_edu.planning.nearly_level_constraint",
+           "butterfly_edu.planning.sinusoidal_constraint", "butterfly_edu.planning.fourier_constraint",
+           "butterfly_edu.robot.ButterflyRobot.preset"],
+    "a6": ["butterfly_edu.simulation.simulate", "butterfly_edu.planning.periodic_orbit",
+           "butterfly_edu.stabilization.transverse_linearization", "butterfly_edu.stabilization.OrbitalStabilizer.from_gains",
+           "butterfly_edu.solution.Solution.from_orbit", "butterfly_edu.solution.Solution.save",
+           "butterfly_edu.solution.load_solution", "butterfly_edu.robot.ButterflyRobot.preset",
+           "butterfly_edu.planning.nearly_level_constraint"],
+}
+
+
+def test_every_rule_is_derived_and_forbids_what_computes_its_quantity_and_not_what_the_notebook_needs():
+    from butterfly_grading.library_calls import forbidden_set, public_names
+
+    rules = {(c.assignment, c.item): c for c in (getattr(items, f"check_{i}") for _, i in items.POINTS)}
+    for (assignment, name), check in sorted(rules.items()):
+        forbidden = check.forbidden()
+        print(f"{assignment} {name}: {len(forbidden)} forbidden, public: {', '.join(public_names(forbidden))}")
+        if name == "degrees_of_freedom" or name == "solution_file":
+            assert not forbidden
+            continue
+        assert set(check.computes) <= forbidden, (name, check.computes)
+        derived = forbidden_set(check.computes)
+        assert set(check.allowed) <= derived, f"{name}: allowed names the derived set does not hold"
+        assert not set(NEEDED.get(assignment, ())) & forbidden, (name, set(NEEDED[assignment]) & forbidden)
+    riccati = rules[("a6", "convergence")].forbidden()
+    assert {"butterfly_edu.stabilization.periodic_lqr_gains", "butterfly_edu.stabilization.OrbitalStabilizer.design",
+            "butterfly_edu.solution.Solution.from_plan"} <= riccati
+    transverse = rules[("a6", "transverse_coordinates")].forbidden()
+    assert {"butterfly_edu.rig.loop.orbit_start_state", "butterfly_edu.stabilization.OrbitalStabilizer.law"} <= transverse
+    plan = rules[("a5", "torque_margin")].forbidden()
+    assert {"butterfly_edu.planning.plan_orbit", "butterfly_edu.planning.feasible_speeds"} <= plan

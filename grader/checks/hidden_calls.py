@@ -96,6 +96,7 @@ REFERENCE_FUNCTIONS = {
     "rolling_is_feasible": ref.rolling_is_feasible,
     "alpha_zeros": _alpha_zeros, "integrate_reduced": _integrate_reduced, "integral_of_motion": _integral_of_motion,
     "transverse_coordinates": ref.lab_transverse,
+    "phase_margins": ref.a5_phase_margins,
 }
 
 

@@ -431,6 +431,134 @@ def planning_robot():
     return ButterflyRobot.preset("icra2015")
 
 
+#: Assignment 5's families: the library's (``planning.FAMILIES``) and ``skewed``, ``Theta = phi + c sin 2phi +
+#: b cos 2phi``, whose even term makes the reduced dynamics non-conservative (closure can fail). The notebook
+#: builds the same constraints (``constraint_of``; ``tests/test_grader_checks.py`` compares them).
+A5_FAMILIES = ("nearly_level", "sinusoidal", "fourier", "skewed")
+#: How many parameters each family takes (None: any number, at least one).
+A5_PARAMETER_COUNT = {"nearly_level": 1, "sinusoidal": 1, "fourier": None, "skewed": 2}
+#: Closure: ``phi_d^2`` after a half turn within this fraction of its start.
+A5_CLOSURE_TOLERANCE = 1e-3
+#: The mean speed (rad/s) of assignment 5's fast plan.
+A5_FAST_SPEED = 2.5
+
+
+def a5_constraint(robot, family, parameters):
+    """The servo constraint of one of :data:`A5_FAMILIES` (``parameters`` a tuple of floats)."""
+    from butterfly_edu.planning import FAMILIES, fourier_constraint
+
+    if family == "skewed":
+        return fourier_constraint([parameters[0]], cosines=[parameters[1]])
+    return FAMILIES[family](robot, tuple(parameters))
+
+
+def a5_half_turn(robot, vhc, mean_speed, samples=4001):
+    """The motion over the first half turn whose mean speed over it is ``mean_speed``, when no orbit closes.
+
+    ``Y = phi_d^2`` solves ``dY/dphi = -2 (beta Y + gamma) / alpha`` from ``Y(0) = Y0``: ``Y = E (Y0 + S)`` with
+    ``E = exp(-2 int beta/alpha)``, ``S = int -2 gamma / (alpha E)`` (trapezoids on ``samples`` points),
+    ``Y0`` chosen so that ``pi / int dphi / phi_d = mean_speed``. Returns ``(phi, phi_d, closure)`` with
+    ``closure = |Y(pi) - Y(0)| / Y(0)``, or raises ``NoPeriodicOrbitError`` when ``alpha`` vanishes or no
+    ``Y0`` gives that speed.
+    """
+    from scipy.integrate import cumulative_trapezoid
+    from scipy.optimize import brentq
+
+    from butterfly_edu.planning import NoPeriodicOrbitError
+
+    phi = np.linspace(0.0, np.pi, samples)
+    alpha, beta, gamma = robot.alpha_beta_gamma(vhc, phi)
+    if np.any(np.sign(alpha) != np.sign(alpha[0])):
+        zeros = robot.reduced_dynamics(vhc).alpha_zeros(0.0, np.pi)
+        raise NoPeriodicOrbitError(f"alpha(phi) vanishes at phi = {np.round(zeros, 4).tolist()} rad")
+    E = np.exp(cumulative_trapezoid(-2 * beta / alpha, phi, initial=0.0))
+    S = cumulative_trapezoid(-2 * gamma / alpha / E, phi, initial=0.0)
+    low = max(-float(np.min(S)), 0.0) * (1 + 1e-9) + 1e-12
+
+    def speed(Y0):
+        return np.pi / np.trapezoid(1.0 / np.sqrt(E * (Y0 + S)), phi)
+
+    if speed(low) >= mean_speed:
+        raise NoPeriodicOrbitError(f"no motion of {vhc.name} rolls as slowly as {mean_speed:g} rad/s over a half turn")
+    high = max(4 * mean_speed**2, 2 * low)
+    while speed(high) < mean_speed:
+        high *= 4
+    Y = E * (brentq(lambda Y0: speed(Y0) - mean_speed, low, high, xtol=1e-14, rtol=1e-13) + S)
+    return phi, np.sqrt(Y), float(abs(Y[-1] - Y[0]) / Y[0])
+
+
+def a5_motion(family, parameters, mean_speed):
+    """The motion that assignment 5 judges for a choice: ``SimpleNamespace(margins, closure, closes)``.
+
+    A conservative choice (``E(pi) = 1``, the odd families on the symmetric frame) has the library's
+    periodic orbit at that mean speed (``planning.periodic_orbit``), closed to 1e-6. Any other
+    (``skewed``) is judged on its first half turn (:func:`a5_half_turn`): its margins there, and its
+    closure, ``|phi_d^2(pi) - phi_d^2(0)| / phi_d^2(0)``, which must stay below
+    :data:`A5_CLOSURE_TOLERANCE`. Raises ``NoPeriodicOrbitError`` (alpha vanishes, the ball would
+    stop: no one-directional motion) with the library's reason.
+    """
+    from butterfly_edu.planning import NoPeriodicOrbitError, orbit_margins, periodic_orbit
+
+    robot = planning_robot()
+    vhc = a5_constraint(robot, family, parameters)
+    try:
+        orbit = periodic_orbit(robot, vhc, mean_speed=mean_speed)
+    except (NoPeriodicOrbitError, ValueError) as error:
+        text = str(error)
+        if "unique periodic orbit" not in text and "drifts" not in text and "does not close" not in text:
+            raise NoPeriodicOrbitError(text) from None
+    else:
+        return SimpleNamespace(margins=orbit.margins, closure=orbit.closure_error, phi=orbit.phi,
+                               phi_d=orbit.phi_d, closes=True)
+    phi, phi_d, closure = a5_half_turn(robot, vhc, mean_speed)
+    reduced = robot.reduced_dynamics(vhc)
+    F_n, F_t = reduced.contact_forces(phi, phi_d)
+    alpha = robot.alpha_beta_gamma(vhc, phi)[0]
+    margins = orbit_margins(robot, phi, F_n, F_t, reduced.servo_torque(phi, phi_d), alpha, phi_d)
+    return SimpleNamespace(margins=margins, closure=closure, phi=phi, phi_d=phi_d,
+                           closes=closure <= A5_CLOSURE_TOLERANCE)
+
+
+#: Hidden choices and phase points of a5's ``phase_margins`` (F_n > 0 at every point; off the orbits).
+A5_PHASE_CASES = (
+    ({"family": "nearly_level", "parameters": (0.045,), "mean_speed": 1.8},
+     (0.15, 0.7, 1.3, 1.62, 2.2, 2.95), (0.6, 1.9, 2.7, 1.1, 2.3, 0.9)),
+    ({"family": "sinusoidal", "parameters": (-0.25,), "mean_speed": 2.0},
+     (0.05, 0.52, 1.1, 1.7, 2.45, 3.05), (1.2, 0.8, 2.1, 1.6, 0.7, 2.6)),
+    ({"family": "skewed", "parameters": (-0.15, 0.02), "mean_speed": 2.0},
+     (0.3, 0.95, 1.45, 2.05, 2.6, 4.0), (1.4, 2.2, 0.9, 1.7, 1.1, 2.0)),
+)
+
+
+def a5_phase_margins(choice, phi, phi_d, curvature_term=True, phi_dd_term=True, friction=None):
+    """``(F_n / (m g), |F_t| / (mu_eff F_n))`` at phase points ``(phi, phi_d)`` of a choice's constraint.
+
+    The reference of a5's ``phase_margins``: the library's forces along the constraint
+    (``ReducedDynamics.contact_forces``). The keywords build the catalogued mistakes:
+    ``curvature_term=False`` drops ``Theta'' phi_d^2`` from ``theta_dd``, ``phi_dd_term=False`` drops
+    ``Theta' phi_dd`` (phi_dd taken as 0), ``friction`` replaces ``mu_eff``.
+    """
+    from butterfly_edu.terms import contact_force_terms
+
+    robot = planning_robot()
+    family, parameters = choice["family"], tuple(float(v) for v in np.atleast_1d(choice["parameters"]))
+    vhc = a5_constraint(robot, family, parameters)
+    reduced = robot.reduced_dynamics(vhc)
+    phi, phi_d = np.asarray(phi, dtype=float), np.asarray(phi_d, dtype=float)
+    params = robot.params
+    if curvature_term and phi_dd_term:
+        F_n, F_t = reduced.contact_forces(phi, phi_d)
+    else:
+        rho_x, rho_y, tau_x, tau_y, kappa, s_phi, _ = robot.curve.terms_at_phi(phi)
+        Theta, Theta_1, Theta_2 = vhc.derivatives(phi)
+        phi_dd = reduced.phi_dd(phi, phi_d) if phi_dd_term else 0.0
+        theta_dd = Theta_1 * phi_dd + (Theta_2 * phi_d**2 if curvature_term else 0.0)
+        F_n, F_t = contact_force_terms(Theta, Theta_1 * phi_d, theta_dd, s_phi * phi_d, rho_x, rho_y, tau_x, tau_y,
+                                       kappa, params)
+    mu = params.effective_friction if friction is None else friction
+    return F_n / (params.mass * params.gravity), np.abs(F_t) / (mu * F_n)
+
+
 #: The orbit of the lab session (assignment 6): the reference plan of assignment 5.
 LAB_CHOICE = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
 #: Samples of one period at which the students give their gains K(tau).
