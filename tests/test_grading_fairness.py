@@ -480,8 +480,8 @@ def test_honest_answers_are_neither_suspicious_nor_tampered(graded, assignment):
 # -- the instructor's workflow on assignment 5 (a written answer graded by hand) -----------------
 A5, A5_NAME = "a5_motion_planning", "motion_planning"
 #: A reference line with quotes (stored as \" in the notebook's JSON): a student who wrote it sees it.
-A5_REFERENCE_LINE = 'servo_choice = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}'
-A5_LEAK = "print(\"servo_choice = {\" + '\"family\": \"nearly_level\", \"parameters\": (0.03,), \"mean_speed\": 1.5}')"
+A5_REFERENCE_LINE = 'servo_choice = {"family": "nearly_level", "parameters": 0.04, "mean_speed": 1.4}'
+A5_LEAK = "print(\"servo_choice = {\" + '\"family\": \"nearly_level\", \"parameters\": 0.04, \"mean_speed\": 1.4}')"
 
 
 def formgrader_grades(course, student, score=None, comment=None):
