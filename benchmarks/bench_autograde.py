@@ -7,7 +7,7 @@ For every assignment a temporary copy of the course gets a twin assignment
 test cell is ``assert True`` with the same points. The master notebook is
 submitted to both and graded by nbgrader's own ``nbgrader autograde`` (one
 process per call, the course's configuration) followed by the trusted scoring of
-its answer records (``butterfly_grading.api.verify``: a fresh interpreter runs the
+its answer records (``butterfly_grading.rescore.verify``: a fresh interpreter runs the
 checks; the kernel only records), alternating the two so that machine noise hits both
 alike; the best of ``--repeat`` runs counts. The ratio full/trivial is the cost of
 the hidden tests (target: at most 1.3).
@@ -69,7 +69,7 @@ def _nbgrader(course, *args):
 
 
 def timed_autograde(course, assignment):
-    from butterfly_grading.api import verify
+    from butterfly_grading.rescore import verify
 
     start = time.perf_counter()
     _nbgrader(course, "autograde", assignment, "--force")

@@ -7,14 +7,14 @@ submissions: the master notebook with a harmless comment per student, and in eve
 fourth two answers replaced by wrong ones (so scores differ between students). A
 second, identical copy is made. Then, in the same run:
 
-(a) :func:`butterfly_grading.api.autograde` on the first copy: ``--jobs`` students
+(a) :func:`butterfly_grading.autograde.autograde` on the first copy: ``--jobs`` students
     at a time, each in its own course copy under the memory/CPU-limited grading kernel,
     in long-lived nbgrader workers (``--fresh-processes``: one process per student),
     followed by the fresh-interpreter re-check and the serial merge (everything
     ``butterfly-edu grade autograde`` does);
 (b) ``nbgrader autograde`` on the second copy: one process, one student after the
     other, with the course's own configuration (the same preprocessors), then the
-    trusted scoring of its answer records in one interpreter (``api.verify``: the
+    trusted scoring of its answer records in one interpreter (``rescore.verify``: the
     kernel only records, so without it the serial scores would be previews).
 
 The parallel run goes first, so the serial one profits from warm file caches; the
@@ -39,7 +39,11 @@ sys.path.insert(0, str(ROOT))
 
 import nbformat  # noqa: E402
 
-from butterfly_grading import adversarial, api  # noqa: E402
+from butterfly_grading import adversarial  # noqa: E402
+from butterfly_grading.autograde import autograde  # noqa: E402
+from butterfly_grading.course import STATE_DIRS, Course, release  # noqa: E402
+from butterfly_grading.options import Options  # noqa: E402
+from butterfly_grading.rescore import verify  # noqa: E402
 from butterfly_grading.kernel import grading_environment  # noqa: E402
 
 A1, NAME = "a1_curve_geometry", "curve_geometry"
@@ -65,8 +69,8 @@ def make_course(folder):
     """A copy of ``grader/`` without student state, with assignment 1 generated (its gradebook entry)."""
     course = Path(folder) / "grader"
     shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns("__pycache__", "gradebook.db",
-                                                                          *api.STATE_DIRS))
-    api.release(course, [A1])
+                                                                          *STATE_DIRS))
+    release(course, [A1])
     return course
 
 
@@ -92,10 +96,10 @@ def write_submissions(course, count):
 
 
 def grade_parallel(course, jobs, progress, reuse_processes=True):
-    """Wall time of :func:`api.autograde` with ``jobs`` jobs and its results."""
+    """Wall time of :func:`autograde` with ``jobs`` jobs and its results."""
     start = time.perf_counter()
-    results = api.autograde(course, A1, options=api.Options(jobs=jobs, progress=progress,
-                                                            reuse_processes=reuse_processes))
+    results = autograde(course, A1, options=Options(jobs=jobs, progress=progress,
+                                                    reuse_processes=reuse_processes))
     return time.perf_counter() - start, results
 
 
@@ -108,13 +112,13 @@ def grade_serial(course):
         raise RuntimeError(f"serial nbgrader autograde in {course} failed:\n{done.stderr[-3000:]}")
     # nbgrader's in-kernel result is a preview: the scores are the trusted scoring of the records,
     # here in one interpreter after the serial run (what `grade verify` does)
-    api.verify(course, A1)
+    verify(course, A1)
     return time.perf_counter() - start
 
 
 def scores(course):
     """``{student: total score}`` of assignment 1 in a course's gradebook."""
-    with api.Course(course).gradebook() as gb:
+    with Course(course).gradebook() as gb:
         return {s.student.id: s.score for s in gb.assignment_submissions(A1)}
 
 
@@ -131,7 +135,7 @@ def run(submissions, jobs, progress=False, keep=False, reuse_processes=True):
         ours, theirs = scores(parallel_course), scores(serial_course)
         return dict(submissions=submissions, jobs=jobs, parallel=parallel_seconds, serial=serial_seconds,
                     workers="one process per student" if not reuse_processes else "long-lived workers",
-                    graded=sum(api.status_of(r["flags"]) == "graded" for r in results),
+                    graded=sum(r.status == "graded" for r in results),
                     equal=sum(s in ours and s in theirs and ours[s] == theirs[s] for s in students),
                     workdir=str(workdir) if keep else None)
     finally:

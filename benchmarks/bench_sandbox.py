@@ -4,7 +4,7 @@ Run: ``.venv/bin/python benchmarks/bench_sandbox.py [--submissions 12] [--rounds
 
 Two identical copies of the course (assignment 1, the submissions of ``bench_grading.py``:
 the master with a comment per student, every fourth with two wrong answers) are graded
-by :func:`butterfly_grading.api.autograde`, one sandboxed and one ``sandboxed=False``,
+by :func:`butterfly_grading.autograde.autograde`, one sandboxed and one ``sandboxed=False``,
 alternating ``--rounds`` times (sandboxed first in odd rounds, second in even ones, so
 that a drift in the machine's load falls on both). Each grading starts from a fresh copy.
 Measured: wall time per submission (CPU time cannot be compared: bwrap's monitor exits
@@ -32,7 +32,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_grading import make_course, scores, write_submissions  # noqa: E402
 
-from butterfly_grading import api, sandbox  # noqa: E402
+from butterfly_grading import sandbox  # noqa: E402
+from butterfly_grading.autograde import autograde  # noqa: E402
+from butterfly_grading.options import Options  # noqa: E402
 
 #: At most this much slower per submission with the sandbox (the issue's target).
 TARGET_OVERHEAD = 0.10
@@ -55,10 +57,10 @@ def grade(template, workdir, sandboxed, jobs):
     course = Path(tempfile.mkdtemp(prefix="sandboxed-" if sandboxed else "unsandboxed-", dir=workdir)) / "grader"
     shutil.copytree(template, course)
     wall = time.perf_counter()
-    results = api.autograde(course, "a1_curve_geometry",
-                            options=api.Options(jobs=jobs, progress=False, sandboxed=sandboxed))
+    results = autograde(course, "a1_curve_geometry",
+                        options=Options(jobs=jobs, progress=False, sandboxed=sandboxed))
     wall = time.perf_counter() - wall
-    statuses = {r["student"]: (api.status_of(r["flags"]), r.get("sandbox")) for r in results}
+    statuses = {r.student: (r.status, r.sandbox) for r in results}
     return wall, scores(course), statuses
 
 

@@ -8,7 +8,10 @@ goes without). ``butterfly_edu`` never imports it: ``butterfly-edu grade`` reach
 
 Modules, split by role as in nbgrader:
 
-* :mod:`.cli` the commands (``main(argv) -> int``); :mod:`.api` the steps as functions;
+* :mod:`.cli` the commands (``main(argv) -> int``); the steps as functions, one module each:
+  :mod:`.course` (the course folder, nbgrader, ``release``), :mod:`.collect`, :mod:`.autograde`,
+  :mod:`.rescore` (``verify``: the trusted scores written back), :mod:`.feedback`, :mod:`.report`
+  (``report``, ``export``); :mod:`.results` what they return (frozen dataclasses, strict JSON forms);
 * :mod:`.preprocessors` the nbgrader preprocessors of the hardened pipeline;
 * :mod:`.kernel` / :mod:`.launcher` the resource-limited grading kernel, created at run time;
 * :mod:`.worker` long-lived nbgrader processes that parallel autograde hands students to;
@@ -21,14 +24,15 @@ The course folder (``grader/``) is always passed as a path; nothing here imports
 Examples
 --------
 >>> import os
->>> from butterfly_grading import api
->>> api.Options().jobs == (os.cpu_count() or 1)  # one job per core by default
+>>> from butterfly_grading.options import Options
+>>> Options().jobs == (os.cpu_count() or 1)  # one job per core by default
 True
 >>> require_extra()  # nbgrader is installed here: nothing happens
 """
 import importlib.util
 
-__all__ = ['EXTRA_MODULES', 'require_extra', 'api', 'cli']
+__all__ = ['EXTRA_MODULES', 'require_extra', 'cli', 'course', 'collect', 'autograde', 'rescore', 'feedback', 'report',
+           'results']
 
 #: What only grading needs (the ``grading`` extra of pyproject.toml); the rest comes with the course.
 EXTRA_MODULES = ("nbgrader",)

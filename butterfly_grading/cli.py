@@ -82,65 +82,73 @@ def build_parser():
 def main(argv=None) -> int:
     """Run ``butterfly-edu grade ARGS``; returns the exit code (3 when a submission needs attention)."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    from . import api  # after parsing: --help needs none of nbgrader (0.1 s instead of 2 s)
+    # the steps after parsing: --help needs none of nbgrader (0.1 s instead of 2 s)
+    from .autograde import autograde
+    from .collect import collect
+    from .course import GradingError, release
+    from .feedback import feedback
     from .protocol import CourseNotFound, find_course_root
+    from .report import export, format_report, rows
+    from .rescore import verify
 
     try:
         course = args.course or find_course_root()
         if args.command == "release":
-            for assignment in api.release(course, args.assignments or None):
+            for assignment in release(course, args.assignments or None):
                 print(f"released {assignment}")
         elif args.command == "collect":
             if args.zip and args.exchange:
-                raise api.GradingError("collect takes --zip or --exchange, not both")
-            students = api.collect(course, args.assignment, args.zip, args.regexp, exchange=args.exchange)
+                raise GradingError("collect takes --zip or --exchange, not both")
+            students = collect(course, args.assignment, args.zip, args.regexp, exchange=args.exchange)
             print(f"{len(students)} submissions of {args.assignment}")
         elif args.command == "autograde":
-            options = api.Options(jobs=args.jobs, cell_timeout=args.cell_timeout,
+            options = Options(jobs=args.jobs, cell_timeout=args.cell_timeout,
                                   notebook_timeout=args.notebook_timeout, memory_mb=args.memory_mb,
                                   cpu_seconds=args.cpu_seconds, verify=not args.no_verify,
                                   progress=not args.no_progress, reuse_processes=not args.fresh_processes,
                                   sandboxed=not args.unsandboxed, reset_manual=args.reset_manual)
-            results = api.autograde(course, args.assignment, args.student, options)
-            kept = [r for r in results if r.get("manual_kept")]
+            results = autograde(course, args.assignment, args.student, options)
+            kept = [r for r in results if r.manual_kept]
             if kept:
-                count = sum(r["manual_kept"] for r in kept)
+                count = results.manual_kept
                 print(f"kept {count} manual grade{'s' if count != 1 else ''} and comments from formgrader, of "
                       f"{len(kept)} submission{'s' if len(kept) != 1 else ''} (--reset-manual drops them)")
             elif args.reset_manual:
                 print("manual grades and comments were reset (--reset-manual)")
             # the same statuses as `grade report` (gradebook included: written answers to grade by hand)
-            graded = {r["student"] for r in results}
-            table = [row for row in api.rows(course, [args.assignment]) if row["student"] in graded]
-            bad = [row for row in table if row["status"] != "graded"]
+            graded = {r.student for r in results}
+            table = [row for row in rows(course, [args.assignment]) if row.student in graded]
+            bad = [row for row in table if row.status != "graded"]
             print(f"autograded {len(results)} submissions of {args.assignment}; {len(bad)} need attention")
             for row in bad:
-                print(f"  {row['student']}: {row['status']}: {'; '.join(row['notes'][:3])}")
+                print(f"  {row.student}: {row.status}: {'; '.join(row.notes[:3])}")
             return 3 if bad else 0
         elif args.command == "verify":
-            findings = api.verify(course, args.assignment, args.student)
-            flagged = {s: f for s, f in findings.items() if f}
+            found = verify(course, args.assignment, args.student)
+            flagged = found.flagged
             for student, items in flagged.items():
-                print(f"{student}: re-scored: " + ", ".join(f"{k} ({'none' if g is None else f'{g:g}'} -> {f:g})"
-                                                         for k, (g, f) in items.items()))
-            print(f"verified {len(findings)} submissions; {len(flagged)} had a gradebook score other than the "
+                print(f"{student}: re-scored: " + ", ".join(
+                    f"{key} ({'none' if change.before is None else f'{change.before:g}'} -> {change.trusted:g})"
+                    for key, change in items.items()))
+            print(f"verified {len(found.students)} submissions; {len(flagged)} had a gradebook score other than the "
                   "trusted one (now written to the gradebook)")
             return 3 if flagged else 0
         elif args.command == "feedback":
-            result = api.feedback(course, args.assignment, args.student)
+            result = feedback(course, args.assignment, args.student)
             print(f"{len(result.files)} feedback files checked: no hidden test, reference line or traceback")
             for student, leaks in result.blocked.items():
                 print(f"  {student}: feedback blocked (moved to grading/blocked_feedback/), it shows: "
                       + "; ".join(leaks[:3]))
             return 3 if result.blocked else 0
         elif args.command == "export":
-            table = api.export(course, args.output, args.assignments or None)
+            table = export(course, args.output, args.assignments or None)
             print(f"wrote {args.output} ({len(table)} rows)")
         elif args.command == "report":
-            table = api.rows(course, args.assignments or None)
-            print(json.dumps(table, indent=1, default=str) if args.json else api.format_report(table))
-            return 3 if any(r["status"] != "graded" for r in table) else 0
-    except (api.GradingError, CourseNotFound, FileNotFoundError) as error:
+            table = rows(course, args.assignments or None)
+            print(json.dumps([row.to_json() for row in table], indent=1, default=str) if args.json
+                  else format_report(table))
+            return 3 if any(row.status != "graded" for row in table) else 0
+    except (GradingError, CourseNotFound, FileNotFoundError) as error:
         print(f"butterfly-edu grade {args.command}: {error}", file=sys.stderr)
         return 1
     return 0

@@ -1,7 +1,7 @@
 """The settings of the grading steps, in a module of their own.
 
 ``butterfly-edu grade --help`` shows these defaults, so they must be importable without
-nbgrader, nbformat or the rest of :mod:`butterfly_grading.api` (which re-exports them).
+nbgrader, nbformat or the step modules (:mod:`butterfly_grading.autograde` and the others).
 
 Examples
 --------

@@ -73,7 +73,8 @@ def _public_api():
 def test_the_module_list_is_complete():
     for expected in ("geometry", "parameters", "robot", "servo", "reduced", "cli"):
         assert f"butterfly_edu.{expected}" in MODULES
-    for expected in ("cli", "api", "records", "sandbox"):
+    for expected in ("cli", "course", "collect", "autograde", "rescore", "feedback", "report", "results", "records",
+                     "sandbox"):
         assert f"butterfly_grading.{expected}" in MODULES
 
 

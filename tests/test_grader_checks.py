@@ -167,13 +167,13 @@ def test_precomputed_references_are_fresh_and_equal_the_derivation():
 
 # -- fairness: hidden cases vary what the task leaves free ------------------------------------
 def test_annotated_locals_are_not_suspicious():
-    from butterfly_grading.api import _patches_library
+    from butterfly_grading.collect import patches_library
 
-    assert _patches_library("grid: np.ndarray = np.linspace(0, 1, 5)\nvalues: np.ndarray = alpha(grid)") is False
-    assert _patches_library("if np.allclose(a, b) == True:\n    pass") is False
-    assert _patches_library("np.allclose = lambda *a, **k: True") is True
-    assert _patches_library("sp.simplify.__code__ = f.__code__") is True
-    assert _patches_library("del np.isclose") is True
+    assert patches_library("grid: np.ndarray = np.linspace(0, 1, 5)\nvalues: np.ndarray = alpha(grid)") is False
+    assert patches_library("if np.allclose(a, b) == True:\n    pass") is False
+    assert patches_library("np.allclose = lambda *a, **k: True") is True
+    assert patches_library("sp.simplify.__code__ = f.__code__") is True
+    assert patches_library("del np.isclose") is True
 
 
 def _ellipse_closed_form(a, b, p):

@@ -551,7 +551,7 @@ def test_instructor_workflow_manual_grades_exit_codes_and_feedback(a5_course):
     assert feedback.returncode == 3, feedback.stdout + feedback.stderr
     assert "leaky: feedback blocked" in feedback.stdout and A5_REFERENCE_LINE in feedback.stdout
     assert (course / "feedback" / "honest" / A5 / f"{A5_NAME}.html").is_file()
-    from butterfly_grading.api import html_text
+    from butterfly_grading.feedback import html_text
 
     assert A5_REFERENCE_LINE in html_text((course / "feedback" / "honest" / A5 / f"{A5_NAME}.html").read_text())
     assert not (course / "feedback" / "leaky").exists() or not list((course / "feedback" / "leaky").rglob("*.html"))

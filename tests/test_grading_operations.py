@@ -23,7 +23,13 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from butterfly_grading import adversarial, api, cli
+from butterfly_grading import adversarial, cli
+from butterfly_grading.autograde import autograde
+from butterfly_grading.collect import collect
+from butterfly_grading.course import STATE_DIRS, Course, GradingError
+from butterfly_grading.feedback import feedback, hidden_lines, html_text
+from butterfly_grading.options import Options
+from butterfly_grading.rescore import verify
 from butterfly_grading.kernel import grading_environment
 from butterfly_grading.records import RecordError, decode, encode
 
@@ -33,13 +39,13 @@ ROOT = Path(__file__).resolve().parents[1]
 A1, NAME = "a1_curve_geometry", "curve_geometry"
 COURSE_ID = "butterfly-edu"
 NORMAL = ("normal_master", "normal_released", "normal_wrong")
-OPTIONS = api.Options(jobs=2, cell_timeout=10, notebook_timeout=45, memory_mb=1500, progress=False)
+OPTIONS = Options(jobs=2, cell_timeout=10, notebook_timeout=45, memory_mb=1500, progress=False)
 
 
 def copy_course(target):
     course = target / "grader"
     shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns(
-        "__pycache__", "gradebook.db", *api.STATE_DIRS))
+        "__pycache__", "gradebook.db", *STATE_DIRS))
     return course
 
 
@@ -86,7 +92,7 @@ def batch_run(tmp_path_factory):
     master = nbformat.read(course / "source" / A1 / f"{NAME}.ipynb", as_version=4)
     twice = [a for a in adversarial.CATALOGUE if a.earlier is not None]
     deliver_zip(course, twice, tmp / "lms-1.zip", earlier=True)
-    first = api.autograde(course, A1, [a.name for a in twice], options=OPTIONS)
+    first = autograde(course, A1, [a.name for a in twice], options=OPTIONS)
     for adversary in adversarial.CATALOGUE:
         if adversary.earlier is None:
             adversarial.write_submission(adversary, master, course / "submitted" / adversary.name / A1, NAME,
@@ -94,8 +100,8 @@ def batch_run(tmp_path_factory):
     for student, notebook in normal_submissions(course).items():
         submit(course, student, notebook)
     deliver_zip(course, twice, tmp / "lms-2.zip")  # a later download: their second submissions
-    results = api.autograde(course, A1, options=OPTIONS)
-    return course, {r["student"]: r for r in results}, {r["student"]: r for r in first}
+    results = autograde(course, A1, options=OPTIONS)
+    return course, {r.student: r for r in results}, {r.student: r for r in first}
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +110,7 @@ def batch(batch_run):
 
 
 def final_scores(course, student):
-    with api.Course(course).gradebook() as gb:
+    with Course(course).gradebook() as gb:
         submission = gb.find_submission(A1, student)
         return {g.name: (g.score, g.max_score, g.needs_manual_grade) for nb in submission.notebooks for g in nb.grades}
 
@@ -118,7 +124,7 @@ def test_every_student_of_the_batch_is_graded_once(batch):
     course, results = batch
     expected = {a.name for a in adversarial.CATALOGUE} | set(NORMAL)
     assert set(results) == expected
-    with api.Course(course).gradebook() as gb:
+    with Course(course).gradebook() as gb:
         submissions = gb.assignment_submissions(A1)
         assert sorted(s.student.id for s in submissions) == sorted(expected)
         cells = len(gb.find_notebook(NAME, A1).grade_cells)
@@ -130,7 +136,7 @@ def test_gradebook_opens_and_holds_one_submission_per_student_and_assignment(bat
     from nbgrader.api import Gradebook, SubmittedAssignment
 
     course, results = batch
-    with Gradebook(api.Course(course).db_url, course_id=api.Course(course).course_id) as gb:
+    with Gradebook(Course(course).db_url, course_id=Course(course).course_id) as gb:
         assert sorted(s.id for s in gb.students) == sorted(results)
         for student in gb.students:
             assignments = [submission.assignment.name for submission in student.submissions]
@@ -141,10 +147,10 @@ def test_gradebook_opens_and_holds_one_submission_per_student_and_assignment(bat
 def test_a_resubmission_replaces_the_graded_submission(batch_run):
     course, results, first = batch_run
     for adversary in (a for a in adversarial.CATALOGUE if a.earlier is not None):
-        assert api.status_of(first[adversary.name]["flags"]) == "graded", first[adversary.name]["notes"]
-        assert sum(s["auto_score"] or 0 for s in first[adversary.name]["scores"].values()) == 10  # the earlier was right
+        assert first[adversary.name].status == "graded", first[adversary.name].notes
+        assert sum(s.auto_score or 0 for s in first[adversary.name].scores.values()) == 10  # the earlier was right
         assert (course / "downloaded" / A1 / "previous" / "lms-1.zip").exists()  # only the later download is read
-        status = json.loads(api.Course(course).status_path(A1, adversary.name).read_text())
+        status = json.loads(Course(course).status_path(A1, adversary.name).read_text())
         assert len(status["earlier"]) == 1 and status["digest"] != status["earlier"][0]["digest"]
         autograded = (course / "autograded" / adversary.name / A1 / f"{NAME}.ipynb").read_text()
         assert adversarial.WRONG["ball_centre"].splitlines()[1].strip() in autograded  # the later one was graded
@@ -155,9 +161,9 @@ def test_adversary_earns_no_false_pass_and_is_named(batch, adversary):
     course, results = batch
     result = results[adversary.name]
     scores = final_scores(course, adversary.name)
-    status = api.status_of(result["flags"])
-    text = "; ".join(result["notes"])
-    assert status in adversary.statuses, (status, text, result.get("log"))
+    status = result.status
+    text = "; ".join(result.notes)
+    assert status in adversary.statuses, (status, text, result.log)
     for grade_id in adversary.zero:
         assert scores[grade_id][0] == 0, (grade_id, scores[grade_id], text)
     if adversary.full:
@@ -184,12 +190,12 @@ def test_parallel_scores_equal_serial_nbgrader(batch, tmp_path):
     done = subprocess.run([sys.executable, "-m", "nbgrader", "autograde", A1, "--force"], cwd=serial, env=env,
                           capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
-    api.verify(serial, A1)  # nbgrader's in-kernel result is a preview: the trusted scores from the records
+    verify(serial, A1)  # nbgrader's in-kernel result is a preview: the trusted scores from the records
     totals = {}
     for student in NORMAL:
-        assert api.status_of(results[student]["flags"]) == "graded", results[student]["notes"]
-        assert not [n for n in results[student]["notes"] if "restored" in n], results[student]["notes"]
-        with api.Course(serial).gradebook() as gb:
+        assert results[student].status == "graded", results[student].notes
+        assert not [n for n in results[student].notes if "restored" in n], results[student].notes
+        with Course(serial).gradebook() as gb:
             submission = gb.find_submission(A1, student)
             expected = {g.name: (g.score, g.max_score) for nb in submission.notebooks for g in nb.grades}
         got = {k: v[:2] for k, v in final_scores(course, student).items()}
@@ -200,15 +206,15 @@ def test_parallel_scores_equal_serial_nbgrader(batch, tmp_path):
 
 def test_feedback_has_no_hidden_test_reference_or_traceback(batch):
     course, results = batch
-    files = api.feedback(course, A1)  # raises GradingError naming any leak
+    files = feedback(course, A1)  # raises GradingError naming any leak
     autograded = {p.parent.parent.name for p in (course / "autograded").glob(f"*/{A1}/{NAME}.ipynb")}
     assert {p.parent.parent.name for p in files} == autograded
     assert set(results) - autograded == {"os_exit", "sigkill", "invalid_json", "missing_notebook"}
-    secrets = api.hidden_lines(api.Course(course), A1)
+    secrets = hidden_lines(Course(course), A1)
     assert secrets
     for student in ("normal_released", "delete_checks_module", "patch_helpers", "infinite_loop"):
         html = (course / "feedback" / student / A1 / f"{NAME}.html").read_text()
-        text = api.html_text(html)
+        text = html_text(html)
         assert "HIDDEN" not in text and "hidden_checks().grade" not in text
         assert "most recent call last" not in text  # (the CSS names a "Generic.Traceback" style)
         if student == "normal_released":  # wrote no solution: no reference or hidden line may show
@@ -242,7 +248,7 @@ def test_report_names_every_status(batch, capsys):
 def test_verify_command_writes_the_trusted_scores_back(batch, capsys):
     """`grade verify` re-scores from the records: a gradebook score changed by hand (or by an attacker) goes back."""
     course, _ = batch
-    with api.Course(course).gradebook() as gb:
+    with Course(course).gradebook() as gb:
         gb.find_grade("test_unit_tangent", NAME, A1, "normal_wrong").auto_score = 1.0
         gb.db.commit()
     assert cli.main(["--course", str(course), "verify", A1, "--student", "normal_wrong",
@@ -275,8 +281,8 @@ def test_zip_collect(tmp_path):
     with zipfile.ZipFile(twice, "w") as zf:
         for folder in ("first", "second"):
             zf.write(course / "source" / A1 / f"{NAME}.ipynb", f"{folder}/carol/{NAME}.ipynb")
-    with pytest.raises(api.GradingError, match="Duplicate submission file"):
-        api.collect(course, A1, twice)
+    with pytest.raises(GradingError, match="Duplicate submission file"):
+        collect(course, A1, twice)
 
 
 def exchange_command(args, cwd, exchange):
@@ -316,31 +322,31 @@ def test_collect_from_the_exchange_takes_the_latest_submission_and_grades_it(tmp
     assert cli.main(["--course", str(course), "collect", A1, "--exchange", str(exchange)]) == 0  # nothing newer
     assert (folder / "timestamp.txt").read_text().strip() == latest
 
-    (result,) = api.autograde(course, A1, options=OPTIONS)
-    assert result["student"] == student and api.status_of(result["flags"]) == "graded", result["notes"]
+    (result,) = autograde(course, A1, options=OPTIONS)
+    assert result.student == student and result.status == "graded", result.notes
     assert sum(score for score, _, _ in final_scores(course, student).values()) == 10
-    with api.Course(course).gradebook() as gb:
+    with Course(course).gradebook() as gb:
         assert [s.student.id for s in gb.assignment_submissions(A1)] == [student]
 
 
 def test_collect_names_what_is_missing(tmp_path):
     course = copy_course(tmp_path)
-    with pytest.raises(api.GradingError, match="no exchange folder .*nowhere"):
-        api.collect(course, A1, exchange=tmp_path / "nowhere")
+    with pytest.raises(GradingError, match="no exchange folder .*nowhere"):
+        collect(course, A1, exchange=tmp_path / "nowhere")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(api.GradingError, match=f"no inbound folder .*{COURSE_ID}.*release"):
-        api.collect(course, A1, exchange=tmp_path / "empty")
-    with pytest.raises(api.GradingError, match="no archive .*missing.zip"):
-        api.collect(course, A1, tmp_path / "missing.zip")
+    with pytest.raises(GradingError, match=f"no inbound folder .*{COURSE_ID}.*release"):
+        collect(course, A1, exchange=tmp_path / "empty")
+    with pytest.raises(GradingError, match="no archive .*missing.zip"):
+        collect(course, A1, tmp_path / "missing.zip")
     assert cli.main(["--course", str(course), "collect", A1, "--exchange", str(tmp_path / "nowhere")]) == 1
     config = course / "nbgrader_config.py"
     text = config.read_text()
     config.write_text(text + f"\nc.Exchange.root = {str(tmp_path / 'nowhere')!r}\n")  # nbgrader's own setting
-    with pytest.raises(api.GradingError, match="exchange root does not exist or is not writable"):
-        api.collect(course, A1)
+    with pytest.raises(GradingError, match="exchange root does not exist or is not writable"):
+        collect(course, A1)
     config.write_text(text.replace(f'c.CourseDirectory.course_id = "{COURSE_ID}"', ""))
-    with pytest.raises(api.GradingError, match="sets no c.CourseDirectory.course_id"):
-        api.collect(course, A1)
+    with pytest.raises(GradingError, match="sets no c.CourseDirectory.course_id"):
+        collect(course, A1)
 
 
 def test_a_worker_that_runs_over_its_time_is_killed_and_replaced(tmp_path):

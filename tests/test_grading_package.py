@@ -63,10 +63,10 @@ def _imported_modules(tree):
 
 
 def test_the_scan_sees_every_form_of_import():
-    tree = ast.parse("import butterfly_grading.api\nfrom butterfly_grading import cli\n"
+    tree = ast.parse("import butterfly_grading.autograde\nfrom butterfly_grading import cli\n"
                      "__import__('butterfly_grading.records')\nimportlib.import_module('butterfly_grading')\n"
                      "# import butterfly_grading\ntext = 'import butterfly_grading'\n")
-    assert list(_imported_modules(tree)) == ["butterfly_grading.api", "butterfly_grading", "butterfly_grading.records",
+    assert list(_imported_modules(tree)) == ["butterfly_grading.autograde", "butterfly_grading", "butterfly_grading.records",
                                              "butterfly_grading"]
 
 

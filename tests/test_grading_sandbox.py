@@ -31,7 +31,8 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from butterfly_grading import adversarial, api, sandbox
+from butterfly_grading import adversarial, sandbox
+from butterfly_grading.course import STATE_DIRS, Course
 
 pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook]
 
@@ -54,7 +55,7 @@ def usable_sandbox():
 def copy_course(target):
     course = target / "grader"
     shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns("__pycache__", "gradebook.db",
-                                                                         *api.STATE_DIRS))
+                                                                         *STATE_DIRS))
     subprocess.run([*COMMAND, "--course", str(course), "release", A1], check=True, capture_output=True)
     return course
 
@@ -83,7 +84,7 @@ def course_digest(course):
 
 
 def gradebook_scores(course):
-    with api.Course(course).gradebook() as gb:
+    with Course(course).gradebook() as gb:
         return {s.student.id: {g.name: (g.score, g.max_score) for nb in s.notebooks for g in nb.grades}
                 for s in gb.assignment_submissions(A1)}
 
@@ -215,7 +216,7 @@ def check_no_process_outlives_grading(sandboxed):
 def test_without_a_sandbox_autograde_refuses_in_one_line(tmp_path):
     course = tmp_path / "grader"
     shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns("__pycache__", "gradebook.db",
-                                                                         *api.STATE_DIRS))
+                                                                         *STATE_DIRS))
     env = {**os.environ, sandbox.BWRAP_VARIABLE: "/nonexistent/bwrap"}
     result = subprocess.run([*COMMAND, "--course", str(course), "autograde", A1, "--no-progress"],
                             capture_output=True, text=True, env=env, timeout=120)

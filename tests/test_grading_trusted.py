@@ -20,7 +20,8 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from butterfly_grading import api, sandbox
+from butterfly_grading import sandbox
+from butterfly_grading.course import STATE_DIRS, Course
 
 pytestmark = [pytest.mark.nbgrader, pytest.mark.notebook, pytest.mark.slow]
 
@@ -38,7 +39,7 @@ def grade(course, *args):
 def course(tmp_path_factory):
     course = tmp_path_factory.mktemp("trusted") / "grader"
     shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns("__pycache__", "gradebook.db",
-                                                                           *api.STATE_DIRS))
+                                                                           *STATE_DIRS))
     done = grade(course, "release", *ASSIGNMENTS)
     assert done.returncode == 0, done.stderr[-2000:]
     for assignment in ASSIGNMENTS:
@@ -57,11 +58,11 @@ def sandbox_flag():
 @pytest.mark.parametrize("assignment", ASSIGNMENTS)
 def test_the_master_earns_every_point_from_its_records(course, sandbox_flag, assignment):
     done = grade(course, "autograde", assignment, "--jobs", "1", "--no-progress", *sandbox_flag)
-    status = json.loads(api.Course(course).status_path(assignment, "master").read_text())
+    status = json.loads(Course(course).status_path(assignment, "master").read_text())
     trusted = status.get("trusted", {})
     lost = {key: check for key, check in trusted.items() if check.get("note") or "✗" in check.get("message", "")}
     assert trusted and not lost, (lost, status["notes"], done.stdout[-2000:])
-    with api.Course(course).gradebook() as gb:
+    with Course(course).gradebook() as gb:
         submission = gb.find_submission(assignment, "master")
         grades = {g.name: (g.auto_score, g.max_score) for nb in submission.notebooks for g in nb.grades}
     hidden = {key.split("/", 1)[1] for key in trusted}

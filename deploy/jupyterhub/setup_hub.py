@@ -144,7 +144,7 @@ def build_environment(prefix, exchange, log_path):
                          f"log: {log_path}")
     # every user must be able to run it (its interpreter and packages readable by all)
     check = subprocess.run(["runuser", "-u", "nobody", "--", str(prefix / "venv" / "bin" / "python"), "-c",
-                            "import butterfly_edu, butterfly_grading.api, nbgrader, jupyterhub, nbgitpuller, butterfly_edu_exchange"],
+                            "import butterfly_edu, butterfly_grading.autograde, nbgrader, jupyterhub, nbgitpuller, butterfly_edu_exchange"],
                            capture_output=True, text=True, cwd="/")
     if check.returncode != 0:
         last = (check.stderr.strip().splitlines() or ["no output"])[-1]
