@@ -28,6 +28,7 @@ Examples
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib
 import io
 import json
@@ -164,18 +165,34 @@ def _course_checks(course, module):
 
 
 def expected_items(course, assignment, notebook):
-    """``{grade_id: item}`` of the master's hidden tests (the trusted list of what must be scored)."""
-    import nbformat
+    """``{grade_id: item}`` of the master's hidden tests (the trusted list of what must be scored).
 
-    from .preprocessors import is_test_cell
+    The master (a file of the course, never of a student) is read as plain notebook JSON, once per
+    version of the file: importing nbformat (its schema validator) and nbgrader cost this
+    interpreter about 1.5 s of CPU, more than scoring a class's records of one item.
+    """
+    path = master_folder(course, assignment) / f"{notebook}.ipynb"
+    info = os.stat(path)
+    return dict(_expected_items(str(path), info.st_mtime_ns, info.st_size))
 
-    master = nbformat.read(master_folder(course, assignment) / f"{notebook}.ipynb", as_version=4)
+
+@functools.lru_cache(maxsize=64)
+def _expected_items(path, _mtime_ns, _size):
+    with open(path, encoding="utf-8") as handle:
+        master = json.load(handle)
+    if not isinstance(master, dict) or master.get("nbformat") != 4 or not isinstance(master.get("cells"), list):
+        raise ValueError(f"{path}: not a version 4 notebook")
     found = {}
-    for cell in master.cells:
-        item = hidden_item(cell.source) if is_test_cell(cell) else None
+    for cell in master["cells"]:
+        meta = cell.get("metadata", {}).get("nbgrader", {})
+        # a test cell as nbgrader sees it (preprocessors.is_test_cell): graded code, not a solution
+        if cell.get("cell_type") != "code" or not meta.get("grade") or meta.get("solution"):
+            continue
+        source = cell.get("source", "")
+        item = hidden_item(source if isinstance(source, str) else "".join(source))
         if item:
-            found[cell.metadata["nbgrader"]["grade_id"]] = item
-    return found
+            found[meta["grade_id"]] = item
+    return tuple(found.items())
 
 
 def verify_records(course, records, assignment, notebook, module=CHECKS_MODULE):

@@ -139,7 +139,7 @@ def sample_points(symbols, samples=SAMPLES, seed=SEED):
 
 def numeric_values(expression, symbols, points):
     """``expression`` at each point (complex allowed, so sqrt of a negative shows up)."""
-    function = sp.lambdify(list(symbols), expression, modules=["numpy"])
+    function = sp.lambdify(list(symbols), expression, modules=["numpy"], docstring_limit=0)
     with np.errstate(all="ignore"):
         return np.array([complex(function(*[point[s] for s in symbols])) for point in points])
 

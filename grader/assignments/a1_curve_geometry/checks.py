@@ -34,7 +34,7 @@ def _evaluate_curve_function(function, name, args_for, shape):
         extra = sorted(str(s) for s in expression.free_symbols if s != p)
         if extra:
             raise AnswerError(f"{name}(...) depends on {', '.join(extra)}; it may use only its arguments")
-        f = sp.lambdify(p, expression, modules=["numpy"])
+        f = sp.lambdify(p, expression, modules=["numpy"], docstring_limit=0)
         values = np.array([np.asarray(f(v), dtype=complex).reshape(shape) for v in ref.HIDDEN_P])
         results.append(np.moveaxis(values, 0, -1))
     return results

@@ -62,7 +62,7 @@ def check_mu_eff(mu_eff):
     allowed = _allowed("mu", "R_b", "r_f")
     expression = rename_to(as_expression(mu_eff, "mu_eff"), allowed, "mu_eff")
     # Numeric layer against the library's own parameters class, at physical radii (r_f < R_b).
-    f = sp.lambdify(allowed, expression)
+    f = sp.lambdify(allowed, expression, docstring_limit=0)
     samples = [(0.4, 16.55e-3, 12.5e-3), (0.3, 0.02, 0.005), (0.5, 0.01, 0.0099)]
     if all(math.isclose(complex(f(*v)).real, ref.library_effective_friction(*v), rel_tol=1e-9)
            and abs(complex(f(*v)).imag) < 1e-12 for v in samples):

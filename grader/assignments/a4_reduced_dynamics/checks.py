@@ -48,7 +48,7 @@ def _reduced_values(expression, name):
     """The expression on every hidden case, as one array (the symbols get the library's numbers)."""
     allowed = _allowed(*ref.REDUCED_SYMBOLS)
     expression = rename_to(as_expression(expression, name), allowed, name)
-    function = sp.lambdify(allowed, expression, modules=["numpy"])
+    function = sp.lambdify(allowed, expression, modules=["numpy"], docstring_limit=0)
     values = []
     for key in REDUCED_CASES:
         data, _ = ref.reduced_data(key)
