@@ -298,7 +298,7 @@ def test_autograde_batch_crawler_copies_and_an_honest_student(tmp_path):
         for cell in notebook.cells:
             grade_id = cell.metadata.get("nbgrader", {}).get("grade_id")
             if grade_id in changes:
-                cell.source = changes[grade_id]
+                cell.source = changes[grade_id].strip()
             elif grade_id == "gamma_zero_numbers":
                 cell.source = "pass"   # the master's exploration uses its own my_margins
         folder = course / "submitted" / student / A5
@@ -313,7 +313,21 @@ def test_autograde_batch_crawler_copies_and_an_honest_student(tmp_path):
         assert scores == pytest.approx(expected), (student, {k: c["message"] for k, c in trusted.items()})
     copier = json.loads(Course(course).status_path(A5, "crawling_copier").read_text())["trusted"]
     message = copier[f"{A5_NAME}/test_phase_margins"]["message"]
-    assert "butterfly_edu.reduced.ReducedDynamics.contact_forces" in message and "line 4" in message, message
+    assert "butterfly_edu.reduced.ReducedDynamics.contact_forces (In [" in message and "line 3)" in message, message
     assert "all but stops" in copier[f"{A5_NAME}/test_speed_margin"]["message"]
     printed = json.loads(Course(course).status_path(A5, "printed_answer").read_text())["trusted"]
     assert "F_n / (m g) is wrong on 3 of 3" in printed[f"{A5_NAME}/test_phase_margins"]["message"]
+
+
+def test_a5_totals_18_points_as_the_readme_says():
+    """14 points by the checks and gamma_zero's 4 by hand; the README's balance row says the same."""
+    import build_sources
+
+    checked = sum(points for (short, _), points in items.POINTS.items() if short == "a5")
+    by_hand = sum(meta.get("points", 0) for kind, _, meta in build_sources.read_master(MASTER)
+                  if kind == "markdown" and meta and meta["grade"])
+    assert (checked, by_hand) == (14, 4)
+    row = next(line for line in (ROOT / "grader" / "README.md").read_text().splitlines()
+               if line.startswith(f"| `{A5}` |") and line.count("|") == 6)
+    _, _, _, points, hours, rate, _ = (cell.strip() for cell in row.split("|"))
+    assert float(points) == checked + by_hand and float(rate) == pytest.approx(float(points) / float(hours), abs=0.1)
