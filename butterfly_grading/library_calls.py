@@ -252,8 +252,19 @@ class CallRecorder:
         self.test_cells.clear()
         self.answer_cells.clear()
 
-    def current_cell(self):
-        """The execution count of the cell running now."""
+    def calling_cell(self):
+        """The execution count of the notebook cell whose code (up the stack from here) is running now.
+
+        Read from the cell's file name, as for a call (:meth:`_student_location`); IPython's own
+        counter is not used where a file is known, since its versions differ on when they advance it.
+        """
+        frame = sys._getframe(1)
+        while frame is not None:
+            if frame.f_globals is self.user_ns:
+                cell = self._cell_of(frame.f_code.co_filename)
+                if cell is not None:
+                    return int(cell)
+            frame = frame.f_back
         return int(self._current_cell())
 
     # -- seeing a call ------------------------------------------------------------------
@@ -429,10 +440,17 @@ def install(shell=None, method="wrap"):
 
         shell = get_ipython()
     filenames = getattr(shell.compile, "_filename_map", {})
-    recorder = CallRecorder(shell.user_ns, cell_of=filenames.get, current_cell=lambda: shell.execution_count,
+    recorder = CallRecorder(shell.user_ns, cell_of=filenames.get, current_cell=lambda: _running_cell(shell),
                             method=method)
     _RECORDER.append(recorder.install())
     return recorder
+
+
+def _running_cell(shell):
+    """The execution count of the cell running now: IPython stores a cell's input before running it (its
+    ``execution_count`` is already the next cell's in IPython 9, still this one's in older versions)."""
+    history = getattr(getattr(shell, "history_manager", None), "input_hist_parsed", None)
+    return len(history) - 1 if history else shell.execution_count
 
 
 def uninstall():
@@ -480,7 +498,7 @@ def mark_test_cell():
     """
     recorder = active_recorder()
     if recorder is not None:
-        recorder.test_cells.add(recorder.current_cell())
+        recorder.test_cells.add(recorder.calling_cell())
 
 
 #: Code of the frame that calls a student's answer on a hidden input; made a function of the
@@ -498,7 +516,7 @@ def call_answer(function, args, namespace, name):
     recorder = active_recorder()
     if recorder is None or namespace is not recorder.user_ns:
         return function(*args)
-    recorder.answer_cells[recorder.current_cell()] = str(name)[:100]
+    recorder.answer_cells[recorder.calling_cell()] = str(name)[:100]
     return types.FunctionType(_ANSWER_CALL, namespace, "answer_call")(function, args)
 
 

@@ -155,6 +155,35 @@ def copy(tmp_path_factory):
     return run_notebook(COPY, tmp_path_factory.mktemp("copy"))
 
 
+#: The course's cells at autograde: a test cell (marked by its first line, as RecordAnswers writes it) and a
+#: recorder cell calling an answer that IS a library callable (a bound method) on a hidden input.
+COURSE_CELLS = [
+    "import butterfly_edu as be\nrobot = be.ButterflyRobot()",
+    "__import__('butterfly_grading.library_calls', fromlist=['mark_test_cell']).mark_test_cell()\n"
+    "point = robot.curve.at_phi(0.1)",
+    "answer = robot.curve.at_phi  # no call yet",
+    "from butterfly_grading import library_calls\nvalue = library_calls.call_answer(answer, (0.2,), globals(), 'answer')",
+    DUMP,
+]
+
+
+@pytest.fixture(scope="module")
+def course_cells(tmp_path_factory):
+    return run_notebook(COURSE_CELLS, tmp_path_factory.mktemp("course_cells"))
+
+
+def test_test_cells_and_answer_cells_are_named_by_their_execution_counts(course_cells):
+    snapshot = course_cells[-1]["snapshot"]
+    assert {tuple(e) for e in snapshot["library_calls"]} == {
+        ("butterfly_edu.robot.ButterflyRobot", 1, 2), ("butterfly_edu.geometry.BallCurve.at_phi", 2, 2),
+        ("butterfly_edu.geometry.BallCurve.at_phi", 4, 2)}
+    assert snapshot["test_cells"] == [2] and snapshot["answer_cells"] == [[4, "answer"]]
+    calls = [tuple(e) for e in snapshot["library_calls"]]
+    finding = judge(calls, {"butterfly_edu.geometry.BallCurve.at_phi"}, set(snapshot["test_cells"]))
+    assert finding == Finding("butterfly_edu.geometry.BallCurve.at_phi", 4, 2)
+    assert "made by your answer answer when the grader called it" in finding.message({4: "answer"})
+
+
 @pytest.fixture(scope="module")
 def graph():
     return call_graph()
