@@ -611,12 +611,17 @@ class ServoExplorer(_BlitFigure):
         (r"max $|F_t|/(\mu_{\mathrm{eff}} F_n)$", "max_friction_usage", "<="),
         (r"max $|u|/u_{\max}$", None, "<="),
         (r"min $|\alpha|\,/\max|\alpha|$", "min_abs_alpha_ratio", ">="),
+        (r"min $\dot\phi\,/$ mean speed", "min_speed_ratio", ">="),
     )
 
     def limits(self):
-        """The requirement of each margin, in :data:`MARGINS` order (assignment a5's numbers)."""
+        """The requirement of each margin, in :data:`MARGINS` order (assignment a5's numbers).
+
+        All of them are :data:`REQUIREMENTS`' (``planning.PlanRequirements()``, which a5's checks read
+        too); the torque's is its ratio to the preset's limit.
+        """
         req = self.REQUIREMENTS
-        return (req.min_normal_force_ratio, req.max_friction_usage, 1.0, req.min_alpha_ratio)
+        return (req.min_normal_force_ratio, req.max_friction_usage, 1.0, req.min_alpha_ratio, req.min_speed_ratio)
 
     def _setup_margins(self):
         ax = self.ax_margin
@@ -771,7 +776,7 @@ class ServoExplorer(_BlitFigure):
         self.margin_warning.set_visible(False)
         m = orbit.margins
         values = (m["min_normal_force_ratio"], m["max_friction_usage"], m["max_torque"] / m["torque_limit"],
-                  m["min_abs_alpha_ratio"])
+                  m["min_abs_alpha_ratio"], m["min_speed_ratio"])
         good = tuple(bool(value >= limit) if sense == ">=" else bool(value <= limit)
                      for value, limit, (_, _, sense) in zip(values, self.limits(), self.MARGINS))
         for bar, text, value, ok in zip(self.bars, self.bar_texts, values, good):
