@@ -395,3 +395,169 @@ def test_every_rule_is_derived_and_forbids_what_computes_its_quantity_and_not_wh
     assert {"butterfly_edu.rig.loop.orbit_start_state", "butterfly_edu.stabilization.OrbitalStabilizer.law"} <= transverse
     plan = rules[("a5", "torque_margin")].forbidden()
     assert {"butterfly_edu.planning.plan_orbit", "butterfly_edu.planning.feasible_speeds"} <= plan
+
+
+# -- assignments 1-4 self-contained (issue 16, section 4): lectures, points, structural visible tests ----------
+ROOT = Path(__file__).resolve().parents[1]
+BALANCED = ("a1_curve_geometry", "a2_energies", "a3_lagrange_constraints", "a4_reduced_dynamics")
+
+
+def _master_cells(assignment):
+    """``[(cell type, grade_id or None, is a test cell, source, points)]`` of a text master's cells, in order."""
+    import jupytext
+
+    from butterfly_grading import protocol
+
+    folder = protocol.assignment_folder(ROOT / "grader", assignment)
+    (master,) = [p for p in folder.glob("*.md") if p.read_text().startswith("---\njupytext:")]
+    cells = []
+    for cell in jupytext.read(master, fmt="md:myst").cells:
+        meta = cell.metadata.get("nbgrader", {})
+        cells.append((cell.cell_type, meta.get("grade_id"), bool(meta.get("grade")) and not meta.get("solution"),
+                      cell.source, meta.get("points")))
+    return cells
+
+
+def _assignments():
+    from butterfly_grading import protocol
+
+    return protocol.assignments(ROOT / "grader")
+
+
+@pytest.mark.parametrize("assignment", _assignments())
+def test_each_master_names_in_its_first_cell_the_lecture_it_builds_on(assignment):
+    import re
+
+    kind, _, _, first, _ = _master_cells(assignment)[0]
+    assert kind == "markdown", assignment
+    named = re.findall(r"lectures/(0\d_[a-z_]+\.md)", first)
+    assert named, f"{assignment}: the first cell names no lectures/0N_*.md"
+    for name in named:
+        assert (ROOT / "lectures" / name).is_file(), f"{assignment} names {name}, which does not exist"
+
+
+@pytest.mark.parametrize("assignment", _assignments())
+def test_the_points_of_every_test_cell_are_the_points_of_its_check(assignment):
+    short = assignment.split("_")[0]
+    cells = [(gid, points) for _, gid, test, _, points in _master_cells(assignment) if test]
+    for grade_id, points in cells:
+        item = grade_id.removeprefix("test_")
+        if (short, item) in items.POINTS:  # gamma_zero of a5 is graded by hand
+            assert points == items.POINTS[(short, item)], (assignment, item, points, items.POINTS[(short, item)])
+
+
+def _readme_balance_rows():
+    """``{assignment: (items, points, hours, points per hour)}`` of grader/README.md's balance table."""
+    rows = {}
+    for line in (ROOT / "grader" / "README.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 5 and cells[0].strip("`") in BALANCED:
+            rows[cells[0].strip("`")] = (cells[1], float(cells[2]), float(cells[3]), float(cells[4]))
+    return rows
+
+
+def test_the_readme_balance_table_gives_the_checks_points_and_a_steady_rate():
+    """a1-a4 total 10, 12, 14, 16 (the course plan), as the README says; their points per hour stay within a
+    factor 2 of each other (estimated effort, minutes per item, in the table)."""
+    rows = _readme_balance_rows()
+    plan = {"a1_curve_geometry": 10, "a2_energies": 12, "a3_lagrange_constraints": 14, "a4_reduced_dynamics": 16}
+    rates = []
+    for assignment, total in plan.items():
+        short = assignment.split("_")[0]
+        assert sum(p for (a, _), p in items.POINTS.items() if a == short) == total, assignment
+        _, points, hours, rate = rows[assignment]
+        assert points == total and rate == pytest.approx(points / hours, abs=0.1), (assignment, rows[assignment])
+        rates.append(rate)
+    assert max(rates) <= 2 * min(rates), rates
+
+
+class _Kernel:
+    """The master's code cells run in one namespace, as a student's kernel runs them (no nbgrader)."""
+
+    def __init__(self, assignment, monkeypatch, changes=None):
+        from checks import visible
+
+        monkeypatch.delenv("BUTTERFLY_EDU_GRADING", raising=False)
+        monkeypatch.chdir("/")  # not inside the grader's course: a visible failure raises, as for a student
+        monkeypatch.setitem(sys.modules, "course_checks", visible)
+        self.failure = visible.VisibleTestFailure
+        self.namespace, self.tests = {}, {}
+        for kind, grade_id, test, source, _ in _master_cells(assignment):
+            if kind != "code":
+                continue
+            if test:
+                self.tests[grade_id] = source
+                continue
+            exec(compile(source + "\n" + (changes or {}).get(grade_id, ""), f"<{grade_id}>", "exec"), self.namespace)
+
+    def visible(self, grade_id, **answers):
+        """None if the visible tests of ``grade_id`` pass with ``answers`` put in, else the failure's message."""
+        try:
+            exec(self.tests[grade_id], {**self.namespace, **answers})
+        except self.failure as failure:
+            return str(failure)
+        return None
+
+
+def _fairness():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("fairness_forms", Path(__file__).with_name("test_grading_fairness.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("assignment", BALANCED)
+def test_visible_tests_pass_on_the_master_and_every_correct_form_of_the_fairness_set(assignment, monkeypatch):
+    """What the hidden tests accept the visible tests accept: the master and the honest students' other forms."""
+    fairness = _fairness()
+    students = [s for s in fairness.GROUPS[assignment] if s.startswith("correct")]
+    assert students
+    for changes in [None] + [fairness.student_changes(assignment, s) for s in students]:
+        kernel = _Kernel(assignment, monkeypatch, changes)
+        failed = {g: kernel.visible(g) for g in kernel.tests}
+        assert not {g: m for g, m in failed.items() if m}, (assignment, changes and list(changes))
+
+
+def _asymmetric(matrix):
+    wrong = sp.Matrix(matrix)
+    wrong[0, 1] = 2 * wrong[0, 1] + 1
+    return wrong
+
+
+#: (assignment, test cell, answer, the wrong answer from the master's, a word of the message).
+STRUCTURAL_MISTAKES = [
+    ("a2_energies", "test_K", "K", lambda K: mistakes.mutate("a2.missing_half", K), "factor 1/2"),
+    ("a2_energies", "test_K", "K", lambda K: mistakes.mutate("a2.missing_frame_inertia", K), "frame"),
+    ("a2_energies", "test_M", "M", lambda M: mistakes.mutate("a2.half_mass_matrix", M), "K = 1/2 q_dot^T M q_dot"),
+    ("a2_energies", "test_M", "M", _asymmetric, "symmetric"),
+    ("a3_lagrange_constraints", "test_C", "C", lambda C: mistakes.mutate("a3.christoffel_missing_half", C),
+     "skew-symmetric"),
+    ("a3_lagrange_constraints", "test_M_rolling", "M_rolling", _asymmetric, "symmetric"),
+    ("a3_lagrange_constraints", "test_F_t", "F_t", lambda F_t: F_t + sp.Symbol("s_dd", real=True), "s_dd"),
+    ("a3_lagrange_constraints", "test_rolling_is_feasible", "rolling_is_feasible",
+     lambda f: (lambda F_n, F_t, mu_eff: bool(F_n >= 0 and abs(F_t) <= mu_eff * F_n)), "strict"),
+    ("a4_reduced_dynamics", "test_C_phi", "C_phi", lambda C: mistakes.mutate("a4.missing_s_phiphi", C),
+     "skew-symmetric"),
+    ("a4_reduced_dynamics", "test_C_phi", "C_phi", lambda C: 2 * C, "skew-symmetric"),
+    ("a4_reduced_dynamics", "test_M_phi", "M_phi", _asymmetric, "symmetric"),
+]
+
+
+@pytest.mark.parametrize("assignment", sorted({m[0] for m in STRUCTURAL_MISTAKES}))
+def test_each_structural_visible_test_fails_on_its_catalogued_wrong_answer(assignment, monkeypatch):
+    kernel = _Kernel(assignment, monkeypatch)
+    for _, grade_id, name, wrong, word in (m for m in STRUCTURAL_MISTAKES if m[0] == assignment):
+        assert kernel.visible(grade_id) is None, grade_id
+        message = kernel.visible(grade_id, **{name: wrong(kernel.namespace[name])})
+        assert message is not None and word in message, (grade_id, name, message)
+
+
+def test_structural_visible_tests_match_symbols_by_name_as_the_hidden_tests_do(monkeypatch):
+    """An answer in the student's own symbols (no assumptions) passes the visible tests, as it does the hidden one."""
+    kernel = _Kernel("a2_energies", monkeypatch)
+    plain = {s: sp.Symbol(s.name) for s in kernel.namespace["M"].free_symbols | kernel.namespace["K"].free_symbols}
+    K, M = kernel.namespace["K"].xreplace(plain), kernel.namespace["M"].xreplace(plain)
+    assert items.check_K(K) == items.check_K.points and items.check_M(M) == items.check_M.points
+    assert kernel.visible("test_K", K=K) is None and kernel.visible("test_M", K=K, M=M) is None
