@@ -93,7 +93,7 @@ from collections import namedtuple
 from pathlib import Path
 
 __all__ = ["LIBRARY", "MAX_RECORDED", "COURSE_MODULES", "CallRecorder", "install", "uninstall", "recorded_calls", "active_recorder", "snapshot",
-           "mark_test_cell", "call_answer", "derived_forbidden_set",
+           "mark_test_cell", "call_answer", "derived_forbidden_set", "grouped_by_module",
            "load_ipython_extension", "unload_ipython_extension", "call_graph", "forbidden_set", "reaching_path",
            "public_names",
            "Finding", "judge", "calls_from_record", "CallRecordError"]
@@ -981,6 +981,29 @@ def reaching_path(source, targets, graph=None):
                 previous[callee] = current
                 queue.append(callee)
     return None
+
+
+def grouped_by_module(names, root=None):
+    """``{module: [member, ...]}`` of qualified names, the module being the longest prefix that is a library file.
+
+    Examples
+    --------
+    >>> grouped_by_module(["butterfly_edu.planning.plan_orbit", "butterfly_edu.rig.loop.run_loop",
+    ...                    "butterfly_edu.robot.ButterflyRobot.preset"])
+    {'butterfly_edu.planning': ['plan_orbit'], 'butterfly_edu.rig.loop': ['run_loop'], 'butterfly_edu.robot': ['ButterflyRobot.preset']}
+    """
+    root = Path(root) if root else _library_root()
+    grouped = {}
+    for name in sorted(names):
+        parts = name.split(".")
+        split = 1
+        for k in range(len(parts) - 1, 0, -1):
+            relative = Path(*parts[1:k]) if k > 1 else Path()
+            if k == 1 or (root / relative).with_suffix(".py").is_file() or (root / relative / "__init__.py").is_file():
+                split = k
+                break
+        grouped.setdefault(".".join(parts[:split]), []).append(".".join(parts[split:]))
+    return grouped
 
 
 def public_names(names):
