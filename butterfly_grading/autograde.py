@@ -163,8 +163,10 @@ def grade_student(course, assignment, student, template, jupyter, options, worke
     if extras:
         notes.append(f"submitted files not used for grading (only the notebooks and the course's own files are): "
                      f"{', '.join(extras[:8])}{' ...' if len(extras) > 8 else ''}")
+    # the kernel is killed once its last cell is done (every output and record is in by then): a graceful
+    # shutdown waited 0.4-0.9 s per student for ipykernel's exit, a kill takes 0.1 s
     args = ["autograde", assignment, "--student", student, "--force", f"--Execute.timeout={options.cell_timeout}",
-            f"--Execute.kernel_name={KERNEL_NAME}"]
+            f"--Execute.kernel_name={KERNEL_NAME}", "--Execute.shutdown_kernel=immediate"]
     private = None
     if options.sandboxed:
         # short path: an ipc socket path must fit in 107 bytes
