@@ -134,6 +134,23 @@ def time_derivative(expression, coordinates, rates, d_dq):
     return sum(d_dq(expression, q) * rate for q, rate in zip(coordinates, rates))
 
 
+def christoffel_skew(M, C, coordinates, rates, d_dq):
+    """True when ``M_dot - 2 C`` is skew-symmetric, as it is for the Christoffel matrix ``C`` of ``M``.
+
+    ``M_dot = sum_i d_dq(M, q_i) q_dot_i``; relative to the size of ``M_dot`` (see :func:`vanishes`).
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x, v = sp.symbols("x v")
+    >>> M = sp.Matrix([[1 + x**2]])
+    >>> christoffel_skew(M, sp.Matrix([[x * v]]), [x], [v], sp.diff), christoffel_skew(M, 2 * sp.Matrix([[x * v]]), [x], [v], sp.diff)
+    (True, False)
+    """
+    M_dot = time_derivative(M, coordinates, rates, d_dq)
+    return skew_symmetric(M_dot - 2 * C, scale=M_dot)
+
+
 def quadratic_form(matrix, rates):
     """``r^T M r`` for the rates ``r`` (a sequence of symbols)."""
     import sympy as sp
