@@ -8,7 +8,7 @@ curves only, a preset's numbers substituted, a coarse root grid, loose integrato
 sign in one entry...). Forms that change disjoint answers share a student (``GROUPS``; every
 master answer is self-contained, so they cannot interact), which keeps each batch at four
 students. The expected points of every item are written here by hand from the rubric in the
-notebooks (points per item; matrices 0.5 / 0.25 / 1 per distinct entry as the task says), never
+notebooks (points per item; matrices per (distinct) entry, the share the task states), never
 computed with the checks. Each submission is the master notebook with code appended to the
 solution cells it changes. (That the masters themselves earn 100 % through the same command is
 tested in tests/test_grading_trusted.py.)
