@@ -26,7 +26,7 @@ ANSWER_OF = {**{name: "servo_choice" for name in ("alpha_margin", "closure", "no
              "fast_plan": "fast_choice"}
 #: The anti-copy rules (stated in the notebook's first cell): the library functions that compute the graded
 #: quantity; calling anything that reaches them (derived from the library's source) costs the item, except the
-#: notebook's own tool, ``periodic_orbit`` (behind ``orbit_of``), which computes an orbit's margins for the student.
+#: notebook's own tool, ``periodic_orbit`` (behind ``orbit_of``, which hands the student only the phase curve).
 #: The plan: the margins of an orbit, which the planner (plan_orbit, feasible_speeds) searches over.
 PLANNER = ("butterfly_edu.planning.orbit_margins",)
 #: phase_margins is the student's own computation of the contact forces and friction use at a phase point.
