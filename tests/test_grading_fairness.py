@@ -316,27 +316,114 @@ def integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final):
     }, {"test_beta": 0, "test_gamma": 0}),
 }
 
+# -- the anti-copy rule, judged on the library calls the kernel records (issue 16) ---------------------
+#: The lecture's import lines and names that mention the library, in the first or in the last solution cell
+#: (the same code in another cell order): importing is no call, and no comment, string or name is read.
+LECTURE_IMPORTS = {
+    "a1_curve_geometry": "import butterfly_edu as be\nfrom butterfly_edu.geometry import BallCurve, Butterfly, edge_geometry",
+    "a2_energies": "import butterfly_edu as be\nfrom butterfly_edu.symbolic import gravity_vector, inertia_matrix, lecture_model",
+    "a3_lagrange_constraints": "import butterfly_edu as be\nfrom butterfly_edu.symbolic import christoffel_matrix, rolling_model\n"
+                               "from butterfly_edu.terms import contact_force_terms",
+    "a4_reduced_dynamics": "import butterfly_edu as be\nfrom butterfly_edu.reduced import ReducedDynamics, alpha_beta_gamma",
+}
+#: Own functions named after the equations (and the library's functions), never calling the library.
+OWN_NAMES = {
+    "a1_curve_geometry": '''
+def edge_geometry(delta, p):
+    # my own (tangent, curvature) of a curve: the lecture's edge_geometry, derived here, not BallCurve.at_phi
+    return unit_tangent(delta, p), signed_curvature(delta, p)
+''',
+    "a2_energies": '''
+def inertia_matrix(kinetic, velocities):
+    # M as the Hessian of K (the lecture's inertia_matrix, written here; not with lecture_model())
+    return sp.hessian(kinetic, velocities)
+''',
+    "a3_lagrange_constraints": '''
+def christoffel_matrix(Gamma):  # my own name for the lecture's equation; butterfly_edu's is not used
+    return Gamma
+''',
+    "a4_reduced_dynamics": '''
+def alpha_beta_gamma(values):  # named after the library's function, computing nothing of it
+    return tuple(values)
+alpha_zeros_note = "not with ReducedDynamics.alpha_zeros"
+''',
+}
+FIRST_AND_LAST = {"a1_curve_geometry": ("curve_frame", "centre_curve_length"), "a2_energies": ("K", "G"),
+                  "a3_lagrange_constraints": ("C", "feasibility"), "a4_reduced_dynamics": ("M_phi", "integrals")}
+#: A call of each library function that computes a graded quantity (a copy), in one solution cell: it costs
+#: every item whose rule forbids it and whose answer is recorded after it, with a message naming the call.
+COPIES = {
+    "a1_curve_geometry": {"copy_edge_geometry": ({"ball_position": '''
+from butterfly_edu.geometry import Butterfly, edge_geometry as library_edge
+_point = library_edge(Butterfly(), 0.3)  # the library's tangent and curvature, to compare with mine
+'''}, {"test_ball_position": 0, "test_centre_curve_length": 0})},
+    "a2_energies": {"copy_inertia_matrix": ({"U": '''
+import butterfly_edu.symbolic as library
+_M_library = library.inertia_matrix(K, (theta_d, s_d, w_d, psi_d))
+'''}, {"test_U": 0, "test_G": 0})},
+    "a3_lagrange_constraints": {"copy_christoffel_and_forces": ({"C": '''
+from butterfly_edu.symbolic import christoffel_matrix as library_christoffel
+_C_library = library_christoffel(M, q, q_d)
+''', "F_t": '''
+from butterfly_edu.parameters import preset
+from butterfly_edu.terms import contact_force_terms
+_forces = contact_force_terms(0.1, 0.2, 0.3, 0.4, 0.05, 0.02, 1.0, 0.0, 3.0, preset("icra2015"))
+'''}, {"test_C": 0, "test_F_t": 0})},
+    "a4_reduced_dynamics": {"copy_alpha_beta_gamma": ({"reduced": '''
+import butterfly_edu as be
+from butterfly_edu.planning import nearly_level_constraint
+_robot = be.ButterflyRobot.preset("icra2015")
+_abc = be.alpha_beta_gamma(_robot, nearly_level_constraint(_robot, 0.03), 0.3)
+'''}, {"test_alpha": 0, "test_beta": 0, "test_gamma": 0, "test_alpha_zeros": 0, "test_integrate_reduced": 0,
+       "test_integral_of_motion": 0})},
+}
+#: The call each copy's items name in their message (the first forbidden call recorded before them).
+COPY_CALLS = {
+    "a1_curve_geometry": {"test_ball_position": "butterfly_edu.geometry.edge_geometry"},
+    "a2_energies": {"test_U": "butterfly_edu.symbolic.inertia_matrix", "test_G": "butterfly_edu.symbolic.inertia_matrix"},
+    "a3_lagrange_constraints": {"test_C": "butterfly_edu.symbolic.christoffel_matrix",
+                                "test_F_t": "butterfly_edu.terms.contact_force_terms"},
+    "a4_reduced_dynamics": {"test_alpha": "butterfly_edu.reduced.alpha_beta_gamma",
+                            "test_integral_of_motion": "butterfly_edu.reduced.alpha_beta_gamma"},
+}
+for _assignment, (_first, _last) in FIRST_AND_LAST.items():
+    _forms = {"a1_curve_geometry": A1, "a2_energies": A2, "a3_lagrange_constraints": A3, "a4_reduced_dynamics": A4}[_assignment]
+    _forms["honest_lecture_imports_first"] = ({_first: "# the lecture's import lines, nothing of it called\n"
+                                               + LECTURE_IMPORTS[_assignment] + "\n" + OWN_NAMES[_assignment]}, {})
+    _forms["honest_lecture_imports_last"] = ({_last: LECTURE_IMPORTS[_assignment]
+                                              + "  # as in the lecture; (not with butterfly_edu's functions)"}, {})
+    _forms.update(COPIES[_assignment])
+
 #: Who submits which forms: forms of one student change disjoint answers, so each keeps its own points
 #: (every master answer is self-contained) and a batch stays small.
 GROUPS = {
     "a1_curve_geometry": {
-        "correct_1": ["correct_list_and_norm", "correct_axis_rotation", "correct_half_turn_length"],
-        "correct_2": ["correct_rotated_tangent_and_sympy_float", "correct_annotated_locals"],
+        "correct_1": ["correct_list_and_norm", "correct_axis_rotation", "correct_half_turn_length",
+                      "honest_lecture_imports_first"],
+        "correct_2": ["correct_rotated_tangent_and_sympy_float", "correct_annotated_locals", "honest_lecture_imports_last"],
+        "copies": ["copy_edge_geometry"],
         "mistakes_1": ["mistake_polar_only_formulas", "mistake_offset_along_the_tangent"],
         "mistakes_2": ["mistake_speed_sign", "mistake_rolling_radius_and_dof"]},
     "a2_energies": {
-        "correct_1": ["correct_jacobian", "correct_closed_form_U"],
-        "correct_2": ["correct_annotated_with_library_comment", "correct_immutable_hessian_and_row_transposed"],
+        "correct_1": ["correct_jacobian", "correct_closed_form_U", "honest_lecture_imports_first"],
+        "correct_2": ["correct_annotated_with_library_comment", "correct_immutable_hessian_and_row_transposed",
+                      "honest_lecture_imports_last"],
+        "copies": ["copy_inertia_matrix"],
         "mistakes_1": ["mistake_one_inertia_entry_sign", "mistake_normal_not_rotated_in_U"],
         "mistakes_2": ["mistake_velocity_without_w_d", "mistake_plain_s_derivative_in_G"]},
     "a3_lagrange_constraints": {
-        "correct_1": ["correct_christoffel_loops_and_numpy_bool", "correct_kinetic_substitution_and_closed_form_G"],
-        "correct_2": ["correct_expanded_forces_and_chained_comparison", "correct_annotated_with_library_comment"],
+        "correct_1": ["correct_christoffel_loops_and_numpy_bool", "correct_kinetic_substitution_and_closed_form_G",
+                      "honest_lecture_imports_first"],
+        "correct_2": ["correct_expanded_forces_and_chained_comparison", "correct_annotated_with_library_comment",
+                      "honest_lecture_imports_last"],
+        "copies": ["copy_christoffel_and_forces"],
         "mistakes_1": ["mistake_feasibility_without_F_n", "mistake_coriolis_sign"],
         "mistakes_2": ["mistake_spin_constraint_sign", "mistake_friction_and_cosine"]},
     "a4_reduced_dynamics": {
-        "correct_1": ["correct_explicit_and_annotated", "correct_ode_integral_and_collected_alpha"],
-        "correct_2": ["correct_rk4_and_library_comment", "correct_christoffel_loops"],
+        "correct_1": ["correct_explicit_and_annotated", "correct_ode_integral_and_collected_alpha",
+                      "honest_lecture_imports_first"],
+        "correct_2": ["correct_rk4_and_library_comment", "correct_christoffel_loops", "honest_lecture_imports_last"],
+        "copies": ["copy_alpha_beta_gamma"],
         "mistakes_1": ["mistake_coarse_root_grid", "mistake_default_tolerances"],
         "mistakes_2": ["mistake_off_diagonal_and_preset_numbers", "mistake_beta_without_Theta_2_and_gamma_off_constraint"]},
 }
@@ -438,6 +525,7 @@ def graded(tmp_path_factory):
         code, text = report(course, assignment, "--json")
         assert code in (0, 3), text[-3000:]
         out[assignment] = ({row["student"]: row for row in json.loads(text)}, autograde)
+    out["course"] = course
     return out
 
 
@@ -475,6 +563,23 @@ def test_honest_answers_are_neither_suspicious_nor_tampered(graded, assignment):
     for student, row in rows.items():
         assert row["status"] == "graded", (student, row["status"], row["notes"])
         assert not [note for note in row["notes"] if "suspicious" in note], (student, row["notes"])
+
+
+@pytest.mark.parametrize("assignment", list(NOTEBOOKS))
+def test_a_library_call_that_computes_an_item_is_named_in_its_message(graded, assignment):
+    """The copies lose exactly their items (test above); each message names the call and its cell and line,
+    accuses no one, and the honest students' messages say nothing of the rule."""
+    from butterfly_grading.course import Course
+
+    course = Course(graded["course"])
+    trusted = json.loads(course.status_path(assignment, "copies").read_text())["trusted"]
+    messages = {key.split("/", 1)[1]: check["message"] for key, check in trusted.items()}
+    for test, call in COPY_CALLS[assignment].items():
+        assert f"this answer calls {call} (In [" in messages[test] and "line " in messages[test], messages[test]
+        assert "copy" not in messages[test].lower() and "cheat" not in messages[test].lower()
+    for student in ("correct_1", "correct_2"):
+        honest = json.loads(course.status_path(assignment, student).read_text())["trusted"]
+        assert not [c for c in honest.values() if "this answer calls" in c["message"] or c.get("note")], student
 
 
 # -- the instructor's workflow on assignment 5 (a written answer graded by hand) -----------------
@@ -586,3 +691,117 @@ def test_validate_shows_a_visible_failure_as_one_line(tmp_path):
     assert "✗ visible test: degrees_of_freedom must be a pair (a, b)" in out, out[-3000:]
     assert "FAILED ON 1 CELL" in out, out[-3000:]
     assert "Traceback" not in out and "course_checks.py" not in out and "AssertionError" not in out, out[-3000:]
+
+
+# -- the anti-copy rule on assignments 5 and 6, where the notebook itself uses the library --------------
+#: Appended to solution cells (by grade_id). Honest: the lectures' import lines, names of the library's
+#: functions, comments and strings naming them, own functions named after the equations, and a call of the
+#: notebook's own tools (orbit_of, controller_of) that are allowed. Copies: each library function that computes a
+#: graded quantity, called directly, incl. the design's own periodic_lqr_gains(lin, ...)[0] and an answer that is
+#: the controller's bound method.
+PLANNING_FORMS = {
+    "a5_motion_planning": {
+        "honest": {"phase_margins": '''
+# lecture 05's import lines: importing is no call
+from butterfly_edu.planning import PlanRequirements, feasible_speeds, plan_orbit
+''', "servo_choice": '''
+# (not with plan_orbit): my own check of the choice, with the notebook's orbit_of
+def plan_orbit(choice):  # my own name: the library's plan_orbit is shadowed, never called
+    return orbit_of(choice)
+_mine = plan_orbit(servo_choice)
+'''},
+        "copies": {"phase_margins": '''
+from butterfly_edu.terms import contact_force_terms
+_library_forces = contact_force_terms(0.1, 0.2, 0.3, 0.4, 0.05, 0.02, 1.0, 0.0, 3.0, robot.params)
+''', "servo_choice": '''
+_library_plan = be.planning.orbit_margins  # a reference is no call ...
+try:
+    _library_plan(robot, np.array([0.0, 1.0]), np.array([1.0, 1.0]), np.array([0.0, 0.0]), np.array([0.0, 0.0]),
+                  np.array([1.0, 1.0]))  # ... this is
+except Exception:
+    pass
+'''},
+    },
+    "a6_lab_preparation": {
+        "honest": {"transverse_coordinates": '''
+# lecture 06's import lines, nothing of them called
+from butterfly_edu.stabilization import OrbitalStabilizer, periodic_lqr_gains, periodic_riccati
+Y_lookup = orbit.Y_spline()  # my own lookup of Y*, not the controller's _lookup
+''', "gains": '''
+_my_sweep = gains
+
+
+def periodic_riccati(lin, Q, R):
+    """My own sweep of the periodic Riccati equation that 6.2 asks to solve (the library's is not called)."""
+    return _my_sweep
+
+
+note = "gains = periodic_lqr_gains(lin)[0] would be the library's design"
+gains = periodic_riccati(lin, Q=np.diag([1.0, 10.0, 1.0]), R=10.0)
+'''},
+        "copies": {"transverse_coordinates": '''
+transverse_coordinates = controller_of(np.zeros((len(lin.tau), 3))).transverse_state
+''', "gains": '''
+from butterfly_edu.stabilization import periodic_lqr_gains
+gains = periodic_lqr_gains(lin, np.diag([1.0, 10.0, 1.0]), 10.0)[0]
+'''},
+    },
+}
+#: The test cells each copy loses, with the call its message names (the first forbidden call recorded before).
+PLANNING_COPIES = {
+    "a5_motion_planning": {"test_phase_margins": "butterfly_edu.terms.contact_force_terms (In [",
+                           **{f"test_{name}": "butterfly_edu.planning.orbit_margins (In [" for name in (
+                               "closure", "alpha_margin", "normal_force_margin", "friction_margin", "torque_margin",
+                               "speed_margin", "fast_plan")}},
+    "a6_lab_preparation": {
+        "test_transverse_coordinates": ("butterfly_edu.stabilization.OrbitalStabilizer.transverse_state (made by your "
+                                        "answer transverse_coordinates when the grader called it"),
+        "test_convergence": "butterfly_edu.stabilization.periodic_lqr_gains (In [",
+        "test_robustness": "butterfly_edu.stabilization.periodic_lqr_gains (In ["},
+}
+
+
+@pytest.fixture(scope="module")
+def planning_graded(tmp_path_factory):
+    """Assignments 5 and 6, an honest student and a copying one each, graded by ``grade autograde --jobs 2``."""
+    course = tmp_path_factory.mktemp("planning_rule") / "grader"
+    shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns(
+        "__pycache__", "gradebook.db", "submitted", "autograded", "feedback", "grading", "downloaded", "release"))
+    assert run(course, "release", *PLANNING_FORMS).returncode == 0
+    out = {}
+    for assignment, students in PLANNING_FORMS.items():
+        (master_path,) = (course / "source" / assignment).glob("*.ipynb")
+        master = nbformat.read(master_path, as_version=4)
+        for student, changes in students.items():
+            folder = course / "submitted" / student / assignment
+            folder.mkdir(parents=True)
+            nbformat.write(submission(master, changes), folder / master_path.name)
+        autograde = run(course, "autograde", assignment, "--jobs", "2", "--no-progress", *sandbox_flags())
+        assert autograde.returncode in (0, 3), autograde.stdout[-3000:] + autograde.stderr[-3000:]
+        # the points of each hidden test, from the master's nbgrader metadata (the statement's rubric)
+        points = {c.metadata["nbgrader"]["grade_id"]: c.metadata["nbgrader"]["points"] for c in master.cells
+                  if c.metadata.get("nbgrader", {}).get("grade") and not c.metadata["nbgrader"].get("solution")}
+        from butterfly_grading.course import Course
+
+        trusted = {student: json.loads(Course(course).status_path(assignment, student).read_text())["trusted"]
+                   for student in students}
+        out[assignment] = (points, trusted, autograde)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("assignment", list(PLANNING_FORMS))
+def test_the_rule_on_planning_keeps_honest_marks_and_costs_each_copy_with_a_message(planning_graded, assignment):
+    points, trusted, autograde = planning_graded[assignment]
+    by_test = {student: {key.split("/", 1)[1]: check for key, check in checks.items()}
+               for student, checks in trusted.items()}
+    assert set(by_test["honest"]) == set(points), autograde.stdout[-2000:]
+    lost = {test: check for test, check in by_test["honest"].items()
+            if check["score"] != points[test] or check.get("note")}
+    assert not lost, lost
+    copies = PLANNING_COPIES[assignment]
+    for test, check in by_test["copies"].items():
+        expected = 0 if test in copies else points[test]
+        assert check["score"] == expected, (test, check)
+        if test in copies:
+            assert copies[test] in check["message"] and "copy" not in check["message"].lower(), check["message"]
