@@ -1,27 +1,35 @@
 """Monte Carlo robustness of the orbital stabilizer on the ntnu2021 twin: old controller and new side by side.
 
-Run: ``python benchmarks/robustness.py [--seeds 50] [--duration 60] [--processes 2]``.
+Run: ``python benchmarks/robustness.py [--seeds 50] [--duration 60] [--processes 2] [--only new|old]``.
 
-It plans the lab's reference orbit (``butterfly-edu plan --preset ntnu2021 --speed 2.0``: the
-nearly-level family, c = 0.0096; ``--robust-plan``: feasible also for a ball inertia ratio of 1.2
-and 2.0, c = 0.094), designs
+Two lab set-ups, each a plan, a controller and the loop's estimator:
 
-* the old controller: periodic LQR on ``(xi, y, y_d)``, no friction feedforward;
-* the new one: periodic LQR on ``(xi, y, y_d, z)`` with ``z = int y dphi``, and the identified
-  axle friction fed forward (:meth:`~butterfly_edu.stabilization.OrbitalStabilizer.design`'s default),
+* **old** (before issue 14): the reference plan ``butterfly-edu plan --preset ntnu2021 --speed 2.0``
+  (nearly level, c = 0.0096), periodic LQR on ``(xi, y, y_d)`` with ``Q = diag(1, 10, 1)``, no friction
+  feedforward, and the estimator without the frame-bias state (``frame_bias_std=None``);
+* **new**: the robust plan, nearly level with c = 0.06 at 2.0 rad/s (friction use at most 0.26 for
+  every ball inertia ratio 1.2-2.0; the reference c = 0.0096 needs 2.58 of the friction at 1.2), the
+  periodic LQR on ``(xi, y, y_d, z)``, ``z = int y dphi``, with the default weights
+  ``diag(10, 100, 10, 1e4)`` and the identified axle friction fed forward
+  (:meth:`~butterfly_edu.stabilization.OrbitalStabilizer.design`'s defaults), and the loop's default
+  estimator (frame-acceleration bias, phi propagated by the ball's own row).
 
-and runs :func:`~butterfly_edu.rig.preflight.preflight` on both: every case of
-:data:`~butterfly_edu.rig.preflight.DEFAULT_CASES` (J_f +-20 %, R +-5 %, Coulomb 0-2x, ball inertia
-ratio 1.2-2.0, and nominal), ``--seeds`` runs of ``--duration`` s each, lock-step on ``SimRig``
-with the 2021 camera (165 Hz, 4-7 % dropped frames, 8.7-18 ms latency) and estimated velocities.
-A run succeeds if the ball rolls one way for the whole run without slip or lift-off and the torque
-is clamped in at most 5 % of the cycles. It prints one row per case (success rate, 95 % Wilson
-interval, first failure) as a Markdown table, and PASS/FAIL against the goal (>= 95 % in every
-case for the new controller).
+Both run :func:`~butterfly_edu.rig.preflight.preflight`: every case of
+:data:`~butterfly_edu.rig.preflight.DEFAULT_CASES` (nominal, J_f +-20 %, R +-5 %, Coulomb 0-2x, ball
+inertia ratio 1.2-2.0), lock-step on ``SimRig`` with the 2021 camera (165 Hz, 4-7 % dropped frames,
+8.7-18 ms latency) and estimated velocities. A run succeeds if the ball rolls one way for the whole
+run without slip or lift-off and the torque is clamped in at most 5 % of the cycles. Seed ``k`` draws
+the same start, noise and parameters for both set-ups (paired).
+
+The seeds run in chunks of ``--chunk``; after each chunk the cumulative table (rate, 95 % Wilson
+interval, first failure) is printed as Markdown, and ``--out`` (JSON) gets every run so far, so an
+interrupted run still reports the seeds it completed. PASS/FAIL is against the goal (>= 95 % in
+every case for the new set-up).
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -29,43 +37,67 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import butterfly_edu as be  # noqa: E402
-from butterfly_edu.planning import PlanRequirements, plan_orbit  # noqa: E402
-from butterfly_edu.rig.preflight import BALL_INERTIA_RATIO_RANGE, preflight  # noqa: E402
+from butterfly_edu.planning import nearly_level_constraint, periodic_orbit  # noqa: E402
+from butterfly_edu.rig.preflight import DEFAULT_CASES, CaseResult, preflight, wilson_interval  # noqa: E402
 from butterfly_edu.solution import Solution  # noqa: E402
 from butterfly_edu.stabilization import OrbitalStabilizer  # noqa: E402
 
+#: The reference plan's c (``butterfly-edu plan --preset ntnu2021 --speed 2.0``).
+REFERENCE_C = 0.009628190949541548
+#: The robust plan's c (docs/robustness.md, "Session 5").
+ROBUST_C = 0.06
+#: What the old set-up's estimator lacked.
+OLD_ESTIMATOR = {"frame_bias_std": None}
 
-def reference_solutions(speed=2.0, samples=300, constraint=None, robust_plan=False):
-    """``(plan, old, new)``: the ntnu2021 reference plan and its two controllers as Solutions.
 
-    ``constraint`` (the nearly-level family's c) skips the planner, e.g. to repeat a run with the
-    c it printed; ``robust_plan`` plans for the ball inertia ratios 1.2-2.0 as well (c = 0.094).
-    """
+def solutions(speed=2.0, samples=300, old_c=REFERENCE_C, new_c=ROBUST_C):
+    """``{"old": Solution, "new": Solution}`` on the ntnu2021 preset (see the module docstring)."""
     robot = be.ButterflyRobot.preset("ntnu2021")
-    if constraint is None:
-        ratios = BALL_INERTIA_RATIO_RANGE if robust_plan else ()
-        plan = plan_orbit(robot, "nearly_level", PlanRequirements(mean_speed=speed, ball_inertia_ratios=ratios))
-    else:
-        from types import SimpleNamespace
+    out = {}
+    for name, c in (("old", old_c), ("new", new_c)):
+        orbit = periodic_orbit(robot, nearly_level_constraint(robot, c), mean_speed=speed)
+        if name == "old":
+            controller = OrbitalStabilizer.design(robot, orbit, samples=samples, integral=False,
+                                                  friction_feedforward=False)
+        else:
+            controller = OrbitalStabilizer.design(robot, orbit, samples=samples)
+        out[name] = Solution.from_orbit(robot, "nearly_level", (float(c),), orbit, controller)
+    return out
 
-        from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
 
-        orbit = periodic_orbit(robot, nearly_level_constraint(robot, constraint), mean_speed=speed)
-        plan = SimpleNamespace(family="nearly_level", parameters=(float(constraint),), orbit=orbit)
-    old = OrbitalStabilizer.design(robot, plan.orbit, samples=samples, integral=False, friction_feedforward=False)
-    new = OrbitalStabilizer.design(robot, plan.orbit, samples=samples)
-    as_solution = lambda c: Solution.from_orbit(robot, plan.family, plan.parameters, plan.orbit, c)  # noqa: E731
-    return plan, as_solution(old), as_solution(new)
+def summarize(runs):
+    """Per-case :class:`CaseResult` of a list of run outcomes (as in ``PreflightResult.runs``)."""
+    results = []
+    for case in DEFAULT_CASES:
+        mine = sorted((r for r in runs if r["case"] == case.name), key=lambda r: r["seed"])
+        successes = sum(r["success"] for r in mine)
+        low, high = wilson_interval(successes, len(mine))
+        failures = {}
+        for r in mine:
+            if not r["success"]:
+                failures[r["kind"]] = failures.get(r["kind"], 0) + 1
+        first = next((f"seed {r['seed']}: {r['kind']}: {r['detail']}" for r in mine if not r["success"]), None)
+        results.append(CaseResult(case.name, len(mine), successes, successes / len(mine) if mine else 0.0, low,
+                                  high, first, failures))
+    return results
+
+
+def _cell(result):
+    if result is None or result.runs == 0:
+        return "-"
+    return (f"{result.rate * 100:.0f} % [{result.low * 100:.0f}, {result.high * 100:.0f}] "
+            f"({result.successes}/{result.runs})")
 
 
 def table(old, new):
     """Markdown rows: case, old rate [interval], new rate [interval], new first failure."""
-    rows = ["| case | old controller: rate [95 % interval] | new controller: rate [95 % interval] | "
-            "new: first failure |", "|---|---|---|---|"]
-    for a, b in zip(old.cases, new.cases):
-        rows.append(f"| {a.name} | {a.rate * 100:.0f} % [{a.low * 100:.0f}, {a.high * 100:.0f}] ({a.successes}/{a.runs}) "
-                    f"| {b.rate * 100:.0f} % [{b.low * 100:.0f}, {b.high * 100:.0f}] ({b.successes}/{b.runs}) "
-                    f"| {b.first_failure or '-'} |")
+    rows = ["| case | old: rate [95 % interval] (runs) | new: rate [95 % interval] (runs) | new: first failure |",
+            "|---|---|---|---|"]
+    for i, case in enumerate(DEFAULT_CASES):
+        a = old[i] if old else None
+        b = new[i] if new else None
+        failure = (b.first_failure or "-") if b else "-"
+        rows.append(f"| {case.name} | {_cell(a)} | {_cell(b)} | {failure} |")
     return rows
 
 
@@ -74,37 +106,45 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--processes", type=int, default=2)
+    parser.add_argument("--chunk", type=int, default=5, help="seeds per chunk (a table after each)")
     parser.add_argument("--speed", type=float, default=2.0)
-    parser.add_argument("--only", choices=["old", "new"], default=None, help="run one controller only")
-    parser.add_argument("--constraint", type=float, default=None,
-                        help="nearly-level c of the plan (skips the planner, which takes 1-3 min)")
-    parser.add_argument("--robust-plan", action="store_true", help="plan for ball inertia ratios 1.2-2.0 too")
+    parser.add_argument("--only", choices=["old", "new"], default=None, help="run one set-up only")
+    parser.add_argument("--old-c", type=float, default=REFERENCE_C, help="the old set-up's nearly-level c")
+    parser.add_argument("--new-c", type=float, default=ROBUST_C, help="the new set-up's nearly-level c")
+    parser.add_argument("--out", default=None, help="JSON file of every run so far (rewritten after each chunk)")
     parser.add_argument("--quick", action="store_true", help="a smoke run: 1 seed x 2 s per case")
     args = parser.parse_args(argv)
     if args.quick:
-        args.seeds, args.duration = 1, 2.0
+        args.seeds, args.duration, args.chunk = 1, 2.0, 1
     started = time.perf_counter()
-    plan, old, new = reference_solutions(args.speed, constraint=args.constraint, robust_plan=args.robust_plan)
-    print(f"reference plan: {plan.family} {plan.parameters}, mean speed {args.speed} rad/s "
-          f"(planned and designed in {time.perf_counter() - started:.0f} s)", flush=True)
-    results = {}
-    for name, solution in (("old", old), ("new", new)):
-        if args.only and name != args.only:
-            continue
-        result = preflight(solution, "ntnu2021", seeds=args.seeds, duration=args.duration, processes=args.processes)
-        results[name] = result
-        print(f"{name} controller: {args.seeds} seeds x {args.duration:g} s per case, {result.wall_time:.0f} s wall",
-              flush=True)
-        for line in result.lines():
-            print("  " + line, flush=True)
-    if len(results) == 2:
-        print()
-        print("\n".join(table(results["old"], results["new"])))
-    if "new" in results:
-        worst = results["new"].worst
-        verdict = "PASS" if results["new"].ok(0.95) else "FAIL"
-        print(f"\n{verdict}: goal >= 95 % in every case; the new controller's worst case is {worst.name} "
-              f"at {worst.rate * 100:.0f} % [{worst.low * 100:.0f}, {worst.high * 100:.0f}]")
+    setups = solutions(args.speed, old_c=args.old_c, new_c=args.new_c)
+    print(f"plans: old nearly_level c = {args.old_c:.6g}, new c = {args.new_c:.6g}, {args.speed} rad/s "
+          f"(designed in {time.perf_counter() - started:.0f} s); {args.seeds} seeds x {args.duration:g} s per case",
+          flush=True)
+    runs = {"old": [], "new": []}
+    wall = {"old": 0.0, "new": 0.0}
+    order = ["new", "old"] if args.only is None else [args.only]
+    for name in order:  # the new set-up first: the goal is about it
+        for base in range(0, args.seeds, args.chunk):
+            count = min(args.chunk, args.seeds - base)
+            result = preflight(setups[name], "ntnu2021", seeds=count, duration=args.duration,
+                               processes=args.processes, base_seed=base,
+                               estimator_options=OLD_ESTIMATOR if name == "old" else None)
+            runs[name].extend(result.runs)
+            wall[name] += result.wall_time
+            print(f"{name}: seeds {base}-{base + count - 1} done, {wall[name]:.0f} s wall so far", flush=True)
+            summary = {key: summarize(value) if value else None for key, value in runs.items()}
+            print("\n".join(table(summary["old"], summary["new"])), flush=True)
+            if args.out:
+                Path(args.out).write_text(json.dumps({"duration": args.duration, "wall": wall, "runs": runs},
+                                                     default=float))
+    if runs["new"]:
+        new = summarize(runs["new"])
+        worst = min(new, key=lambda case: case.rate)
+        verdict = "PASS" if all(case.rate >= 0.95 for case in new) else "FAIL"
+        print(f"\n{verdict}: goal >= 95 % in every case; the new set-up's worst case is {worst.name} "
+              f"at {worst.rate * 100:.0f} % [{worst.low * 100:.0f}, {worst.high * 100:.0f}] "
+              f"({len(runs['new']) // len(DEFAULT_CASES)} seeds x {args.duration:g} s)")
     return 0
 
 

@@ -174,15 +174,22 @@ def _periodic_splines(linearization):
 
 
 def default_weights(states):
-    """``Q`` of the design: ``diag(1, 10, 1)``, and ``q_z = 1e4`` on the integral state.
+    """``Q`` of the design: ``diag(1, 10, 1)`` on ``(xi, y, y_d)``; ``diag(10, 100, 10, 1e4)`` with the integral state.
 
     A small ``q_z`` leaves the integral mode nearly undamped (Floquet multiplier
     0.96-0.98 per period with ``q_z`` = 0.1-10 on the ntnu2021 reference orbit:
     the integral takes tens of seconds to act, and the Riccati sweeps converge as
-    slowly); ``q_z = 1e4`` brings it to about 0.5 per period and leaves the other
-    three multipliers below 0.03.
+    slowly); ``q_z = 1e4`` brings it to about 0.5 per period. With the integral
+    state the other weights are 10 times the 3-state ones: on the ntnu2021 twin
+    with a 20 % lighter frame the partial feedback linearization's inertia error
+    let ``y`` reach 0.065 rad rms and the ball speed up until it slipped after
+    7-9 s, even fed the true state; with ``diag(10, 100, 10)`` the frame follows
+    the constraint closely enough (docs/robustness.md, "Session 5"). The 3-state
+    design keeps the weights the lectures and assignments start from.
     """
-    return np.diag([1.0, 10.0, 1.0, 1e4][:states])
+    if states == 4:
+        return np.diag([10.0, 100.0, 10.0, 1e4])
+    return np.diag([1.0, 10.0, 1.0][:states])
 
 
 def monodromy(linearization, gains):

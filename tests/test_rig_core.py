@@ -238,9 +238,10 @@ def test_replay_of_own_log_reproduces_the_estimates(solution, tmp_path):
     original, _ = load_log(log_path)
     replay = ReplayRig.from_run_log(log_path)
     from butterfly_edu.rig.estimation import StateEstimator
+    from butterfly_edu.rig.loop import FRAME_BIAS_STD
 
     estimator = StateEstimator(replay.spec, camera_accuracy=20e-6, theta_accel_std=5.0, phi_accel_std=5.0,
-                               initial_phi_d=solution.mean_speed, robot=solution.robot)
+                               initial_phi_d=solution.mean_speed, robot=solution.robot, frame_bias_std=FRAME_BIAS_STD)
     phi = []
     for i in range(replay.samples):
         phi.append(estimator.update(replay.read(), original["command"][i - 1] if i else 0.0).phi)

@@ -33,7 +33,7 @@ from bisect import bisect_left
 from collections import deque
 from dataclasses import dataclass
 
-__all__ = ["KalmanCV", "Estimate", "StateEstimator", "frame_polar_angle", "PREDICTION_STEP"]
+__all__ = ["KalmanCV", "KalmanBias", "Estimate", "StateEstimator", "frame_polar_angle", "PREDICTION_STEP"]
 
 #: Longest step of :meth:`StateEstimator.predict` (s).
 PREDICTION_STEP = 1e-3
@@ -103,6 +103,74 @@ class KalmanCV:
         self.P11 = P11 - k1 * P01
 
 
+class KalmanBias:
+    """Kalman filter of one angle whose acceleration is a known input plus an unknown bias.
+
+    State ``(position, velocity, bias)``: ``position_dd = accel + bias``, with
+    white acceleration noise ``accel_std`` and a random-walk bias of intensity
+    ``bias_std`` (rad/s^2 per sqrt(s)). On the frame the known input is the
+    model's acceleration under the commanded torque; the bias takes what the
+    model gets wrong (a frame inertia off by 20 % is ~20 rad/s^2 in the orbit's
+    fast phase, the axle friction's error ~2.5 rad/s^2), so ``accel + bias`` is
+    the acceleration the encoder shows.
+
+    Examples
+    --------
+    >>> kf = KalmanBias(0.0, 0.0, 1e-8, 1.0, accel_std=1.0, bias_std=100.0)
+    >>> for k in range(1, 400):             # true acceleration 3, the model says 1
+    ...     kf.predict(1e-3, accel=1.0)
+    ...     kf.update(0.5 * 3.0 * (1e-3 * k) ** 2, 1e-10)
+    >>> round(kf.bias, 2), round(kf.velocity, 3)
+    (2.0, 1.197)
+    """
+
+    __slots__ = ("position", "velocity", "bias", "P", "q", "q_bias")
+
+    def __init__(self, position, velocity, position_var, velocity_var, accel_std, bias_std, bias_var=None):
+        self.position = float(position)
+        self.velocity = float(velocity)
+        self.bias = 0.0
+        bias_var = float(bias_std) ** 2 if bias_var is None else float(bias_var)
+        self.P = [[float(position_var), 0.0, 0.0], [0.0, float(velocity_var), 0.0], [0.0, 0.0, bias_var]]
+        self.q = float(accel_std) ** 2
+        self.q_bias = float(bias_std) ** 2
+
+    def predict(self, dt, accel=0.0):
+        """Propagate by dt seconds under the known acceleration ``accel`` (plus the bias)."""
+        if dt <= 0:
+            return
+        total = accel + self.bias
+        self.position += dt * self.velocity + 0.5 * dt * dt * total
+        self.velocity += dt * total
+        h = 0.5 * dt * dt
+        F = ((1.0, dt, h), (0.0, 1.0, dt), (0.0, 0.0, 1.0))
+        P = self.P
+        FP = [[sum(F[i][k] * P[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+        new = [[sum(FP[i][k] * F[j][k] for k in range(3)) for j in range(3)] for i in range(3)]
+        q, qb = self.q, self.q_bias
+        # White acceleration noise q (on position/velocity) and the bias's random walk qb.
+        new[0][0] += q * dt**4 / 4 + qb * dt**5 / 20
+        new[0][1] += q * dt**3 / 2 + qb * dt**4 / 8
+        new[1][1] += q * dt * dt + qb * dt**3 / 3
+        new[0][2] += qb * dt**3 / 6
+        new[1][2] += qb * dt * dt / 2
+        new[2][2] += qb * dt
+        new[1][0], new[2][0], new[2][1] = new[0][1], new[0][2], new[1][2]
+        self.P = new
+
+    def update(self, measured_position, variance):
+        """Correct with a position measurement of the given variance."""
+        P = self.P
+        S = P[0][0] + variance
+        k = (P[0][0] / S, P[1][0] / S, P[2][0] / S)
+        residual = measured_position - self.position
+        self.position += k[0] * residual
+        self.velocity += k[1] * residual
+        self.bias += k[2] * residual
+        row = P[0]
+        self.P = [[P[i][j] - k[i] * row[j] for j in range(3)] for i in range(3)]
+
+
 @dataclass(frozen=True, slots=True)
 class Estimate:
     """The estimated state at a time, and how old the ball information is.
@@ -154,12 +222,28 @@ class StateEstimator:
         rough ``torque / frame_inertia``; this removes most of the filters'
         lag, which matters more to the orbit than noise. The process noise
         then only covers the model error.
+    frame_bias_std : float, optional
+        With a ``robot``: the frame filter gets a bias state (:class:`KalmanBias`,
+        random-walk intensity in rad/s^2 per sqrt(s)) for what the model's frame
+        acceleration gets wrong (frame inertia, axle friction, torque gain), and
+        phi is propagated by the ball's own row with the frame acceleration so
+        estimated, integrated over the accelerations of each loop interval
+        since the frame's capture. That row holds no frame inertia or torque:
+        on the ntnu2021 twin with ``J_f`` 20 % low the old prediction biased
+        ``phi`` across the camera's 9-18 ms latency and the ball slipped within
+        1 s (docs/robustness.md). None: the plain model prediction.
     """
 
     def __init__(self, spec, frame_inertia=None, camera_accuracy=1e-4, ball_radius_guess=0.09,
-                 theta_accel_std=30.0, phi_accel_std=15.0, latency=None, initial_phi_d=0.0, robot=None):
+                 theta_accel_std=30.0, phi_accel_std=15.0, latency=None, initial_phi_d=0.0, robot=None,
+                 frame_bias_std=None):
         self.robot = robot
         self._phi_dd = 0.0
+        self.frame_bias_std = None if frame_bias_std is None or robot is None else float(frame_bias_std)
+        # With the bias: (start time, phi_dd) of each loop interval, to integrate the ball over the
+        # camera's 9-18 ms latency with the accelerations it really had then, not the newest one.
+        self._phi_dd_history = deque(maxlen=64)
+        self._last = None
         self.resolution = spec.encoder_resolution
         self.latency = spec.camera_latency if latency is None else float(latency)
         self.frame_inertia = frame_inertia
@@ -199,7 +283,21 @@ class StateEstimator:
         t = m.time
         theta_measured = (m.encoder + 0.5) * self.resolution
         if self._theta is None:
-            self._theta = KalmanCV(theta_measured, 0.0, self.theta_var, 1.0, self.theta_accel_std)
+            if self.frame_bias_std is not None:
+                self._theta = KalmanBias(theta_measured, 0.0, self.theta_var, 1.0, self.theta_accel_std,
+                                         self.frame_bias_std)
+            else:
+                self._theta = KalmanCV(theta_measured, 0.0, self.theta_var, 1.0, self.theta_accel_std)
+        elif self.frame_bias_std is not None:
+            accel = 0.0
+            if self._last is not None:
+                theta, phi, theta_d, phi_d = self._last
+                # The ball's own row with the frame acceleration the encoder shows (model + bias):
+                # no frame inertia, torque or axle friction in it.
+                accel, self._phi_dd = self._model_accel(theta, phi, theta_d, phi_d, torque, self._theta.bias)
+            self._phi_dd_history.append((self._time, self._phi_dd))
+            self._theta.predict(t - self._time, accel)
+            self._theta.update(theta_measured, self.theta_var)
         else:
             if self.robot is not None and self._phi is not None:
                 age = self._time - self._phi_time
@@ -224,7 +322,11 @@ class StateEstimator:
                     prior = self.initial_phi_d(raw) if callable(self.initial_phi_d) else self.initial_phi_d
                     self._phi = KalmanCV(raw, prior, self.phi_var, 1.0, self.phi_accel_std)
                 else:
-                    self._phi.predict(capture - self._phi_time, self._phi_dd)
+                    if self.frame_bias_std is not None:
+                        for dt, a in self._segments(self._phi_time, capture):
+                            self._phi.predict(dt, a)
+                    else:
+                        self._phi.predict(capture - self._phi_time, self._phi_dd)
                     predicted = self._phi.position
                     self._phi.update(predicted + math.remainder(raw - predicted, 2 * math.pi), self.phi_var)
                 self._phi_time = capture
@@ -234,8 +336,15 @@ class StateEstimator:
             return Estimate(t, self._theta.position, math.nan, self._theta.velocity, math.nan, math.inf, new_frame)
         age = t - self._phi_time
         # Latency compensation: the delayed estimate propagated to now.
-        phi = self._phi.position + (self._phi.velocity + 0.5 * self._phi_dd * age) * age
-        phi_d = self._phi.velocity + self._phi_dd * age
+        if self.frame_bias_std is not None:
+            phi, phi_d = self._phi.position, self._phi.velocity
+            for dt, a in self._segments(self._phi_time, t):
+                phi += dt * (phi_d + 0.5 * dt * a)
+                phi_d += dt * a
+            self._last = (self._theta.position, phi, self._theta.velocity, phi_d)
+        else:
+            phi = self._phi.position + (self._phi.velocity + 0.5 * self._phi_dd * age) * age
+            phi_d = self._phi.velocity + self._phi_dd * age
         return Estimate(t, self._theta.position, phi, self._theta.velocity, phi_d, age, new_frame)
 
     def predict(self, estimate, horizon, torque=0.0):
@@ -264,8 +373,12 @@ class StateEstimator:
         theta, phi, theta_d, phi_d = estimate.theta, estimate.phi, estimate.theta_d, estimate.phi_d
         steps = max(1, math.ceil(horizon / PREDICTION_STEP - 1e-9))
         h = horizon / steps
+        bias = self._theta.bias if self.frame_bias_std is not None and self._theta is not None else None
         for _ in range(steps):
-            if self.robot is not None:
+            if bias is not None:
+                a, b = self._model_accel(theta, phi, theta_d, phi_d, torque, bias)
+                a += bias
+            elif self.robot is not None:
                 a, b = self._model_accel(theta, phi, theta_d, phi_d, torque)
             else:
                 a, b = (torque / self.frame_inertia if self.frame_inertia else 0.0), 0.0
@@ -276,8 +389,36 @@ class StateEstimator:
         return Estimate(estimate.time + horizon, theta, phi, theta_d, phi_d, estimate.ball_age + horizon,
                         estimate.new_frame)
 
-    def _model_accel(self, theta, phi, theta_d, phi_d, torque):
-        """``(theta_dd, phi_dd)`` of the rolling model (scalar fast path), with the axle friction."""
+    def _segments(self, start, end):
+        """``(dt, phi_dd)`` pieces covering ``[start, end]``, oldest first, from the loop's phi_dd history.
+
+        Entry ``(begin, value)`` holds from ``begin`` to the next entry's begin (the newest: to now);
+        before the oldest entry its value holds.
+        """
+        pieces = []
+        if end <= start:
+            return pieces
+        history = self._phi_dd_history
+        upper = end
+        value = self._phi_dd
+        for begin, value in reversed(history):
+            lower = begin if begin > start else start
+            if upper > lower:
+                pieces.append((upper - lower, value))
+                upper = lower
+            if begin <= start:
+                break
+        if upper > start:
+            pieces.append((upper - start, value))
+        pieces.reverse()
+        return pieces
+
+    def _model_accel(self, theta, phi, theta_d, phi_d, torque, frame_bias=None):
+        """``(theta_dd, phi_dd)`` of the rolling model (scalar fast path), with the axle friction.
+
+        With ``frame_bias``, phi_dd comes from the ball's own row, ``M12 theta_dd + M22 phi_dd + c2 + G2 = 0``,
+        with ``theta_dd`` the model's plus that bias (the acceleration the encoder shows).
+        """
         from ..robot import rolling_terms
 
         params = self.robot.params
@@ -288,4 +429,7 @@ class StateEstimator:
                                                       s_phi, s_phiphi, params, math.sin, math.cos)
         det = M11 * M22 - M12 * M12
         b1, b2 = net - c1 - G1, -c2 - G2
-        return (M22 * b1 - M12 * b2) / det, (M11 * b2 - M12 * b1) / det
+        theta_dd = (M22 * b1 - M12 * b2) / det
+        if frame_bias is not None:
+            return theta_dd, (b2 - M12 * (theta_dd + frame_bias)) / M22
+        return theta_dd, (M11 * b2 - M12 * b1) / det

@@ -52,9 +52,14 @@ from .estimation import StateEstimator
 from .safety import ControllerGuard, SafetyLimits, SafetySupervisor
 from .timing import CommandTiming
 
+#: Random-walk intensity of the default estimator's frame-acceleration bias (rad/s^2 per sqrt(s)):
+#: a frame inertia 20 % off moves the bias by ~20 rad/s^2 within the orbit's 0.1 s fast phase.
+#: 30, 300 and 3000 all kept the ntnu2021 twin rolling; 300 is in the middle (docs/robustness.md).
+FRAME_BIAS_STD = 300.0
+
 
 __all__ = ["RunReport", "run_loop", "resolve_controller", "orbit_start_state", "LOG_FIELDS", "load_log",
-           "orbit_speed_prior"]
+           "orbit_speed_prior", "FRAME_BIAS_STD"]
 
 #: Per-cycle arrays of a run log, with their meaning.
 LOG_FIELDS = {
@@ -240,7 +245,8 @@ class _Interrupts:
 
 
 def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, deadline=None, limits=None,
-             estimator=None, status_callback=None, status_interval=0.1, handle_signals=True, initial_phi_d=None):
+             estimator=None, status_callback=None, status_interval=0.1, handle_signals=True, initial_phi_d=None,
+             estimator_options=None):
     """Run a controller on a rig for ``duration`` seconds at ``rate`` Hz.
 
     Parameters
@@ -276,6 +282,9 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
         Prior ball speed of the estimator; default the orbit's speed at the first
         measured phi (:func:`orbit_speed_prior`) for a controller with an orbit, else the
         solution's mean speed, else 0.
+    estimator_options : dict, optional
+        Keyword arguments of the default estimator's :class:`StateEstimator` to override,
+        e.g. ``{"frame_bias_std": None}`` for the estimator before issue 14's frame-bias state.
 
     Returns
     -------
@@ -306,9 +315,11 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
             # camera noise (uniform spread, std = width / sqrt 12), or the filter trusts late frames.
             spread = (sensors.camera_latency[1] - sensors.camera_latency[0]) / math.sqrt(12.0)
             accuracy = math.hypot(sensors.camera_accuracy, 0.09 * abs(speed) * spread)
-        estimator = StateEstimator(
-            spec, frame_inertia=robot.params.frame_inertia if robot is not None else None,
-            camera_accuracy=accuracy, theta_accel_std=5.0, phi_accel_std=5.0, initial_phi_d=prior, robot=robot)
+        options = dict(frame_inertia=robot.params.frame_inertia if robot is not None else None,
+                       camera_accuracy=accuracy, theta_accel_std=5.0, phi_accel_std=5.0, initial_phi_d=prior,
+                       robot=robot, frame_bias_std=FRAME_BIAS_STD)
+        options.update(estimator_options or {})
+        estimator = StateEstimator(spec, **options)
     limits = limits or SafetyLimits(torque_limit=spec.torque_limit)
     supervisor = SafetySupervisor(limits, 1.0 / spec.camera_rate)
     guard = ControllerGuard(period if deadline is None else deadline)

@@ -231,7 +231,7 @@ def _failure_kind(report, rig, min_phi_d, saturation, max_saturation):
     return None, ""
 
 
-def run_seed(solution, rig_params, case, seed, duration, max_saturation=0.05):
+def run_seed(solution, rig_params, case, seed, duration, max_saturation=0.05, estimator_options=None):
     """One rehearsal: ``case`` drawn with ``seed``, ``duration`` s lock-step on the twin.
 
     The start is on the planned orbit at a random phi, 0-0.01 rad off in theta
@@ -274,7 +274,8 @@ def run_seed(solution, rig_params, case, seed, duration, max_saturation=0.05):
 
     # Lock-step: a generous wall-clock deadline, so a busy machine cannot change the outcome.
     report = run_loop(rig, Watched(), duration, deadline=1.0, handle_signals=False,
-                      initial_phi_d=orbit_speed_prior(controller, solution.mean_speed))
+                      initial_phi_d=orbit_speed_prior(controller, solution.mean_speed),
+                      estimator_options=estimator_options)
     kind, detail = _failure_kind(report, rig, lowest[0], report.saturation_share, max_saturation)
     return {"case": case.name, "seed": int(seed), "success": kind is None, "kind": kind, "detail": detail,
             "draw": draw, "saturation": float(report.saturation_share), "min_phi_d": float(lowest[0]),
@@ -289,7 +290,7 @@ def _work(task):
     index, seed = task
     work = _WORK
     return run_seed(work["solution"], work["params"], work["cases"][index], seed, work["duration"],
-                    work["max_saturation"])
+                    work["max_saturation"], work.get("estimator_options"))
 
 
 def _rig_parameters(rig_preset):
@@ -303,7 +304,7 @@ def _rig_parameters(rig_preset):
 
 
 def preflight(solution, rig_preset="ntnu2021", seeds=4, duration=20.0, processes=2, cases=None, base_seed=0,
-              max_saturation=0.05):
+              max_saturation=0.05, estimator_options=None):
     """Monte Carlo rehearsal of a solution over the rig's parameter uncertainty.
 
     Parameters
@@ -325,6 +326,8 @@ def preflight(solution, rig_preset="ntnu2021", seeds=4, duration=20.0, processes
         Seed ``k`` of a case is ``base_seed + k``.
     max_saturation : float
         Largest share of clamped torque commands a successful run may have.
+    estimator_options : dict, optional
+        Overrides of the loop's default estimator (:func:`~butterfly_edu.rig.loop.run_loop`).
 
     Returns
     -------
@@ -360,7 +363,8 @@ def preflight(solution, rig_preset="ntnu2021", seeds=4, duration=20.0, processes
         raise ValueError(f"seeds must be >= 1 and duration > 0, got seeds = {seeds}, duration = {duration}")
     tasks = [(index, base_seed + k) for k in range(seeds) for index in range(len(chosen))]
     started = time.perf_counter()
-    _WORK.update(solution=solution, params=params, cases=chosen, duration=duration, max_saturation=max_saturation)
+    _WORK.update(solution=solution, params=params, cases=chosen, duration=duration, max_saturation=max_saturation,
+                 estimator_options=estimator_options)
     try:
         if processes == 1 or len(tasks) == 1:
             outcomes = [_work(task) for task in tasks]
