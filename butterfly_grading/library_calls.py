@@ -106,8 +106,10 @@ MAX_NAME = 200
 #: Dunder methods that are how a library object is used (all others are Python's plumbing).
 CALLED_DUNDERS = ("__init__", "__new__", "__call__", "__post_init__")
 #: Modules (name prefixes) whose code is the course's, never the student's: the recorder, the hidden
-#: inputs it builds, the visible tests released next to the notebook.
-COURSE_MODULES = ("butterfly_grading.", "course_checks")
+#: inputs it builds, the visible tests released next to the notebook, and the course's checks package
+#: (never in the sandbox; in the instructor's own kernel the mistake catalogue's mutations build wrong
+#: answers with the references, which call the library).
+COURSE_MODULES = ("butterfly_grading.", "course_checks", "checks.")
 #: Names that construct a class (recorded under the class's own name).
 CONSTRUCTORS = ("__init__", "__new__")
 
