@@ -11,6 +11,12 @@ its answer records (``butterfly_grading.rescore.verify``: a fresh interpreter ru
 checks; the kernel only records), alternating the two so that machine noise hits both
 alike; the best of ``--repeat`` runs counts. The ratio full/trivial is the cost of
 the hidden tests (target: at most 1.3).
+
+Each row also gives the two parts of the time (nbgrader's run, whose kernel records the
+answers, and the re-check that scores them) and the CPU seconds of both variants (best of
+the runs, every process counted where :mod:`grading_measure` can): their ratio does not
+depend on what else the machine runs. The load average is printed before and after; the
+last line is the verdict (every assignment within the target by wall time).
 """
 from __future__ import annotations
 
@@ -26,8 +32,10 @@ import nbformat
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "grader"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import build_sources  # noqa: E402
+from grading_measure import CpuMeter, load_text  # noqa: E402
 
 TARGET = 1.3
 
@@ -68,25 +76,32 @@ def _nbgrader(course, *args):
         raise RuntimeError(f"nbgrader {' '.join(args)} failed in {course}:\n{done.stderr[-3000:]}")
 
 
-def timed_autograde(course, assignment):
+def timed_autograde(course, assignment, meter):
+    """``(wall, nbgrader's part of it, CPU seconds)`` of one autograde and re-check of ``assignment``."""
     from butterfly_grading.rescore import verify
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), meter.seconds()
     _nbgrader(course, "autograde", assignment, "--force")
+    nbgrader = time.perf_counter() - start
     verify(course, assignment)  # the scores: the checks run here, on the records (none for the trivial twin)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, nbgrader, meter.seconds() - cpu
 
 
-def run(assignments, repeat):
+def run(assignments, repeat, meter=None):
+    """One row per assignment: (assignment, best full, best trivial, wall ratio, details)."""
     rows = []
+    meter = meter or CpuMeter()
     with tempfile.TemporaryDirectory() as tmp:
         for assignment in assignments:
             course, trivial = prepare(Path(tmp), assignment)
             full, baseline = [], []
             for _ in range(repeat):  # alternate, so that load changes hit both
-                full.append(timed_autograde(course, assignment))
-                baseline.append(timed_autograde(course, trivial))
-            rows.append((assignment, min(full), min(baseline), min(full) / min(baseline)))
+                full.append(timed_autograde(course, assignment, meter))
+                baseline.append(timed_autograde(course, trivial, meter))
+            best_full, best_trivial = min(full), min(baseline)
+            details = dict(full_nbgrader=best_full[1], trivial_nbgrader=best_trivial[1],
+                           full_cpu=min(c for _, _, c in full), trivial_cpu=min(c for _, _, c in baseline))
+            rows.append((assignment, best_full[0], best_trivial[0], best_full[0] / best_trivial[0], details))
     return rows
 
 
@@ -96,15 +111,29 @@ def main(argv=None):
     parser.add_argument("--assignments", nargs="+", default=list(build_sources.ASSIGNMENTS),
                         choices=list(build_sources.ASSIGNMENTS), metavar="ASSIGNMENT")
     parser.add_argument("--quick", action="store_true", help="a smoke run: one run of assignment a2 only")
+    parser.add_argument("--strict", action="store_true", help="exit with 1 if an assignment misses the target")
     arguments = parser.parse_args(argv)
     if arguments.quick:
         arguments.repeat, arguments.assignments = 1, [a for a in build_sources.ASSIGNMENTS if a.startswith("a2")]
-    rows = run(arguments.assignments, arguments.repeat)
-    print(f"| assignment | full autograde (s) | trivial tests (s) | ratio | target <= {TARGET} |")
-    print("|---|---|---|---|---|")
-    for assignment, full, baseline, ratio in rows:
-        print(f"| {assignment} | {full:.1f} | {baseline:.1f} | {ratio:.2f} | {'PASS' if ratio <= TARGET else 'FAIL'} |")
-    return 0
+    meter = CpuMeter()
+    before = load_text()
+    try:
+        rows = run(arguments.assignments, arguments.repeat, meter)
+    finally:
+        meter.close()
+    print(f"| assignment | full autograde (s) | of it nbgrader / re-check | trivial tests (s) | of it nbgrader / "
+          f"re-check | ratio | target <= {TARGET} | CPU s full / trivial | CPU ratio |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for assignment, full, baseline, ratio, d in rows:
+        print(f"| {assignment} | {full:.1f} | {d['full_nbgrader']:.1f} / {full - d['full_nbgrader']:.1f} | {baseline:.1f} "
+              f"| {d['trivial_nbgrader']:.1f} / {baseline - d['trivial_nbgrader']:.1f} | {ratio:.2f} "
+              f"| {'PASS' if ratio <= TARGET else 'FAIL'} | {d['full_cpu']:.1f} / {d['trivial_cpu']:.1f} "
+              f"| {d['full_cpu'] / max(d['trivial_cpu'], 1e-9):.2f} |")
+    print(f"CPU: {meter.source}; before: {before}; after: {load_text()}")
+    failed = [assignment for assignment, _, _, ratio, _ in rows if ratio > TARGET]
+    print(f"VERDICT: {'PASS' if not failed else 'FAIL'} ({len(rows) - len(failed)} of {len(rows)} assignments within "
+          f"{TARGET}x of their trivial twin{'; over: ' + ', '.join(failed) if failed else ''})")
+    return 1 if arguments.strict and failed else 0
 
 
 if __name__ == "__main__":

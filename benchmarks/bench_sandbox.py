@@ -7,10 +7,12 @@ the master with a comment per student, every fourth with two wrong answers) are 
 by :func:`butterfly_grading.autograde.autograde`, one sandboxed and one ``sandboxed=False``,
 alternating ``--rounds`` times (sandboxed first in odd rounds, second in even ones, so
 that a drift in the machine's load falls on both). Each grading starts from a fresh copy.
-Measured: wall time per submission (CPU time cannot be compared: bwrap's monitor exits
-as soon as its init reports the kernel's exit status, before reaping it, so the kernel's
-CPU seconds never reach this process's ``RUSAGE_CHILDREN``; the sandboxed side would look
-cheaper than it is). Both must give every student the same score. Second table: what the
+Measured: wall time per submission, and CPU seconds per submission where a cgroup can
+count them (:mod:`grading_measure`: bwrap's monitor exits as soon as its init reports the
+kernel's exit status, before reaping it, so the kernel's CPU seconds never reach this
+process's ``RUSAGE_CHILDREN``; without the cgroup the CPU line is left out). The CPU ratio
+does not depend on what else the machine runs; the wall ratio does. The load average is
+printed before and after. Both must give every student the same score. Second table: what the
 sandbox adds to each kernel, start to ready and shutdown of one grading kernel, sandboxed
 and not, alternating ``--kernels`` times. Target of the issue: the sandbox costs at most
 10 % per submission. ``--quick``: 4 submissions, one round, 3 kernels (a smoke run).
@@ -31,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_grading import make_course, scores, write_submissions  # noqa: E402
+from grading_measure import CpuMeter, load_text  # noqa: E402
 
 from butterfly_grading import sandbox  # noqa: E402
 from butterfly_grading.autograde import autograde  # noqa: E402
@@ -52,16 +55,16 @@ def build_parser():
     return parser
 
 
-def grade(template, workdir, sandboxed, jobs):
-    """Grade a fresh copy of ``template``: (wall seconds, scores, statuses)."""
+def grade(template, workdir, sandboxed, jobs, meter):
+    """Grade a fresh copy of ``template``: (wall seconds, CPU seconds, scores, statuses)."""
     course = Path(tempfile.mkdtemp(prefix="sandboxed-" if sandboxed else "unsandboxed-", dir=workdir)) / "grader"
     shutil.copytree(template, course)
-    wall = time.perf_counter()
+    wall, cpu = time.perf_counter(), meter.seconds()
     results = autograde(course, "a1_curve_geometry",
                         options=Options(jobs=jobs, progress=False, sandboxed=sandboxed))
-    wall = time.perf_counter() - wall
+    wall, cpu = time.perf_counter() - wall, meter.seconds() - cpu
     statuses = {r.student: (r.status, r.sandbox) for r in results}
-    return wall, scores(course), statuses
+    return wall, cpu, scores(course), statuses
 
 
 def kernel_round_trip(workdir, sandboxed):
@@ -86,7 +89,7 @@ def kernel_round_trip(workdir, sandboxed):
     client.execute_interactive("import sympy, numpy", timeout=120)
     ready = time.perf_counter()
     client.stop_channels()
-    manager.shutdown_kernel(now=False)
+    manager.shutdown_kernel(now=True)  # as autograde ends its kernels (--Execute.shutdown_kernel=immediate)
     return ready - start, time.perf_counter() - ready
 
 
@@ -112,15 +115,18 @@ def run(submissions, rounds, jobs):
     if reason:
         raise SystemExit(f"bench_sandbox: no usable sandbox ({reason})")
     workdir = Path(tempfile.mkdtemp(prefix="bench-sandbox-"))
+    meter = CpuMeter()
+    loads = [load_text()]
     try:
         template = make_course(workdir / "template")
         write_submissions(template, submissions)
-        measured = {True: [], False: []}
+        measured, cpu = {True: [], False: []}, {True: [], False: []}
         reference, kinds = None, set()
         for index in range(rounds):
             for sandboxed in ((True, False) if index % 2 == 0 else (False, True)):
-                wall, points, statuses = grade(template, workdir, sandboxed, jobs)
+                wall, seconds, points, statuses = grade(template, workdir, sandboxed, jobs, meter)
                 measured[sandboxed].append(wall)
+                cpu[sandboxed].append(seconds)
                 reference = reference or points
                 if points != reference:
                     raise SystemExit(f"bench_sandbox: scores differ between runs: {points} != {reference}")
@@ -128,8 +134,11 @@ def run(submissions, rounds, jobs):
                 bad = {s: st for s, (st, _) in statuses.items() if st != "graded"}
                 if bad:
                     raise SystemExit(f"bench_sandbox: not all graded ({'sandboxed' if sandboxed else 'unsandboxed'}): {bad}")
-        return dict(submissions=submissions, rounds=rounds, jobs=jobs, measured=measured, kinds=sorted(kinds))
+        loads.append(load_text())
+        return dict(submissions=submissions, rounds=rounds, jobs=jobs, measured=measured, kinds=sorted(kinds),
+                    cpu=cpu if meter.complete else None, loads=loads)
     finally:
+        meter.close()
         shutil.rmtree(workdir, ignore_errors=True)
 
 
@@ -149,9 +158,20 @@ def report(result, kernel_times):
     paired = sorted(a / b for a, b in zip(result["measured"][True], result["measured"][False]))
     ratio = paired[len(paired) // 2] if len(paired) % 2 else (paired[len(paired) // 2 - 1] + paired[len(paired) // 2]) / 2
     ok = ratio <= 1 + TARGET_OVERHEAD
-    lines.append(f"sandbox / unsandboxed per submission, median of the rounds' ratios "
+    lines.append(f"sandbox / unsandboxed wall per submission, median of the rounds' ratios "
                  f"({', '.join(f'{p:.3f}' for p in paired)}): {ratio:.3f}; target <= {1 + TARGET_OVERHEAD:.2f}: "
                  f"{'PASS' if ok else 'FAIL'}")
+    cpu_ratio = None
+    if result.get("cpu"):
+        for sandboxed, label in ((True, "bwrap"), (False, "unsandboxed")):
+            seconds = [c / n for c in result["cpu"][sandboxed]]
+            lines.append(f"{label:<12} CPU s/submission: " + " ".join(f"{c:.2f}" for c in seconds))
+        cpu_paired = sorted(a / b for a, b in zip(result["cpu"][True], result["cpu"][False]))
+        cpu_ratio = _median(cpu_paired)
+        lines.append(f"sandbox / unsandboxed CPU per submission (every process counted), median of the rounds' "
+                     f"ratios ({', '.join(f'{p:.3f}' for p in cpu_paired)}): {cpu_ratio:.3f}; target <= "
+                     f"{1 + TARGET_OVERHEAD:.2f}: {'PASS' if cpu_ratio <= 1 + TARGET_OVERHEAD else 'FAIL'}")
+    lines.append("before the first grading and after the last: " + "; ".join(result.get("loads", [])))
     lines.append("")
     lines.append(f"one grading kernel, {len(kernel_times[True])} starts of each kind: median seconds")
     lines.append(f"{'':<12} {'start to ready':>16} {'shutdown':>10}")
@@ -164,8 +184,17 @@ def report(result, kernel_times):
     added = sum(median[True]) - sum(median[False])
     lines.append(f"the sandbox adds {added:+.3f} s per kernel = {added / best[False]:+.1%} of an unsandboxed "
                  "submission's wall time")
+    lines.append("")
+    lines.append(f"VERDICT: {'PASS' if ok else 'FAIL'} (the sandbox costs {ratio - 1:+.1%} wall per submission"
+                 + (f", {cpu_ratio - 1:+.1%} CPU" if cpu_ratio is not None else "") + f"; target <= +{TARGET_OVERHEAD:.0%})")
     print("\n".join(lines))
     return ok
+
+
+def _median(values):
+    values = sorted(values)
+    middle = len(values) // 2
+    return values[middle] if len(values) % 2 else (values[middle - 1] + values[middle]) / 2
 
 
 def main(argv=None):

@@ -99,3 +99,74 @@ def test_udp_soak_benchmark_runs_in_quick_mode():
     done = run_benchmark("bench_udp_soak.py", "--quick", timeout=300)
     assert done.returncode in (0, 1), done.stderr[-3000:]  # 1: a target missed, which a smoke run may
     assert "session" in done.stdout.lower(), done.stdout[-2000:]
+
+
+def test_bench_grading_reports_phases_cpu_load_and_a_verdict():
+    """The report of a measured run (numbers made up here): the phase table, the CPU ratio, the load, PASS/FAIL."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bench_grading
+
+    phases = bench_grading.Phases(meter=None)
+    phases.wall.update({"ours: grading": 200.0, "ours: re-check + merge": 10.0, "serial: nbgrader autograde": 350.0,
+                        "serial: re-check": 20.0})
+    phases.cpu.update({"ours: grading": 300.0, "ours: re-check + merge": 15.0, "serial: nbgrader autograde": 280.0,
+                       "serial: re-check": 18.0})
+    measured = dict(submissions=100, jobs=2, parallel=210.0, serial=370.0, workers="long-lived workers", graded=100,
+                    equal=100, phases=phases, loads=["load average 1.00, 1.00, 1.00 (2 cores)"] * 3,
+                    cpu_source="test")
+    text, met = bench_grading.report(measured)
+    assert met and "PASS: speed-up at least 1.7x" in text and "| ours: re-check + merge | 10.0 | 15.0 | 0.15 |" in text
+    assert "CPU seconds, ours / serial: 315.0 / 298.0 = 1.06" in text and "load average 1.00" in text
+    text, met = bench_grading.report(dict(measured, parallel=250.0))
+    assert not met and "FAIL: parallel under 240 s" in text and "FAIL: speed-up at least 1.7x" in text
+
+
+def test_cpu_meter_counts_the_cpu_of_a_child_process():
+    """CPU seconds, not wall time: a child that computes for a while is counted (cgroup or RUSAGE_CHILDREN)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from grading_measure import CpuMeter
+
+    meter = CpuMeter()
+    try:
+        start = meter.seconds()
+        burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass"
+        subprocess.run([sys.executable, "-c", burn], check=True)
+        assert meter.seconds() - start >= 0.25
+    finally:
+        meter.close()
+
+
+def test_expected_items_read_as_json_equal_nbformat_and_is_test_cell():
+    """The re-check reads the masters' hidden tests without nbformat; the same items as nbformat's reading."""
+    import nbformat
+
+    from butterfly_grading.preprocessors import is_test_cell
+    from butterfly_grading.protocol import hidden_item, master_folder
+    from butterfly_grading.verify import expected_items
+
+    course = ROOT / "grader"
+    masters = sorted(path for folder in (course / "source").iterdir() for path in
+                     master_folder(course, folder.name).glob("*.ipynb"))
+    assert len(masters) >= 6
+    for path in masters:
+        notebook = nbformat.read(path, as_version=4)
+        expected = {cell.metadata["nbgrader"]["grade_id"]: hidden_item(cell.source) for cell in notebook.cells
+                    if is_test_cell(cell) and hidden_item(cell.source)}
+        assert expected and expected_items(course, path.parent.name, path.stem) == expected, path
+
+
+@pytest.mark.nbgrader
+def test_the_verify_interpreter_imports_neither_nbformat_nor_nbgrader(tmp_path):
+    """Their import (nbformat's schema validator, nbgrader's apps) cost each re-check interpreter ~1.5 s CPU."""
+    manifest = tmp_path / "manifest.json"
+    manifest.write_text('{"0/curve_geometry": {"records": null, "assignment": "a1_curve_geometry", '
+                        '"notebook": "curve_geometry"}}')
+    code = ("import sys\nfrom butterfly_grading import verify\n"
+            f"verify.main([{str(ROOT / 'grader')!r}, '--batch', {str(manifest)!r}])\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('nbformat', 'nbgrader', 'jsonschema')))")
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.returncode == 0, done.stderr[-2000:]
+    verdicts, imported = done.stdout.strip().splitlines()[-2:]
+    assert '"no answer recorded"' in verdicts  # it did score: every item 0 without a record
+    assert imported == "[]", imported
