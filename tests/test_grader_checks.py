@@ -87,9 +87,9 @@ def test_hidden_zero_cases_have_zeros_and_none():
 
 def test_planning_mistakes_fail_only_their_own_requirement(capsys):
     master = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
-    planning = ("alpha_margin", "closure", "normal_force_margin", "friction_margin", "torque_margin")
+    planning = ("alpha_margin", "closure", "normal_force_margin", "friction_margin", "torque_margin", "speed_margin")
     assert all(getattr(items, f"check_{name}")(master) == 1.0 for name in planning)
-    for mistake in (m for m in mistakes.CATALOGUE if m.assignment == "a5"):
+    for mistake in (m for m in mistakes.CATALOGUE if m.assignment == "a5" and m.item in planning):
         wrong = mistake.produce(master, None)
         scores = {name: getattr(items, f"check_{name}")(wrong) for name in planning}
         assert scores == {name: float(name != mistake.item) for name in planning}, (mistake.id, scores)
@@ -112,9 +112,9 @@ def test_lab_transverse_reference_equals_the_controllers_own_coordinates():
     from butterfly_edu.stabilization import OrbitalStabilizer
 
     lin = ref.lab_linearization()
-    controller = OrbitalStabilizer.from_gains(ref.planning_robot(), ref.lab_orbit(), lin, np.zeros((lin.phi.size, 3)))
+    controller = OrbitalStabilizer.from_gains(ref.lab_robot(), ref.lab_orbit(), lin, np.zeros((lin.phi.size, 4)))
     for state in items.ASSIGNMENT_CHECKS["a6"]._states():
-        assert np.allclose(ref.lab_transverse(*state), controller.transverse_state(*state), atol=2e-3)  # linear tables
+        assert np.allclose(ref.lab_transverse(*state), controller.transverse_state(*state), rtol=2e-3, atol=2e-3)  # linear tables
 
 
 def test_each_transverse_mistake_costs_one_coordinate_and_names_itself(capsys):
@@ -127,27 +127,211 @@ def test_each_transverse_mistake_costs_one_coordinate_and_names_itself(capsys):
 def test_malformed_lab_answers_get_messages(capsys, tmp_path):
     assert items.check_transverse_coordinates(lambda *x: (1.0, 2.0)) == 0.0
     assert items.check_transverse_coordinates(lambda *x: (np.nan, 0.0, 0.0)) == 0.0
-    assert items.check_convergence(np.zeros((3, ref.LAB_SAMPLES))) == 0.0
+    assert items.check_convergence(np.zeros((4, ref.LAB_SAMPLES))) == 0.0
     assert items.check_robustness("gains") == 0.0
-    assert items.check_convergence(np.full((ref.LAB_SAMPLES, 3), np.nan)) == 0.0
+    assert items.check_convergence(np.full((ref.LAB_SAMPLES, 4), np.nan)) == 0.0
+    assert items.check_robustness(np.zeros((ref.LAB_SAMPLES, 3))) == 0.0
     (tmp_path / "broken.json").write_text("{not json")
     assert items.check_solution_file(str(tmp_path / "broken.json")) == 0.0
     assert items.check_solution_file(str(tmp_path / "missing.json")) == 0.0
     assert items.check_solution_file(3) == 0.0
     out = capsys.readouterr().out
-    for message in ("three numbers", "NaN", "(200, 3)", "numpy array", "not valid JSON", "cannot read", "path"):
+    for message in ("three numbers", "NaN", "(200, 4)", "numpy array", "has 3 columns", "integral state",
+                    "not valid JSON", "cannot read", "path"):
         assert message in out, message
     assert "Traceback" not in out
 
 
-def test_gains_of_the_wrong_sign_fail_convergence(capsys):
-    """v = +K x pushes away from the orbit: the ball stops rolling from every start (a fast failing run)."""
-    from butterfly_edu.stabilization import periodic_lqr_gains
+@pytest.fixture(scope="module")
+def lab_master():
+    """The a6 master's gains cell, run: its periodic Riccati sweep and the gains it designs."""
+    import jupytext
+    from scipy.integrate import solve_ivp
+    from scipy.interpolate import CubicSpline
 
-    lin = ref.lab_linearization()
-    gains, _, _ = periodic_lqr_gains(lin, np.diag([1.0, 10.0, 1.0]), 10.0)
-    assert items.check_convergence(-gains) == 0.0
-    assert "stopped rolling" in capsys.readouterr().out
+    notebook = jupytext.read(ROOT / "grader" / "assignments" / "a6_lab_preparation" / "lab_preparation.md",
+                             fmt="md:myst")
+    (cell,) = [c for c in notebook.cells if c.metadata.get("nbgrader", {}).get("grade_id") == "gains"]
+    namespace = {"np": np, "solve_ivp": solve_ivp, "CubicSpline": CubicSpline, "lin": ref.lab_linearization()}
+    exec(cell.source, namespace)  # noqa: S102 - the course's own master
+    return namespace
+
+
+@pytest.fixture(scope="module")
+def lab_master_gains(lab_master):
+    return lab_master["gains"]
+
+
+@pytest.fixture(scope="module")
+def lab_designs(lab_master):
+    """Gains of the library's default weights (Q = diag(1, 10, 1, 1e4), R = 10) by the master's sweep: the hidden
+    cases below scale them (fixed cases, whatever weights the master picks)."""
+    return lab_master["periodic_gains"](ref.lab_linearization(), np.diag([1.0, 10.0, 1.0, 1e4]), 10.0)
+
+
+def _lab_lines(capsys):
+    return [line for line in capsys.readouterr().out.splitlines() if line.startswith(("✓", "✗"))]
+
+
+def test_lab_runs_on_the_lab_rigs_preset_and_say_so(monkeypatch):
+    """The lab rig is the rig's course setting; the notebook reads the same setting (rig_parameters)."""
+    from butterfly_edu.rig.cli import rig_parameters
+
+    assert ref.lab_preset() == rig_parameters().name == "ntnu2021"
+    assert ref.lab_robot().params.to_dict() == rig_parameters().to_dict()
+    assert ref.lab_linearization().states == 4  # (xi, y, y_d, z): the integral state
+    monkeypatch.setenv("BUTTERFLY_EDU_RIG_PRESET", "icra2015")
+    assert ref.lab_robot().params.name == rig_parameters().name == "icra2015"
+    assert ref.lab_orbit().mean_speed == pytest.approx(ref.LAB_ORBITS["icra2015"]["mean_speed"])
+    monkeypatch.setenv("BUTTERFLY_EDU_RIG_PRESET", "lab9")
+    with pytest.raises(ValueError, match="lab9"):
+        ref.lab_robot()
+
+
+def test_model_requirements_each_fail_alone_and_are_named_first(lab_master_gains, lab_designs, capsys):
+    """Each requirement of the model runs, broken alone by a design, is the one the message names.
+
+    v = +K x slips from every start (before any roll-back); a positive feedback on xi (k_xi -2x) rolls the slowed
+    start 2 back without slipping (the issue's misleading case: the message must not be a reduction); without
+    speed feedback (k_xi = k_z = 0) the ball rolls on but the error does not shrink.
+    """
+    a6 = items.ASSIGNMENT_CHECKS["a6"]
+    assert items.check_convergence(-lab_designs) == 0.0  # slips within 0.35 s: a cheap run through the check
+    lines = _lab_lines(capsys)
+    assert len(lines) == 3 and all("slipped" in l and "no slip or loss of contact is required" in l for l in lines)
+    # single starts, as the check judges each (the master's full marks are the autograde test's)
+    ok, rolled = a6.model_verdict(a6._controller(lab_designs * [-2.0, 1.0, 1.0, 1.0], friction=False),
+                                  a6.START_OFFSETS[1])
+    assert not ok and "rolled back" in rolled and "phi_d > 0 is required throughout" in rolled, rolled
+    assert "slip" not in rolled and "shrinks" not in rolled
+    speedless = mistakes.BY_ID["a6.no_speed_feedback"].produce(lab_designs, None)
+    ok, slow = a6.model_verdict(a6._controller(speedless, friction=False), a6.START_OFFSETS[0])
+    assert not ok and "shrinks only" in slow and f"at least {a6.REQUIRED_REDUCTION:.0f} required" in slow, slow
+    ok, passed = a6.model_verdict(a6._controller(lab_master_gains, friction=False), a6.START_OFFSETS[2])
+    assert ok, passed  # the master's weakest start
+
+
+def test_twin_requirements_each_fail_alone_and_are_named_first(lab_master_gains, lab_designs, capsys):
+    """The twin runs: high gains stop (slip), low gains roll on with a large error, very low ones roll back first."""
+    a6 = items.ASSIGNMENT_CHECKS["a6"]
+    assert items.check_robustness(lab_master_gains) == 8.0
+    lines = _lab_lines(capsys)
+    assert len(lines) == 2 and all(l.startswith("✓") for l in lines), lines
+    assert items.check_robustness(20.0 * lab_designs) == 0.0
+    assert all("the run stopped: slip" in l and "too high" in l for l in _lab_lines(capsys))
+    assert items.check_robustness(0.2 * lab_designs) == 0.0
+    lines = _lab_lines(capsys)
+    assert all(f"transverse error over the second half reached" in l and f"at most {a6.ERROR_BOUND:g} required" in l
+               for l in lines), lines
+    assert items.check_robustness(0.05 * lab_designs) == 0.0
+    lines = _lab_lines(capsys)
+    assert all("the ball rolled back at t =" in l and "phi_d > 0 is required throughout" in l for l in lines), lines
+    assert "rad noise" not in "".join(lines) and "degraded camera (2x noise" in lines[1]
+
+
+def test_the_solution_file_point_by_point(lab_master_gains, tmp_path, capsys):
+    from butterfly_edu.solution import Solution
+    from butterfly_edu.stabilization import OrbitalStabilizer
+
+    a6 = items.ASSIGNMENT_CHECKS["a6"]
+    robot, orbit, lab = ref.lab_robot(), ref.lab_orbit(), ref.lab_choice()
+
+    def saved(controller, name, robot=robot, orbit=orbit, lab=lab):
+        path = str(tmp_path / name)
+        Solution.from_orbit(robot, lab["family"], lab["parameters"], orbit, controller).save(path)
+        return path
+
+    deployed = saved(a6._controller(lab_master_gains, friction=True), "deployed.json")
+    assert items.check_solution_file(deployed) == 3.0
+    no_friction = saved(a6._controller(lab_master_gains, friction=False), "no_friction.json")
+    assert items.check_solution_file(no_friction) == 2.0
+    assert "not the lab rig's" in capsys.readouterr().out
+    three = OrbitalStabilizer.from_gains(robot, orbit, ref.lab_linearization(), lab_master_gains[:, :3] * 1.0)
+    assert items.check_solution_file(saved(three, "three.json")) == 2.0
+    assert "no integral action" in capsys.readouterr().out
+    other = mistakes.BY_ID["a6.solution_for_another_orbit"].produce(deployed, None)
+    assert items.check_solution_file(other) == 2.0
+    assert "another orbit" in capsys.readouterr().out
+    from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+    from butterfly_edu.robot import ButterflyRobot
+    from butterfly_edu.stabilization import transverse_linearization
+
+    icra = ButterflyRobot.preset("icra2015")
+    icra_orbit = periodic_orbit(icra, nearly_level_constraint(icra, 0.03), mean_speed=1.5)
+    icra_lin = transverse_linearization(icra, icra_orbit, samples=50)
+    wrong_rig = saved(OrbitalStabilizer.from_gains(icra, icra_orbit, icra_lin, np.zeros((50, 3))), "icra.json",
+                      robot=icra, orbit=icra_orbit, lab=ref.LAB_ORBITS["icra2015"])
+    assert items.check_solution_file(wrong_rig) == 0.0
+    assert "the lab rig is 'ntnu2021'" in capsys.readouterr().out
+
+
+def test_the_statement_states_every_requirement_with_the_checks_numbers():
+    """Cell 5 (6.2) names each requirement the checks test, with the checks' own numbers."""
+    from butterfly_edu.rig.rehearsal import DEGRADED_EXTRA_LATENCY, DEGRADED_NOISE_FACTOR
+
+    a6 = items.ASSIGNMENT_CHECKS["a6"]
+    text = (ROOT / "grader" / "assignments" / "a6_lab_preparation" / "lab_preparation.md").read_text()
+    statement = text[text.index("**6.2"):text.index("### BEGIN SOLUTION", text.index("**6.2"))]
+    offsets = np.array(a6.START_OFFSETS)
+    assert np.abs(offsets[:, 0]).max() == 0.05 and np.abs(offsets[:, 2]).max() == 0.1 and np.abs(offsets[:, 3]).max() == 0.2
+    assert "0.05 rad in $\\theta$, 0.1 rad/s in $\\dot\\theta$ and 0.2 rad/s in $\\dot\\varphi$" in statement
+    assert (offsets[:, 3] == -0.2).sum() == 1 and "one of them is slowed by 0.2 rad/s" in statement
+    for phrase in ("neither slips nor loses contact", r"$\dot\varphi > 0$ throughout", "never rolls back",
+                   f"shrinks at least {a6.REQUIRED_REDUCTION:.0f} times", f"{a6.PERIODS} periods", "6th period",
+                   f"{a6.RIG_DURATION:.0f} s run", "0.02 rad off", "0.1 rad/s fast", "no slip, lift-off or stop",
+                   f"stays at most {a6.ERROR_BOUND:g} over the second half", "twice its position noise, in metres",
+                   f"{DEGRADED_EXTRA_LATENCY[0] * 1e3:g}-{DEGRADED_EXTRA_LATENCY[1] * 1e3:g} ms more latency",
+                   "6 points (2 per start)", "8 points (4 per camera)", "(6 + 8 points)", "$q_\\xi$, $q_z$ and $R$"):
+        assert phrase in statement, phrase
+    assert DEGRADED_NOISE_FACTOR == 2.0 and tuple(a6.RIG_START_OFFSET) == (0.02, 0.0, 0.0, 0.1)
+    assert sum(c.points for c in (items.check_transverse_coordinates, items.check_convergence,
+                                  items.check_robustness, items.check_solution_file)) == 20
+
+
+def test_the_visible_coordinate_test_catches_a_sign_slip_and_a_missing_period_reduction():
+    """Cell 4's visible tests, run on the master, a sign slip in xi and a lookup that stops at one period."""
+    import jupytext
+
+    from butterfly_edu.planning import FAMILIES
+
+    notebook = jupytext.read(ROOT / "grader" / "assignments" / "a6_lab_preparation" / "lab_preparation.md",
+                             fmt="md:myst")
+    (test,) = [c.source for c in notebook.cells
+               if c.metadata.get("nbgrader", {}).get("grade_id") == "test_transverse_coordinates"]
+    orbit = ref.lab_orbit()
+    grid = np.linspace(0.0, orbit.phi_period, 400)
+    Y_table = orbit.Y_spline()(grid)
+
+    def visible(transverse_coordinates):
+        """The visible tests' failures (printed while grading, raised otherwise), or None."""
+        import contextlib
+        import io
+
+        from checks import visible as course_checks
+
+        namespace = {"np": np, "orbit": orbit, "transverse_coordinates": transverse_coordinates,
+                     "expect": course_checks.expect, "require": course_checks.require}
+        printed = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(printed):
+                exec(test, namespace)  # noqa: S102 - the course's own visible test
+        except AssertionError as error:
+            return str(error)
+        return printed.getvalue() or None
+
+    def sign_slip(theta, phi, theta_d, phi_d):
+        xi, y, y_d = ref.lab_transverse(theta, phi, theta_d, phi_d)
+        return -xi, y, y_d
+
+    def one_period_table(theta, phi, theta_d, phi_d):  # np.interp clamps beyond the table: no period reduction
+        _, y, y_d = ref.lab_transverse(theta, phi, theta_d, phi_d)
+        return phi_d**2 - float(np.interp(phi, grid, Y_table)), y, y_d
+
+    assert FAMILIES and visible(ref.lab_transverse) is None
+    assert "faster" in visible(sign_slip)
+    assert "on the orbit" in visible(one_period_table)
+    for mistake in mistakes.for_item("a6", "transverse_coordinates"):
+        assert visible(mistake.produce(ref.lab_transverse, None)) is not None, mistake.id
 
 
 def test_precomputed_references_are_fresh_and_equal_the_derivation():
@@ -365,8 +549,14 @@ def test_periodic_lqr_gains_the_missed_copy_costs_both_gain_items():
 NEEDED = {
     "a5": ["butterfly_edu.planning.periodic_orbit", "butterfly_edu.planning.nearly_level_constraint",
            "butterfly_edu.planning.sinusoidal_constraint", "butterfly_edu.planning.fourier_constraint",
-           "butterfly_edu.robot.ButterflyRobot.preset"],
+           "butterfly_edu.robot.ButterflyRobot.preset", "butterfly_edu.robot.ButterflyRobot",
+           "butterfly_edu.parameters.RobotParameters.effective_friction", "butterfly_edu.parameters.RobotParameters.replace",
+           "butterfly_edu.robot.ButterflyRobot.alpha_beta_gamma", "butterfly_edu.geometry.BallCurve.at_phi",
+           "butterfly_edu.robot.ButterflyRobot.reduced_dynamics", "butterfly_edu.reduced.ReducedDynamics.servo_torque",
+           "butterfly_edu.servo.ServoConstraint.derivatives"],
     "a6": ["butterfly_edu.simulation.simulate", "butterfly_edu.planning.periodic_orbit",
+           "butterfly_edu.planning.PeriodicOrbit.Y_spline", "butterfly_edu.planning.PeriodicOrbit.phi_d_at",
+           "butterfly_edu.servo.ServoConstraint.derivatives", "butterfly_edu.rig.rehearsal.rehearse",
            "butterfly_edu.stabilization.transverse_linearization", "butterfly_edu.stabilization.OrbitalStabilizer.from_gains",
            "butterfly_edu.solution.Solution.from_orbit", "butterfly_edu.solution.Solution.save",
            "butterfly_edu.solution.load_solution", "butterfly_edu.robot.ButterflyRobot.preset",

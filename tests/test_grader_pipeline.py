@@ -68,7 +68,7 @@ ALTERNATIVES = {
             "    Theta, Theta_1, _ = orbit.vhc.derivatives(phi)\n"
             "    Y = np.interp(phi, orbit.phi, orbit.Y, period=orbit.phi_period)\n"
             "    return np.array([phi_d * phi_d - Y, theta - Theta, theta_d - Theta_1 * phi_d])"),
-        "gains": "gains = periodic_gains(lin, Q=np.diag([5.0, 20.0, 2.0]), R=3.0)",
+        "gains": "gains = periodic_gains(lin, Q=np.diag([1.0, 10.0, 1.0, 1e4]), R=10.0)",
     },
 }
 SHORT = {assignment: assignment[:2] for assignment in build_sources.ASSIGNMENTS}

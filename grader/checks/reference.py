@@ -425,7 +425,7 @@ def reduced_functions(key):
 
 @lru_cache(maxsize=None)
 def planning_robot():
-    """The robot of assignments 5 and 6 (the notebooks use the same preset)."""
+    """The robot of assignment 5 (the notebook uses the same preset); assignment 6 uses :func:`lab_robot`."""
     from butterfly_edu.robot import ButterflyRobot
 
     return ButterflyRobot.preset("icra2015")
@@ -559,28 +559,85 @@ def a5_phase_margins(choice, phi, phi_d, curvature_term=True, phi_dd_term=True, 
     return F_n / (params.mass * params.gravity), np.abs(F_t) / (mu * F_n)
 
 
-#: The orbit of the lab session (assignment 6): the reference plan of assignment 5.
-LAB_CHOICE = {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5}
+# -- assignment 6: the lab rig ------------------------------------------------------------------
+#: The lab orbit of each lab rig (assignment 6), by preset name. ntnu2021: the reference plan of
+#: ``butterfly-edu plan --preset ntnu2021 --speed 2.0`` (c = 0.0096), which the rig holds with integral
+#: action and the identified friction fed forward (docs/robustness.md); icra2015: a5's former plan.
+LAB_ORBITS = {
+    "ntnu2021": {"family": "nearly_level", "parameters": (0.0096,), "mean_speed": 2.0},
+    "icra2015": {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5},
+}
 #: Samples of one period at which the students give their gains K(tau).
 LAB_SAMPLES = 200
 
 
+def lab_preset():
+    """The lab rig's preset name: the rig's course setting ``$BUTTERFLY_EDU_RIG_PRESET``, ntnu2021 by default.
+
+    The same setting ``butterfly-edu rig check`` and ``rig run`` use (``butterfly_edu.rig.cli``); the
+    notebook reads it the same way (``rig_parameters()``).
+    """
+    import os
+
+    from butterfly_edu.rig.cli import DEFAULT_RIG_PRESET, RIG_PRESET_VARIABLE
+
+    name = os.environ.get(RIG_PRESET_VARIABLE) or DEFAULT_RIG_PRESET
+    if name not in LAB_ORBITS:
+        raise ValueError(f"${RIG_PRESET_VARIABLE} = {name!r}: assignment 6 has a lab orbit only for "
+                         f"{', '.join(sorted(LAB_ORBITS))} (grader/checks/reference.py LAB_ORBITS)")
+    return name
+
+
+def lab_choice():
+    """``{"family", "parameters", "mean_speed"}`` of the lab orbit on the lab rig."""
+    return LAB_ORBITS[lab_preset()]
+
+
+def lab_robot():
+    """The lab rig (assignment 6): the preset of :func:`lab_preset`."""
+    return _lab_robot(lab_preset())
+
+
 @lru_cache(maxsize=None)
+def _lab_robot(name):
+    from butterfly_edu.robot import ButterflyRobot
+
+    return ButterflyRobot.preset(name)
+
+
 def lab_orbit():
-    """The periodic orbit that assignment 6 stabilizes."""
+    """The periodic orbit that assignment 6 stabilizes, on the lab rig."""
+    return _lab_orbit(lab_preset())
+
+
+@lru_cache(maxsize=None)
+def _lab_orbit(name):
     from butterfly_edu.planning import FAMILIES, periodic_orbit
 
-    robot = planning_robot()
-    vhc = FAMILIES[LAB_CHOICE["family"]](robot, LAB_CHOICE["parameters"])
-    return periodic_orbit(robot, vhc, mean_speed=LAB_CHOICE["mean_speed"])
+    robot, choice = _lab_robot(name), LAB_ORBITS[name]
+    vhc = FAMILIES[choice["family"]](robot, choice["parameters"])
+    return periodic_orbit(robot, vhc, mean_speed=choice["mean_speed"])
+
+
+def lab_linearization():
+    """``A(tau), B(tau)`` of ``x = (xi, y, y_d, z)`` on :data:`LAB_SAMPLES` samples (the notebook builds the same).
+
+    The 3-state transverse linearization augmented with the integral ``z = int y dphi``.
+    """
+    return _lab_linearization(lab_preset())
 
 
 @lru_cache(maxsize=None)
-def lab_linearization():
-    """``A(tau), B(tau)`` of the lab orbit on :data:`LAB_SAMPLES` samples (the notebook builds the same)."""
-    from butterfly_edu.stabilization import transverse_linearization
+def _lab_linearization(name):
+    from butterfly_edu.stabilization import transverse_linearization, with_integral_of_y
 
-    return transverse_linearization(planning_robot(), lab_orbit(), LAB_SAMPLES)
+    return with_integral_of_y(transverse_linearization(_lab_robot(name), _lab_orbit(name), LAB_SAMPLES))
+
+
+def lab_friction():
+    """``(coulomb, viscous)``: the lab rig's identified axle friction, which deployment feeds forward."""
+    actuator = lab_robot().params.actuator
+    return actuator.coulomb_friction, actuator.viscous_friction
 
 
 def lab_transverse(theta, phi, theta_d, phi_d):

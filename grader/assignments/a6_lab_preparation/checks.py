@@ -1,26 +1,29 @@
-"""Hidden checks of assignment 6 (lab preparation), judged by closed-loop runs.
+"""Hidden checks of assignment 6 (lab preparation), judged by closed-loop runs on the lab rig's preset.
 
-The student writes the transverse coordinates of the lab orbit, designs the
-gains ``K(tau)`` of ``v = -K (xi, y, y_d)`` on the samples of the given
-linearization, and saves the solution file that the rig adapter deploys.
-The gains are graded by what they do, never by comparison with a reference:
+The lab rig is the course setting ``$BUTTERFLY_EDU_RIG_PRESET`` (ntnu2021 by default,
+:func:`checks.reference.lab_preset`), the one ``butterfly-edu rig check`` and ``rig run`` use. The
+student writes the transverse coordinates of the lab orbit, designs the gains ``K(tau)`` of
+``v = -K (xi, y, y_d, z)`` (``z = int y dphi``, integral action) on the samples of the given
+linearization, and saves the solution file that the rig adapter deploys. The gains are graded by
+what they do, never by comparison with a reference, and each run is judged by the first
+requirement it breaks (the message names it; the notebook's cell 5 states every one, with its
+number):
 
-* convergence: the nominal model (exact state, torque limit) from three hidden
-  perturbed starts; the transverse error must shrink at least
-  :data:`REQUIRED_REDUCTION` times in :data:`PERIODS` periods without slip or
-  loss of contact;
-* robustness: the digital twin through the rig loop (encoder quantization,
-  camera noise, latency, estimator velocities), once with the preset's camera
-  and once with a noisier, slower one; the ball must roll for
-  :data:`RIG_DURATION` s and the transverse error stay below :data:`ERROR_BOUND`
-  over the second half;
-* the solution file must load with ``load_solution`` and carry the lab orbit
-  with a controller that gives a finite torque (its gains are judged above, so
-  a weak controller does not cost this item too).
+* convergence: the nominal model (exact state, torque limit, no axle friction: no feedforward)
+  from three hidden perturbed starts (:data:`START_OFFSETS`, one slowed by 0.2 rad/s): no slip or
+  loss of contact, ``phi_d > 0`` throughout, and the transverse error shrinks at least
+  :data:`REQUIRED_REDUCTION` times in :data:`PERIODS` periods;
+* robustness: :func:`butterfly_edu.rig.rehearsal.rehearse` on the lab rig's twin through the rig
+  loop, with the rig's camera and a degraded one (:func:`~butterfly_edu.rig.rehearsal.cameras`),
+  with the identified friction fed forward: the run lasts :data:`RIG_DURATION` s (no slip,
+  lift-off or stop), ``phi_d > 0`` throughout, and the transverse error stays at most
+  :data:`ERROR_BOUND` over the second half. The notebook rehearses with the same function;
+* the solution file must load with ``load_solution``, be for the lab rig and the lab orbit, and
+  carry the deployed controller (integral action, the rig's friction fed forward, a finite torque);
+  its gains' quality is graded above, so a weak controller does not cost this item too.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 
@@ -50,19 +53,19 @@ RUNS_A_CONTROLLER = ("butterfly_edu.simulation.simulate", "butterfly_edu.simulat
 FILE_ANSWERS = ("solution_file",)
 ANSWER_OF = {"convergence": "gains", "robustness": "gains"}
 
-PERIODS = 4
+PERIODS = 6
 REQUIRED_REDUCTION = 10.0
-#: Offsets (theta, phi, theta_d, phi_d) from the orbit at phi = 0 (hidden from the notebook).
-START_OFFSETS = ((0.05, 0.0, 0.0, 0.2), (-0.05, 0.0, 0.1, -0.2), (0.0, 0.0, -0.2, 0.25))
+#: Offsets (theta, phi, theta_d, phi_d) from the orbit at phi = 0 (the statement gives their size, not them).
+START_OFFSETS = ((0.05, 0.0, 0.0, 0.2), (-0.05, 0.0, 0.1, -0.2), (0.03, 0.0, -0.1, 0.2))
+#: The model runs: RK45 at these tolerances (0.8 s of CPU for 6 periods; DOP853 at 1e-6 took 3.4 s and
+#: gave the same verdicts, the master's reductions 40/49/21 against 44/49/12 within the integrator's floor).
+MODEL_TOLERANCES = {"method": "RK45", "rtol": 1e-6, "atol": 1e-8}
 RIG_DURATION = 6.0
-ERROR_BOUND = 1.0
+#: Largest transverse error |(xi, y, y_d)| over the second half of a twin run; the master's is 1.8-2.7
+#: on ntnu2021 (seeds 7-10, both cameras), with no speed feedback (k_xi = 0) 4.1-6.3.
+ERROR_BOUND = 4.0
 RIG_START_OFFSET = (0.02, 0.0, 0.0, 0.1)
 RIG_SEED = 7
-CAMERAS = (
-    ("the preset's camera", {}),
-    ("a noisier, slower camera (1e-4 rad noise, 3.5-6.5 ms latency)",
-     {"camera_accuracy": 1e-4, "camera_latency": (0.0035, 0.0065)}),
-)
 COMPONENTS = ("xi", "y", "y_d")
 
 
@@ -128,24 +131,43 @@ def check_transverse_coordinates(transverse_coordinates):
 _CONTROLLERS = {}
 
 
-def _controller(gains):
-    """The feedback law of the student's gains on the lab orbit (cached by value)."""
-    from butterfly_edu.stabilization import OrbitalStabilizer
-
+def _gain_table(gains):
+    """The student's gains as a float array of shape (LAB_SAMPLES, 4), or a one-line AnswerError."""
     if isinstance(gains, (list, tuple)):
-        gains = np.asarray(gains, dtype=float)
+        try:
+            gains = np.asarray(gains, dtype=float)
+        except (TypeError, ValueError):
+            raise AnswerError("gains must be a numpy array of numbers") from None
     if not isinstance(gains, np.ndarray):
-        raise AnswerError(f"gains must be a numpy array of shape ({ref.LAB_SAMPLES}, 3), got a {type(gains).__name__}")
-    if gains.shape != (ref.LAB_SAMPLES, 3):
-        raise AnswerError(f"gains has shape {gains.shape}; it must be ({ref.LAB_SAMPLES}, 3): one row "
-                          "(k_xi, k_y, k_yd) per sample of lin.tau")
-    if not np.all(np.isfinite(gains.astype(float))):
+        raise AnswerError(f"gains must be a numpy array of shape ({ref.LAB_SAMPLES}, 4), got a {type(gains).__name__}")
+    if gains.shape == (ref.LAB_SAMPLES, 3):
+        raise AnswerError(f"gains has 3 columns; it must be ({ref.LAB_SAMPLES}, 4): (k_xi, k_y, k_yd, k_z) with "
+                          "k_z the gain of the integral state z (lin has four states)")
+    if gains.shape != (ref.LAB_SAMPLES, 4):
+        raise AnswerError(f"gains has shape {gains.shape}; it must be ({ref.LAB_SAMPLES}, 4): one row "
+                          "(k_xi, k_y, k_yd, k_z) per sample of lin.tau")
+    try:
+        gains = gains.astype(float)
+    except (TypeError, ValueError):
+        raise AnswerError("gains must hold numbers") from None
+    if not np.all(np.isfinite(gains)):
         raise AnswerError("gains contains NaN or infinity")
-    key = gains.astype(float).tobytes()
+    return gains
+
+
+def _controller(gains, friction):
+    """The feedback law of the student's gains on the lab orbit, as ``controller_of`` deploys it (cached by value)."""
+    from butterfly_edu.stabilization import DEFAULT_INTEGRAL_LIMIT, OrbitalStabilizer
+
+    gains = _gain_table(gains)
+    key = (ref.lab_preset(), bool(friction), gains.tobytes())
     if key not in _CONTROLLERS:
-        _CONTROLLERS[key] = OrbitalStabilizer.from_gains(ref.planning_robot(), ref.lab_orbit(), ref.lab_linearization(),
-                                                         gains.astype(float))
-    return _CONTROLLERS[key]
+        _CONTROLLERS[key] = OrbitalStabilizer.from_gains(
+            ref.lab_robot(), ref.lab_orbit(), ref.lab_linearization(), gains, integral_limit=DEFAULT_INTEGRAL_LIMIT,
+            friction_feedforward=ref.lab_friction() if friction else (0.0, 0.0))
+    controller = _CONTROLLERS[key]
+    controller.reset()
+    return controller
 
 
 def _orbit_state(controller, offset):
@@ -158,78 +180,77 @@ def _transverse_norm(controller, x):
     return math.sqrt(sum(v * v for v in controller.transverse_state(*x)))
 
 
-@graded(2, computes=DESIGN)
-def check_convergence(gains):
+def model_verdict(controller, offset):
+    """``(passed, message)`` of one start on the nominal model, by the first requirement it breaks."""
     from butterfly_edu.simulation import simulate
 
-    controller = _controller(gains)
-    orbit, robot = ref.lab_orbit(), ref.planning_robot()
+    orbit, robot = ref.lab_orbit(), ref.lab_robot()
+    controller.reset()
+    start = _orbit_state(controller, offset)
+    run = simulate(robot, controller, start, PERIODS * orbit.period, **MODEL_TOLERANCES)
+    stopped = ""
+    if run.status != "completed":
+        stopped = f"the ball {'slipped' if run.status == 'slip' else 'lost contact'} ({run.message})"
+    slowest = float(np.min(run.phi_d))
+    if not slowest > 0:  # first in time: a ball that rolls back and then slips, rolled back
+        when = float(run.t[int(np.flatnonzero(run.phi_d <= 0)[0])])
+        return False, (f"the ball rolled back at t = {when:.2f} s (slowest phi_d {slowest:.2f} rad/s; phi_d > 0 is "
+                       f"required throughout{'; then: ' + stopped if stopped else ''})")
+    if stopped:
+        return False, f"{stopped}: no slip or loss of contact is required"
+    last = run.t >= (PERIODS - 1) * orbit.period
+    final = max(_transverse_norm(controller, x) for x in zip(run.theta[last], run.phi[last], run.theta_d[last],
+                                                              run.phi_d[last]))
+    reduction = _transverse_norm(controller, start) / max(final, 1e-300)
+    if reduction < REQUIRED_REDUCTION:
+        return False, (f"the transverse error shrinks only {reduction:.1f} times in {PERIODS} periods (at least "
+                       f"{REQUIRED_REDUCTION:.0f} required)")
+    return True, f"the transverse error is {reduction:.0f} times smaller after {PERIODS} periods"
+
+
+@graded(6, computes=DESIGN)
+def check_convergence(gains):
+    controller = _controller(gains, friction=False)
     passed = 0
     for number, offset in enumerate(START_OFFSETS, start=1):
-        start = _orbit_state(controller, offset)
-        run = simulate(robot, controller, start, PERIODS * orbit.period, rtol=1e-6, atol=1e-8)
-        if run.status != "completed":
-            print(f"✗ start {number}: the ball stopped rolling ({run.status} at t = {run.event_time:.2f} s)")
-            continue
-        last = run.t >= (PERIODS - 1) * orbit.period
-        final = max(_transverse_norm(controller, x) for x in zip(run.theta[last], run.phi[last], run.theta_d[last],
-                                                                  run.phi_d[last]))
-        reduction = _transverse_norm(controller, start) / max(final, 1e-300)
-        if reduction >= REQUIRED_REDUCTION and float(np.min(run.phi_d)) > 0:
-            print(f"✓ start {number}: transverse error {reduction:.0f} times smaller after {PERIODS} periods")
-            passed += 1
-        else:
-            print(f"✗ start {number}: the transverse error shrinks only {reduction:.1f} times in {PERIODS} periods "
-                  f"(at least {REQUIRED_REDUCTION:.0f} required)")
+        ok, message = model_verdict(controller, offset)
+        print(f"{'✓' if ok else '✗'} start {number} on the model: {message}")
+        passed += ok
     return passed / len(START_OFFSETS)
 
 
-def _twin(changes):
-    from butterfly_edu.robot import ButterflyRobot
+def twin_verdict(controller, params):
+    """``(passed, message)`` of one rehearsal on the twin of ``params``, by the first requirement it breaks."""
+    from butterfly_edu.rig.rehearsal import rehearse
 
-    params = ref.planning_robot().params
-    if changes:
-        params = params.replace(sensors=dataclasses.replace(params.sensors, **changes))
-    return ButterflyRobot(params)
-
-
-def _twin_run(controller, changes):
-    """Run on the twin through the rig loop; ``(completed, reason, largest error over the second half)``."""
-    from butterfly_edu.rig import SimRig, run_loop
-
-    rig = SimRig(_twin(changes), _orbit_state(controller, RIG_START_OFFSET), seed=RIG_SEED)
-    errors = []
-
-    def watch(status):
-        if status["t"] >= RIG_DURATION / 2 and rig.ball_on:
-            errors.append(_transverse_norm(controller, rig.state))
-
-    # lock-step: a generous wall-clock deadline, so a busy grading machine cannot stop the run
-    report = run_loop(rig, controller, RIG_DURATION, deadline=1.0, handle_signals=False,
-                      status_callback=watch, initial_phi_d=ref.lab_orbit().mean_speed)
-    return report.ok, report.reason, max(errors, default=math.inf)
+    rehearsal = rehearse(controller, params, offset=RIG_START_OFFSET, duration=RIG_DURATION, seed=RIG_SEED)
+    broken = rehearsal.first_violation(ERROR_BOUND)
+    if broken is None:
+        return True, (f"the ball rolls {RIG_DURATION:.0f} s, slowest phi_d {rehearsal.min_phi_d:.2f} rad/s, "
+                      f"transverse error <= {rehearsal.error:.2f} over the second half")
+    if not rehearsal.completed:
+        broken += ". If the model converges, the gains may be too high: high gains amplify the camera's noise and delay"
+    return False, broken
 
 
-@graded(2, computes=DESIGN)
+@graded(8, computes=DESIGN)
 def check_robustness(gains):
-    controller = _controller(gains)
+    from butterfly_edu.rig.rehearsal import cameras
+
+    controller = _controller(gains, friction=True)
+    runs = cameras(ref.lab_robot().params)
     passed = 0
-    for label, changes in CAMERAS:
-        ok, reason, error = _twin_run(controller, changes)
-        if not ok:
-            print(f"✗ with {label} the run stopped: {reason}. If the model converges, the gains are too high: "
-                  "high gains amplify the camera's noise and delay")
-        elif error > ERROR_BOUND:
-            print(f"✗ with {label} the transverse error stays large ({error:.2f} > {ERROR_BOUND})")
-        else:
-            print(f"✓ with {label} the ball rolls {RIG_DURATION:.0f} s, transverse error <= {error:.2f}")
-            passed += 1
-    return passed / len(CAMERAS)
+    for label, params in runs:
+        ok, message = twin_verdict(controller, params)
+        print(f"{'✓' if ok else '✗'} with {label}: {message}")
+        passed += ok
+    return passed / len(runs)
 
 
 # -- the deliverable -------------------------------------------------------------------
-@graded(1)
+@graded(3)
 def check_solution_file(solution_file):
+    """1 point each: the file loads and is for the lab rig; it holds the lab orbit; it deploys the controller."""
     from butterfly_edu.solution import SolutionFileError, load_solution
 
     if not isinstance(solution_file, (str, os.PathLike)):
@@ -238,23 +259,38 @@ def check_solution_file(solution_file):
         solution = load_solution(solution_file)
     except SolutionFileError as error:
         raise AnswerError(f"the rig adapter cannot load it: {error}") from None
-    lab = ref.LAB_CHOICE
-    if solution.robot.params.name != ref.planning_robot().params.name:
-        raise AnswerError(f"the file is for preset {solution.robot.params.name!r}; the lab rig is "
-                          f"{ref.planning_robot().params.name!r}")
+    lab, rig = ref.lab_choice(), ref.lab_preset()
+    if solution.robot.params.name != rig:
+        raise AnswerError(f"the file is for preset {solution.robot.params.name!r}; the lab rig is {rig!r} "
+                          "(rig run refuses a file planned for another rig)")
+    name = os.path.basename(os.fspath(solution_file))
+    print(f"✓ {name} loads and is for the lab rig ({rig})")
+    score = 1.0
+    controller, orbit = solution.controller, ref.lab_orbit()
     same_orbit = (solution.family == lab["family"]
                   and np.allclose(solution.constraint_parameters, lab["parameters"], rtol=0, atol=1e-9)
                   and abs(solution.mean_speed - lab["mean_speed"]) <= 1e-6 * lab["mean_speed"])
     if not same_orbit:
-        raise AnswerError(f"the file is for another orbit ({solution.family} {tuple(solution.constraint_parameters)} "
-                          f"at {solution.mean_speed:.3f} rad/s): save the solution of the lab orbit")
-    # the gains' quality is graded above; here: the file deploys the lab orbit's tables as they are
-    controller, orbit = solution.controller, ref.lab_orbit()
-    Theta = orbit.vhc.derivatives(controller.phi)[0]
-    Y = orbit.Y_spline()(np.mod(controller.phi, orbit.phi_period))
-    if not (np.allclose(controller.Theta, Theta, atol=1e-6) and np.allclose(controller.Y, Y, rtol=1e-4, atol=1e-6)):
-        raise AnswerError("the controller's tables of Theta(phi) and Y(phi) in the file are not the lab orbit's")
-    if not math.isfinite(controller(0.0, _orbit_state(controller, RIG_START_OFFSET))):
-        raise AnswerError("the controller in the file gives no finite torque near the orbit")
-    print(f"✓ {os.path.basename(os.fspath(solution_file))} loads and holds the lab orbit with your controller")
-    return 1.0
+        print(f"✗ the file is for another orbit ({solution.family} {tuple(solution.constraint_parameters)} "
+              f"at {solution.mean_speed:.3f} rad/s): save the solution of the lab orbit")
+    else:
+        Theta = orbit.vhc.derivatives(controller.phi)[0]
+        Y = orbit.Y_spline()(np.mod(controller.phi, orbit.phi_period))
+        if not (np.allclose(controller.Theta, Theta, atol=1e-6) and np.allclose(controller.Y, Y, rtol=1e-4, atol=1e-6)):
+            print("✗ the controller's tables of Theta(phi) and Y(phi) in the file are not the lab orbit's")
+        else:
+            print("✓ it holds the lab orbit")
+            score += 1.0
+    # the gains' quality is graded above; here: the file deploys them as controller_of does
+    feedforward = tuple(getattr(controller, "friction_feedforward", (0.0, 0.0)))
+    if controller.gains.shape[1] != 4 or getattr(controller, "integral_limit", None) is None:
+        print("✗ the controller in the file has no integral action: save controller_of(gains) with your 4-column gains")
+    elif not np.allclose(feedforward, ref.lab_friction(), rtol=1e-9, atol=0.0):
+        print(f"✗ the controller in the file feeds forward the friction {feedforward}, not the lab rig's "
+              f"{ref.lab_friction()}: save controller_of(gains)")
+    elif not math.isfinite(controller(0.0, _orbit_state(controller, RIG_START_OFFSET))):
+        print("✗ the controller in the file gives no finite torque near the orbit")
+    else:
+        print("✓ it deploys your controller with integral action and the rig's friction fed forward")
+        score += 1.0
+    return score / 3.0
