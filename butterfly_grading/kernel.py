@@ -43,6 +43,16 @@ KERNEL_ENV = {
 }
 
 
+#: Course settings passed from the grader's environment into every grading kernel, when set: the lab rig of
+#: assignment 6 (the rig's ``$BUTTERFLY_EDU_RIG_PRESET``, read by its checks and its notebook alike).
+COURSE_SETTINGS = ("BUTTERFLY_EDU_RIG_PRESET",)
+
+
+def course_settings():
+    """``{name: value}`` of the :data:`COURSE_SETTINGS` set in this process's environment."""
+    return {name: os.environ[name] for name in COURSE_SETTINGS if os.environ.get(name)}
+
+
 #: Environment inside the sandbox besides :data:`KERNEL_ENV` (everything else is cleared).
 SANDBOX_ENV = {
     "HOME": "/tmp",
@@ -75,7 +85,7 @@ def install_grading_kernel(folder, memory_mb=2000, cpu_seconds=120, name=KERNEL_
     spec_dir.mkdir(parents=True, exist_ok=True)
     here = Path(__file__).resolve().parent
     spec = {"display_name": "Python 3 (butterfly-edu grading)", "language": "python",
-            "env": dict(KERNEL_ENV), "metadata": {"debugger": False}}
+            "env": {**KERNEL_ENV, **course_settings()}, "metadata": {"debugger": False}}
     if sandbox is None:
         launcher = spec_dir / "launcher.py"
         shutil.copyfile(here / "launcher.py", launcher)
@@ -90,7 +100,8 @@ def install_grading_kernel(folder, memory_mb=2000, cpu_seconds=120, name=KERNEL_
 
         settings = {"root": str(Path(sandbox["root"]).resolve()), "python": python, "launcher": str(here / "launcher.py"),
                     "readonly": environment_paths(), "public": {k: str(v) for k, v in sandbox.get("public", {}).items()},
-                    "env": {**KERNEL_ENV, **SANDBOX_ENV, "PATH": f"{Path(python).parent}:/usr/bin:/bin"},
+                    "env": {**KERNEL_ENV, **SANDBOX_ENV, **course_settings(),
+                            "PATH": f"{Path(python).parent}:/usr/bin:/bin"},
                     "limits": {"memory_mb": memory_mb, "cpu_seconds": cpu_seconds, "processes": processes,
                                "file_mb": file_mb}}
         config = spec_dir / "sandbox.json"
