@@ -48,7 +48,9 @@ TRANSVERSE = ("butterfly_edu.stabilization.OrbitalStabilizer.transverse_state",
 RUNS_A_CONTROLLER = ("butterfly_edu.simulation.simulate", "butterfly_edu.simulation.simulate_sampled",
                      "butterfly_edu.stabilization.OrbitalStabilizer.__call__",
                      "butterfly_edu.stabilization.OrbitalStabilizer.torque", "butterfly_edu.rig.loop.run_loop",
-                     "butterfly_edu.rig.rehearsal.rehearse", "butterfly_edu.solution.load_solution")
+                     "butterfly_edu.rig.rehearsal.rehearse", "butterfly_edu.solution.load_solution",
+                     # the lab rig's parameters: its preset file's read looks like a rig's read() to the graph
+                     "butterfly_edu.rig.cli.rig_parameters")
 #: Answers that are file paths: the tamper record keeps the file's content (see the recorder).
 FILE_ANSWERS = ("solution_file",)
 ANSWER_OF = {"convergence": "gains", "robustness": "gains"}
