@@ -557,6 +557,7 @@ NEEDED = {
     "a6": ["butterfly_edu.simulation.simulate", "butterfly_edu.planning.periodic_orbit",
            "butterfly_edu.planning.PeriodicOrbit.Y_spline", "butterfly_edu.planning.PeriodicOrbit.phi_d_at",
            "butterfly_edu.servo.ServoConstraint.derivatives", "butterfly_edu.rig.rehearsal.rehearse",
+           "butterfly_edu.rig.cli.rig_parameters", "butterfly_edu.rig.rehearsal.cameras",
            "butterfly_edu.stabilization.transverse_linearization", "butterfly_edu.stabilization.OrbitalStabilizer.from_gains",
            "butterfly_edu.solution.Solution.from_orbit", "butterfly_edu.solution.Solution.save",
            "butterfly_edu.solution.load_solution", "butterfly_edu.robot.ButterflyRobot.preset",
