@@ -142,25 +142,80 @@ def test_reference_plan_is_marginal_for_the_light_ball(ntnu_plan):
     assert wider["max_friction_usage"] <= 0.7
 
 
+def test_frame_bias_estimator_follows_a_light_frame():
+    """On a twin whose frame is 20 % lighter than the model's, the loop's estimator (frame-bias state,
+    phi propagated by the ball's row) estimates phi_d 5x better than the plain model prediction.
+
+    Both estimators see the same measurements of one run (the controller is fed the twin's true state)
+    and are judged against the twin's true state: rms 0.020 against 0.116 rad/s here.
+    """
+    from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+    from butterfly_edu.rig.loop import FRAME_BIAS_STD
+
+    robot = be.ButterflyRobot.preset("ntnu2021")
+    orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.06), mean_speed=2.0)
+    controller = OrbitalStabilizer.design(robot, orbit, samples=150)
+    solution = Solution.from_orbit(robot, "nearly_level", (0.06,), orbit, controller)
+    light = robot.params.replace(frame_inertia=0.8 * robot.params.frame_inertia)
+    rig = SimRig(be.ButterflyRobot(light), orbit_start_state(solution), seed=4)
+    sensors = robot.params.sensors
+    accuracy = math.hypot(sensors.camera_accuracy,
+                          0.09 * 2.0 * (sensors.camera_latency[1] - sensors.camera_latency[0]) / math.sqrt(12))
+    estimators = {bias: StateEstimator(rig.spec, frame_inertia=robot.params.frame_inertia, camera_accuracy=accuracy,
+                                       theta_accel_std=5.0, phi_accel_std=5.0, initial_phi_d=2.0, robot=robot,
+                                       frame_bias_std=bias) for bias in (None, FRAME_BIAS_STD)}
+    errors = {bias: [] for bias in estimators}
+    torque = 0.0
+    controller.reset()
+    for k in range(3000):
+        m = rig.read()
+        truth = rig.state
+        for bias, estimator in estimators.items():
+            estimate = estimator.update(m, torque)
+            if k >= 500:  # after the start-up transient
+                errors[bias].append((estimate.phi - truth[1], estimate.phi_d - truth[3]))
+        torque = rig.write(max(-0.1, min(0.1, controller.torque(*truth))))
+        rig.advance(rig.spec.control_period)
+    assert rig.fall_reason is None
+    rms = {bias: np.sqrt(np.mean(np.square(values), axis=0)) for bias, values in errors.items()}
+    old, new = rms[None], rms[FRAME_BIAS_STD]
+    assert new[1] < 0.05 and new[1] < 0.3 * old[1], (old, new)
+    assert new[0] < old[0], (old, new)
+
+
+@pytest.fixture(scope="module")
+def ntnu_robust_solution():
+    """The new set-up of benchmarks/robustness.py: nearly level c = 0.06 (friction use <= 0.26 for every
+    ball inertia ratio 1.2-2.0) at 2 rad/s, the default design (4 states, friction feedforward)."""
+    from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+
+    robot = be.ButterflyRobot.preset("ntnu2021")
+    orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.06), mean_speed=2.0)
+    return Solution.from_orbit(robot, "nearly_level", (0.06,), orbit,
+                               OrbitalStabilizer.design(robot, orbit, samples=200))
+
+
 SUITE_SEEDS, SUITE_DURATION = 3, 10.0
 
 
 @pytest.mark.slow
-def test_monte_carlo_new_controller_against_old(ntnu_solution, ntnu_old_solution):
-    """Reduced Monte Carlo on the ntnu2021 twin (its camera, estimated velocities), every case, both controllers.
+def test_monte_carlo_new_controller_against_old(ntnu_robust_solution, ntnu_old_solution):
+    """Reduced Monte Carlo on the ntnu2021 twin (its camera, estimated velocities), every case, both set-ups.
 
-    The full version (>= 50 seeds x 60 s) is benchmarks/robustness.py. Here: the new controller
-    holds the nominal twin in every seed, succeeds in more runs than the old one over all cases,
-    and the report names a failure kind for every failed run.
+    The full version (>= 50 seeds x 60 s) is benchmarks/robustness.py. Lock-step and seeded, so the
+    outcome does not depend on the machine. The new set-up (robust plan, 4-state design, frame-bias
+    estimator) holds every case in every seed; the old one (reference plan, 3-state design, no
+    friction feedforward, the estimator without the bias state) fails some, and the report names a
+    failure kind for every failed run.
     """
-    new = preflight(ntnu_solution, "ntnu2021", seeds=SUITE_SEEDS, duration=SUITE_DURATION, processes=2)
-    old = preflight(ntnu_old_solution, "ntnu2021", seeds=SUITE_SEEDS, duration=SUITE_DURATION, processes=2)
+    new = preflight(ntnu_robust_solution, "ntnu2021", seeds=SUITE_SEEDS, duration=SUITE_DURATION, processes=2)
+    old = preflight(ntnu_old_solution, "ntnu2021", seeds=SUITE_SEEDS, duration=SUITE_DURATION, processes=2,
+                    estimator_options={"frame_bias_std": None})
     assert [c.name for c in new.cases] == [c.name for c in DEFAULT_CASES]
-    by_name = {c.name: c for c in new.cases}
-    assert by_name["nominal"].rate == 1.0, by_name["nominal"].line()
     for b in new.cases + old.cases:
         assert b.runs == SUITE_SEEDS and b.low <= b.rate <= b.high
         assert (b.first_failure is None) == (b.successes == b.runs)
         assert sum(b.failures.values()) == b.runs - b.successes
-    assert sum(c.successes for c in new.cases) > sum(c.successes for c in old.cases), (new.lines(), old.lines())
-    assert all(run["kind"] in (None, "slip", "lift-off", "rolled back", "saturation", "stopped") for run in new.runs)
+    assert all(c.rate == 1.0 for c in new.cases), new.lines()
+    assert sum(c.successes for c in old.cases) < sum(c.successes for c in new.cases), (new.lines(), old.lines())
+    assert all(run["kind"] in (None, "slip", "lift-off", "rolled back", "saturation", "stopped") for run in old.runs)
