@@ -244,7 +244,7 @@ def report(measured):
     ]
     phases = measured.get("phases")
     if phases is not None:
-        lines += ["", f"| phase | wall s | CPU s | CPU s/submission |", "|---|---|---|---|"]
+        lines += ["", "| phase | wall s | CPU s | CPU s/submission |", "|---|---|---|---|"]
         lines += [f"| {name} | {phases.wall[name]:.1f} | {phases.cpu[name]:.1f} | {phases.cpu[name] / n:.2f} |"
                   for name in phases.wall]
         ours = sum(v for k, v in phases.cpu.items() if k.startswith("ours"))

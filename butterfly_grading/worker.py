@@ -53,7 +53,7 @@ from pathlib import Path
 
 from .results import WorkerReply
 
-__all__ = ['exit_code', 'run_nbgrader', 'serve', 'watch_parent', 'kill_descendants', 'parse_reply', 'ChannelError',
+__all__ = ['exit_code', 'run_nbgrader', 'unsynced_gradebooks', 'serve', 'watch_parent', 'kill_descendants', 'parse_reply', 'ChannelError',
            'Worker']
 
 
@@ -121,6 +121,28 @@ def watch_parent(parent, interval=0.5):
     thread = threading.Thread(target=watch, name="watch-parent", daemon=True)
     thread.start()
     return thread
+
+
+def unsynced_gradebooks():
+    """Make every SQLite database this process opens from now on skip ``fsync`` (``PRAGMA synchronous=OFF``).
+
+    Only for a worker: it writes nothing but the gradebook of a private course copy that is
+    thrown away after the student (the parent merges the scores into the course's gradebook,
+    which keeps SQLite's default). nbgrader commits some 30 times per student; with ``fsync``
+    each commit waited 5-30 ms for the disk here, up to a second per student. A crash loses
+    nothing that matters: the copy is graded again. Returns the listener (for a test to remove).
+    """
+    from sqlalchemy import event
+    from sqlalchemy.engine import Engine
+
+    def no_fsync(connection, _record):
+        if type(connection).__module__.split(".")[0] == "sqlite3":
+            cursor = connection.cursor()
+            cursor.execute("PRAGMA synchronous=OFF")
+            cursor.close()
+
+    event.listen(Engine, "connect", no_fsync)
+    return no_fsync
 
 
 def serve(requests=None, replies=None):
@@ -268,4 +290,5 @@ class Worker:
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--parent"]:
         watch_parent(int(sys.argv[2]))
+    unsynced_gradebooks()
     serve()

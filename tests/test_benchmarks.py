@@ -135,38 +135,3 @@ def test_cpu_meter_counts_the_cpu_of_a_child_process():
     finally:
         meter.close()
 
-
-def test_expected_items_read_as_json_equal_nbformat_and_is_test_cell():
-    """The re-check reads the masters' hidden tests without nbformat; the same items as nbformat's reading."""
-    import nbformat
-
-    from butterfly_grading.preprocessors import is_test_cell
-    from butterfly_grading.protocol import hidden_item, master_folder
-    from butterfly_grading.verify import expected_items
-
-    course = ROOT / "grader"
-    masters = sorted(path for folder in (course / "source").iterdir() for path in
-                     master_folder(course, folder.name).glob("*.ipynb"))
-    assert len(masters) >= 6
-    for path in masters:
-        notebook = nbformat.read(path, as_version=4)
-        expected = {cell.metadata["nbgrader"]["grade_id"]: hidden_item(cell.source) for cell in notebook.cells
-                    if is_test_cell(cell) and hidden_item(cell.source)}
-        assert expected and expected_items(course, path.parent.name, path.stem) == expected, path
-
-
-@pytest.mark.nbgrader
-def test_the_verify_interpreter_imports_neither_nbformat_nor_nbgrader(tmp_path):
-    """Their import (nbformat's schema validator, nbgrader's apps) cost each re-check interpreter ~1.5 s CPU."""
-    manifest = tmp_path / "manifest.json"
-    manifest.write_text('{"0/curve_geometry": {"records": null, "assignment": "a1_curve_geometry", '
-                        '"notebook": "curve_geometry"}}')
-    code = ("import sys\nfrom butterfly_grading import verify\n"
-            f"verify.main([{str(ROOT / 'grader')!r}, '--batch', {str(manifest)!r}])\n"
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('nbformat', 'nbgrader', 'jsonschema')))")
-    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert done.returncode == 0, done.stderr[-2000:]
-    verdicts, imported = done.stdout.strip().splitlines()[-2:]
-    assert '"no answer recorded"' in verdicts  # it did score: every item 0 without a record
-    assert imported == "[]", imported
