@@ -204,7 +204,7 @@ def test_model_requirements_each_fail_alone_and_are_named_first(lab_master_gains
                                   a6.START_OFFSETS[1])
     assert not ok and "rolled back" in rolled and "phi_d > 0 is required throughout" in rolled, rolled
     assert "slip" not in rolled and "shrinks" not in rolled
-    speedless = mistakes.BY_ID["a6.no_speed_feedback"].produce(lab_designs, None)
+    speedless = lab_designs * [0.0, 1.0, 1.0, 0.0]
     ok, slow = a6.model_verdict(a6._controller(speedless, friction=False), a6.START_OFFSETS[0])
     assert not ok and "shrinks only" in slow and f"at least {a6.REQUIRED_REDUCTION:.0f} required" in slow, slow
     ok, passed = a6.model_verdict(a6._controller(lab_master_gains, friction=False), a6.START_OFFSETS[2])

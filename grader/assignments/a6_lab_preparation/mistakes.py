@@ -22,10 +22,6 @@ CATALOGUE = (
             "y has the wrong sign: it is the frame angle's excess over the constraint"),
     Mistake("a6.gains_too_high", "robustness", lambda right, S: 20.0 * right,
             "high gains amplify the camera's noise and delay"),
-    Mistake("a6.gains_of_the_wrong_sign", "convergence", lambda right, S: -right,
-            "v = +K x pushes away from the orbit: the feedback is v = -K x"),
-    Mistake("a6.no_speed_feedback", "robustness", lambda right, S: right * [0.0, 1.0, 1.0, 0.0],
-            "without k_xi (and k_z) nothing corrects the ball's speed: the error stays large on the twin"),
     Mistake("a6.solution_for_another_orbit", "solution_file", lambda right, S: _other_orbit_file(right),
             "the file is for another orbit"),
 )
