@@ -211,7 +211,7 @@ def expected_fraction_lost(mistake, assignment):
     }
     if (SHORT[assignment], mistake.item) not in matrices:
         # one pair member of the degrees of freedom, one of the three transverse coordinates
-        return {"degrees_of_freedom": 0.5, "transverse_coordinates": 1 / 3}.get(mistake.item, 1.0)
+        return {"degrees_of_freedom": 0.5, "transverse_coordinates": 1 / 3, "solution_file": 1 / 3}.get(mistake.item, 1.0)
     terms, symmetric = matrices[(SHORT[assignment], mistake.item)]
     right = terms()
     wrong = mistake.produce(right, reference.symbols())
