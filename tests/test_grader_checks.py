@@ -752,3 +752,14 @@ def test_structural_visible_tests_match_symbols_by_name_as_the_hidden_tests_do(m
     K, M = kernel.namespace["K"].xreplace(plain), kernel.namespace["M"].xreplace(plain)
     assert items.check_K(K) == items.check_K.points and items.check_M(M) == items.check_M.points
     assert kernel.visible("test_K", K=K) is None and kernel.visible("test_M", K=K, M=M) is None
+
+
+def test_K_is_judged_per_body_by_hand_written_shares():
+    """a2's K: the ball's translation 5, its spin 1, the frame 1 of 7 (the task's split), each on its own."""
+    S, K = ref.symbols(), ref.lecture_terms().K
+    assert items.check_K(K) == 7
+    assert items.check_K(K - S.J_f * S.theta_d**2 / 2) == 6  # the frame forgotten
+    assert items.check_K(K.subs(S.w_d, 0)) == 2  # the ball's velocity wrong: its translation's 5 lost
+    assert items.check_K(2 * K) == 0  # every body without its 1/2
+    assert items.check_K(K + S.m * S.g) == 2  # a potential term in K: wrong in m only
+    assert items.check_K(K + S.g) == 0  # a term with no mass or inertia cannot be given to a body
