@@ -429,3 +429,12 @@ def test_benchmark_runs_in_quick_mode():
     for method in ("none", "wrap", "profile"):
         assert f"\n{method} " in done.stdout
     assert "student calls recorded (both ways)" in done.stdout
+
+
+def test_the_unsandboxed_grading_kernel_loads_the_recorder_too(tmp_path):
+    """The sandboxed kernel's launch adds the same option (its copies are caught in tests/test_grading_fairness.py)."""
+    from butterfly_grading.kernel import RECORD_CALLS, install_grading_kernel
+
+    spec = json.loads((install_grading_kernel(tmp_path) / "kernel.json").read_text())
+    assert RECORD_CALLS == "--IPKernelApp.extensions=butterfly_grading.library_calls"
+    assert spec["argv"][spec["argv"].index("ipykernel_launcher"):][-1] == RECORD_CALLS
