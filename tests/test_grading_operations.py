@@ -201,6 +201,8 @@ def test_parallel_scores_equal_serial_nbgrader(batch, tmp_path):
         got = {k: v[:2] for k, v in final_scores(course, student).items()}
         assert got == expected, student
         totals[student] = sum(s for s, _ in got.values())
+        # the merged result carries the gradebook's total (read here cell by cell, independently)
+        assert (results[student].score, results[student].max_score) == (totals[student], sum(m for _, m in got.values()))
     assert totals["normal_master"] == 10 and totals["normal_released"] == 0 and 0 < totals["normal_wrong"] < 10
 
 
