@@ -316,6 +316,6 @@ def test_lab_solution_of_the_master_passes_the_rig_preflight(graded):
     course = graded["a6_lab_preparation"]
     path = course / "autograded" / "master" / "a6_lab_preparation" / "lab_solution.json"
     result = subprocess.run([sys.executable, "-m", "butterfly_edu.cli", "rig", "check", str(path), "--duration", "10",
-                             "--rig-preset", reference.planning_robot().params.name],
+                             "--rig-preset", reference.lab_preset()],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0 and "ready for the rig" in result.stdout, result.stdout + result.stderr
