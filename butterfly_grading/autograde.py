@@ -484,17 +484,15 @@ def merge(course, assignment, results, reset_manual=False):
                 shutil.rmtree(target)
             if records.exists():
                 shutil.copytree(records, target)
-        result = merged[index] = _note_resubmission(result, _previous_status(course, assignment, student))
+        try:
+            previous = course.read_status(assignment, student)
+        except GradingError as error:  # this merge rewrites it; what it remembered is lost, and the report says so
+            previous = None
+            result = dataclasses.replace(result, notes=result.notes + (f"the earlier status file was unreadable, "
+                                                                       f"its history is lost: {error}",))
+        result = merged[index] = _note_resubmission(result, previous)
         course.write_status(result)
     return merged
-
-
-def _previous_status(course, assignment, student):
-    """The status file merge replaces, as a result; an unreadable one counts as none (this merge rewrites it)."""
-    try:
-        return course.read_status(assignment, student)
-    except GradingError:
-        return None
 
 
 def _note_resubmission(result, previous):

@@ -216,6 +216,27 @@ def test_a_bad_status_file_stops_report_and_verify_in_one_line(released):
     status.unlink()
 
 
+def test_merge_writes_the_gradebook_total_and_remembers_a_replaced_submission(released):
+    """merge (in process, no nbgrader run): a result with no scores gets 0 of the assignment's points; an unreadable
+    earlier status file is named and replaced; a second submission with other files replaces the first by name."""
+    from butterfly_grading.autograde import merge
+
+    status = released / "grading" / "status" / A1 / "fay.json"
+    status.parent.mkdir(parents=True, exist_ok=True)
+    status.write_text('{"student": "fay"')  # cut short
+    (first,) = merge(released, A1, [SubmissionResult("fay", A1, digest="1" * 64, timestamp="2026-01-05 10:00:00")])
+    assert (first.score, first.max_score) == (0.0, 10.0)  # a1 has 10 points (grader/README.md)
+    assert any(n.startswith(f"the earlier status file was unreadable, its history is lost: {status}") for n in first.notes)
+    assert SubmissionResult.from_json(json.loads(status.read_text())) == first
+    (second,) = merge(released, A1, [SubmissionResult("fay", A1, digest="2" * 64)])
+    assert second.earlier == (EarlierSubmission("1" * 64, "2026-01-05 10:00:00"),)
+    assert second.notes == ("resubmitted: this latest submission is graded; it replaces 1 earlier graded submission "
+                            "(2026-01-05 10:00:00)",)
+    done = _grade(released, "report", A1, "--json")
+    rows = {row["student"]: ReportRow.from_json(row) for row in json.loads(done.stdout)}
+    assert (rows["fay"].score, rows["fay"].max_score, rows["fay"].notes) == (0.0, 10.0, second.notes)
+
+
 @pytest.mark.parametrize("step", sorted(STEPS))
 def test_every_public_name_of_the_step_modules_has_a_docstring(step):
     module = importlib.import_module(f"butterfly_grading.{step}")
