@@ -133,7 +133,8 @@ centre_curve_length = quad(speed, 0, 2 * math.pi, limit=200, epsabs=1e-13, epsre
 '''}, {"test_centre_curve_length": 0, "test_degrees_of_freedom": 0.5}),
 }
 
-# -- assignment 2 (12 points): K 7, M 2 (0.2 per distinct entry), U 1, G 2 (0.5 per entry)
+# -- assignment 2 (12 points): K 7 (the ball's translation 5, its spin 1, the frame 1), M 2 (0.2 per distinct
+#    entry), U 1, G 2 (0.5 per entry)
 A2 = {
     "correct_jacobian": ({"K": '''
 # velocity = Jacobian (d/dtheta, d/ds along the curve, d/dw, d/dpsi) of the position times q_dot
@@ -166,7 +167,7 @@ def _without_w_d(expr):
     return expr.diff(theta) * theta_d + d_ds(expr) * s_d + expr.diff(psi) * psi_d
 _v = position.applyfunc(_without_w_d)
 K = sp.expand(m / 2 * _v.dot(_v) + J_b / 2 * (theta_d + psi_d) ** 2 + J_f / 2 * theta_d**2)
-'''}, {"test_K": 0}),
+'''}, {"test_K": 2}),  # the translation's 5 of 7 lost; the spin and the frame keep theirs
     "mistake_plain_s_derivative_in_G": ({
         "G": "G = sp.Matrix([_potential.diff(theta), _potential.diff(s), _potential.diff(w), _potential.diff(psi)])",
     }, {"test_G": 1.5}),
