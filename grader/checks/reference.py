@@ -560,11 +560,13 @@ def a5_phase_margins(choice, phi, phi_d, curvature_term=True, phi_dd_term=True, 
 
 
 # -- assignment 6: the lab rig ------------------------------------------------------------------
-#: The lab orbit of each lab rig (assignment 6), by preset name. ntnu2021: the reference plan of
-#: ``butterfly-edu plan --preset ntnu2021 --speed 2.0`` (c = 0.0096), which the rig holds with integral
-#: action and the identified friction fed forward (docs/robustness.md); icra2015: a5's former plan.
+#: The lab orbit of each lab rig (assignment 6), by preset name. ntnu2021: c = 0.06 at 2.0 rad/s, a plan
+#: that meets the friction limit for every ball inertia ratio the rig's logs allow (1.2-2.0) and for R +-5 %
+#: (at most 0.28 of it, docs/robustness.md); the reference plan of ``butterfly-edu plan --preset ntnu2021``
+#: (c = 0.0096) needs 2.58 of the friction with a ball of ratio 1.2, and ``rig check`` refused the master's
+#: file of it on that case. icra2015: a5's former plan.
 LAB_ORBITS = {
-    "ntnu2021": {"family": "nearly_level", "parameters": (0.0096,), "mean_speed": 2.0},
+    "ntnu2021": {"family": "nearly_level", "parameters": (0.06,), "mean_speed": 2.0},
     "icra2015": {"family": "nearly_level", "parameters": (0.03,), "mean_speed": 1.5},
 }
 #: Samples of one period at which the students give their gains K(tau).
