@@ -59,12 +59,13 @@ PERIODS = 6
 REQUIRED_REDUCTION = 10.0
 #: Offsets (theta, phi, theta_d, phi_d) from the orbit at phi = 0 (the statement gives their size, not them).
 START_OFFSETS = ((0.05, 0.0, 0.0, 0.2), (-0.05, 0.0, 0.1, -0.2), (0.03, 0.0, -0.1, 0.2))
-#: The model runs: RK45 at these tolerances (0.8 s of CPU for 6 periods; DOP853 at 1e-6 took 3.4 s and
-#: gave the same verdicts, the master's reductions 40/49/21 against 44/49/12 within the integrator's floor).
+#: The model runs: RK45 at these tolerances (0.8 s of CPU for 6 periods; DOP853 at 1e-6 took 3.4 s and gave
+#: the same verdicts: on the c = 0.0096 orbit the library design's reductions were 40/12 (RK45) against 44/12,
+#: the differences within the integrator's floor of about 0.015 in xi).
 MODEL_TOLERANCES = {"method": "RK45", "rtol": 1e-6, "atol": 1e-8}
 RIG_DURATION = 6.0
-#: Largest transverse error |(xi, y, y_d)| over the second half of a twin run; the master's is 1.8-2.7
-#: on ntnu2021 (seeds 7-10, both cameras), with no speed feedback (k_xi = 0) 4.1-6.3.
+#: Largest transverse error |(xi, y, y_d)| over the second half of a twin run; the master's is 0.43-1.90 on
+#: ntnu2021 (seeds 7-11, both cameras), gains x0.2 reach 6-7 (tests/test_grader_checks.py).
 ERROR_BOUND = 4.0
 RIG_START_OFFSET = (0.02, 0.0, 0.0, 0.1)
 RIG_SEED = 7
