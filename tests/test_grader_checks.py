@@ -198,7 +198,7 @@ def test_model_requirements_each_fail_alone_and_are_named_first(lab_master_gains
     a6 = items.ASSIGNMENT_CHECKS["a6"]
     assert items.check_convergence(-lab_designs) == 0.0  # slips within 0.35 s: a cheap run through the check
     lines = _lab_lines(capsys)
-    assert len(lines) == 3 and all("slipped" in l and "no slip or loss of contact is required" in l for l in lines)
+    assert len(lines) == 3 and all("slipped" in line and "no slip or loss of contact is required" in line for line in lines)
     # single starts, as the check judges each (the master's full marks are the autograde test's)
     ok, rolled = a6.model_verdict(a6._controller(lab_designs * [-2.0, 1.0, 1.0, 1.0], friction=False),
                                   a6.START_OFFSETS[1])
@@ -216,16 +216,16 @@ def test_twin_requirements_each_fail_alone_and_are_named_first(lab_master_gains,
     a6 = items.ASSIGNMENT_CHECKS["a6"]
     assert items.check_robustness(lab_master_gains) == 8.0
     lines = _lab_lines(capsys)
-    assert len(lines) == 2 and all(l.startswith("✓") for l in lines), lines
+    assert len(lines) == 2 and all(line.startswith("✓") for line in lines), lines
     assert items.check_robustness(20.0 * lab_designs) == 0.0
-    assert all("the run stopped: slip" in l and "too high" in l for l in _lab_lines(capsys))
+    assert all("the run stopped: slip" in line and "too high" in line for line in _lab_lines(capsys))
     assert items.check_robustness(0.2 * lab_designs) == 0.0
     lines = _lab_lines(capsys)
-    assert all(f"transverse error over the second half reached" in l and f"at most {a6.ERROR_BOUND:g} required" in l
-               for l in lines), lines
+    assert all("transverse error over the second half reached" in line
+               and f"at most {a6.ERROR_BOUND:g} required" in line for line in lines), lines
     assert items.check_robustness(0.05 * lab_designs) == 0.0
     lines = _lab_lines(capsys)
-    assert all("the ball rolled back at t =" in l and "phi_d > 0 is required throughout" in l for l in lines), lines
+    assert all("the ball rolled back at t =" in line and "phi_d > 0 is required throughout" in line for line in lines), lines
     assert "rad noise" not in "".join(lines) and "degraded camera (2x noise" in lines[1]
 
 
