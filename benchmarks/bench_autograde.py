@@ -10,7 +10,9 @@ process per call, the course's configuration) followed by the trusted scoring of
 its answer records (``butterfly_grading.rescore.verify``: a fresh interpreter runs the
 checks; the kernel only records), alternating the two so that machine noise hits both
 alike; the best of ``--repeat`` runs counts. The ratio full/trivial is the cost of
-the hidden tests (target: at most 1.3).
+the hidden tests (target: at most 1.3). ``--students K`` grades K copies of the master per
+variant in each run instead of one: the start-up of nbgrader and of the re-check is then shared, as
+in a class, and the ratio shows the steady cost per submission (the target is stated for one).
 
 Each row also gives the two parts of the time (nbgrader's run, whose kernel records the
 answers, and the re-check that scores them) and the CPU seconds of both variants (best of
@@ -50,8 +52,8 @@ def _trivial_copy(notebook):
     return trivial
 
 
-def prepare(workdir, assignment):
-    """A course copy with the assignment, its trivial twin, and the master submitted to both."""
+def prepare(workdir, assignment, students=1):
+    """A course copy with the assignment, its trivial twin, and the master submitted to both by ``students``."""
     course = workdir / assignment / "grader"
     shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns("__pycache__", "gradebook.db"))
     name = build_sources.ASSIGNMENTS[assignment][0]
@@ -62,10 +64,11 @@ def prepare(workdir, assignment):
     nbformat.write(trivial_notebook, course / "source" / trivial / f"{name}.ipynb")
     for variant, notebook in ((assignment, master), (trivial, trivial_notebook)):
         _nbgrader(course, "generate_assignment", variant, "--force")
-        folder = course / "submitted" / "student" / variant
-        folder.mkdir(parents=True)
-        nbformat.write(notebook, folder / f"{name}.ipynb")
-        shutil.copyfile(course / "source" / assignment / "course_checks.py", folder / "course_checks.py")
+        for index in range(students):
+            folder = course / "submitted" / ("student" if index == 0 else f"student{index}") / variant
+            folder.mkdir(parents=True)
+            nbformat.write(notebook, folder / f"{name}.ipynb")
+            shutil.copyfile(course / "source" / assignment / "course_checks.py", folder / "course_checks.py")
     return course, trivial
 
 
@@ -87,13 +90,13 @@ def timed_autograde(course, assignment, meter):
     return time.perf_counter() - start, nbgrader, meter.seconds() - cpu
 
 
-def run(assignments, repeat, meter=None):
+def run(assignments, repeat, meter=None, students=1):
     """One row per assignment: (assignment, best full, best trivial, wall ratio, details)."""
     rows = []
     meter = meter or CpuMeter()
     with tempfile.TemporaryDirectory() as tmp:
         for assignment in assignments:
-            course, trivial = prepare(Path(tmp), assignment)
+            course, trivial = prepare(Path(tmp), assignment, students)
             full, baseline = [], []
             for _ in range(repeat):  # alternate, so that load changes hit both
                 full.append(timed_autograde(course, assignment, meter))
@@ -110,6 +113,9 @@ def main(argv=None):
     parser.add_argument("--repeat", type=int, default=2, help="runs of each variant; the best counts (default 2)")
     parser.add_argument("--assignments", nargs="+", default=list(build_sources.ASSIGNMENTS),
                         choices=list(build_sources.ASSIGNMENTS), metavar="ASSIGNMENT")
+    parser.add_argument("--students", type=int, default=1,
+                        help="submissions of the master per variant, graded in one run (default 1: the issue's measure; "
+                             "more share nbgrader's and the re-check's start-up between them, as a class does)")
     parser.add_argument("--quick", action="store_true", help="a smoke run: one run of assignment a2 only")
     parser.add_argument("--strict", action="store_true", help="exit with 1 if an assignment misses the target")
     arguments = parser.parse_args(argv)
@@ -118,7 +124,7 @@ def main(argv=None):
     meter = CpuMeter()
     before = load_text()
     try:
-        rows = run(arguments.assignments, arguments.repeat, meter)
+        rows = run(arguments.assignments, arguments.repeat, meter, max(1, arguments.students))
     finally:
         meter.close()
     print(f"| assignment | full autograde (s) | of it nbgrader / re-check | trivial tests (s) | of it nbgrader / "

@@ -15,7 +15,7 @@ does not depend on what else the machine runs; the wall ratio does. The load ave
 printed before and after. Both must give every student the same score. Second table: what the
 sandbox adds to each kernel, start to ready and shutdown of one grading kernel, sandboxed
 and not, alternating ``--kernels`` times. Target of the issue: the sandbox costs at most
-10 % per submission. ``--quick``: 4 submissions, one round, 3 kernels (a smoke run).
+10 % per submission. ``--quick``: 2 submissions, one round, 2 kernels (a smoke run, about 30 s).
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def build_parser():
     parser.add_argument("--rounds", type=int, default=2, help="gradings of each kind, alternating (default 2)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel jobs (default: cores)")
     parser.add_argument("--kernels", type=int, default=8, help="kernel starts of each kind (default 8)")
-    parser.add_argument("--quick", action="store_true", help="4 submissions, one round, 3 kernels: a smoke run")
+    parser.add_argument("--quick", action="store_true", help="2 submissions, one round, 2 kernels: a smoke run")
     parser.add_argument("--strict", action="store_true", help="exit with 1 if the target is missed")
     return parser
 
@@ -199,7 +199,7 @@ def _median(values):
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
-    submissions, rounds, count = (4, 1, 3) if args.quick else (args.submissions, args.rounds, args.kernels)
+    submissions, rounds, count = (2, 1, 2) if args.quick else (args.submissions, args.rounds, args.kernels)
     kernel_times = kernels(count)
     ok = report(run(submissions, rounds, args.jobs), kernel_times)
     return 1 if args.strict and not ok else 0
