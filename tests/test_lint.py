@@ -2,7 +2,7 @@
 
 Both tools are pinned in environment.txt and configured in pyproject.toml (ruff's rules are the
 ones the code's ``# noqa`` markers assume). The lecture sources are linted by tests/test_lectures.py
-through jupytext.
+through jupytext; the assignment masters here, with grader/masters_ruff.toml.
 """
 from __future__ import annotations
 
@@ -57,3 +57,17 @@ def test_every_exported_function_and_method_has_type_hints():
         if unannotated or signature.return_annotation is inspect.Signature.empty:
             missing.append(f"{name}{signature}")
     assert not missing, "\n".join(missing)
+
+
+def test_assignment_masters_pass_ruff(tmp_path):
+    """The code of every text master (solutions, visible and hidden tests), as ruff reads a notebook."""
+    jupytext = pytest.importorskip("jupytext")
+    masters = [path for path in sorted((ROOT / "grader" / "assignments").glob("*/*.md"))
+               if path.read_text().startswith("---\njupytext:")]
+    assert len(masters) >= 6, masters
+    for path in masters:
+        jupytext.write(jupytext.read(path, fmt="md:myst"), tmp_path / f"{path.parent.name}.ipynb", fmt="ipynb")
+    done = subprocess.run([str(BIN / "ruff"), "check", "--no-cache", "--output-format", "concise", "--config",
+                           str(ROOT / "grader" / "masters_ruff.toml"), str(tmp_path)], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
