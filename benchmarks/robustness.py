@@ -10,7 +10,7 @@ Two lab set-ups, each a plan, a controller and the loop's estimator:
 * **new**: the robust plan, nearly level with c = 0.06 at 2.0 rad/s (friction use at most 0.26 for
   every ball inertia ratio 1.2-2.0; the reference c = 0.0096 needs 2.58 of the friction at 1.2), the
   periodic LQR on ``(xi, y, y_d, z)``, ``z = int y dphi``, with the default weights
-  ``diag(10, 100, 10, 1e4)`` and the identified axle friction fed forward
+  ``diag(30, 100, 10, 1e4)`` and the identified axle friction fed forward
   (:meth:`~butterfly_edu.stabilization.OrbitalStabilizer.design`'s defaults), and the loop's default
   estimator (frame-acceleration bias, phi propagated by the ball's own row).
 

@@ -174,21 +174,23 @@ def _periodic_splines(linearization):
 
 
 def default_weights(states):
-    """``Q`` of the design: ``diag(1, 10, 1)`` on ``(xi, y, y_d)``; ``diag(10, 100, 10, 1e4)`` with the integral state.
+    """``Q`` of the design: ``diag(1, 10, 1)`` on ``(xi, y, y_d)``; ``diag(30, 100, 10, 1e4)`` with the integral state.
 
     A small ``q_z`` leaves the integral mode nearly undamped (Floquet multiplier
     0.96-0.98 per period with ``q_z`` = 0.1-10 on the ntnu2021 reference orbit:
     the integral takes tens of seconds to act, and the Riccati sweeps converge as
-    slowly); ``q_z = 1e4`` brings it to about 0.5 per period. With the integral
-    state the other weights are 10 times the 3-state ones: on the ntnu2021 twin
+    slowly); ``q_z = 1e4`` brings it to about 0.5 per period. The other weights
+    of the 4-state design are stiffer than the 3-state ones: on the ntnu2021 twin
     with a 20 % lighter frame the partial feedback linearization's inertia error
     let ``y`` reach 0.065 rad rms and the ball speed up until it slipped after
-    7-9 s, even fed the true state; with ``diag(10, 100, 10)`` the frame follows
-    the constraint closely enough (docs/robustness.md, "Session 5"). The 3-state
-    design keeps the weights the lectures and assignments start from.
+    7-9 s, even fed the true state; ``q_y = 100, q_yd = 10`` keep the frame on the
+    constraint, and ``q_xi = 30`` holds the speed over 60 s runs (with
+    ``q_xi = 10``, 3 of 5 light-frame runs slipped at 11-57 s; with 100 one slipped at
+    the start). Measured in docs/robustness.md, "Session 5". The 3-state design
+    keeps the weights the lectures and assignments start from.
     """
     if states == 4:
-        return np.diag([10.0, 100.0, 10.0, 1e4])
+        return np.diag([30.0, 100.0, 10.0, 1e4])
     return np.diag([1.0, 10.0, 1.0][:states])
 
 
