@@ -763,3 +763,13 @@ def test_K_is_judged_per_body_by_hand_written_shares():
     assert items.check_K(2 * K) == 0  # every body without its 1/2
     assert items.check_K(K + S.m * S.g) == 2  # a potential term in K: wrong in m only
     assert items.check_K(K + S.g) == 0  # a term with no mass or inertia cannot be given to a body
+
+
+def test_a_record_whose_kernel_stopped_recording_is_judged_on_what_it_holds_and_noted():
+    M = ref.lecture_terms().M
+    calls = _calls(("butterfly_edu.geometry.BallCurve.at_phi", 3, 1))
+    calls["library_calls_truncated"] = True
+    judged = _score("M", M, **calls)
+    assert judged["score"] == 2 and "only the first library calls" in judged["note"]
+    calls["library_calls"].append(["butterfly_edu.symbolic.inertia_matrix", 4, 1])
+    assert _score("M", M, **calls)["score"] == 0
