@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import copy
+import re
 import shutil
 import subprocess
 import sys
@@ -257,8 +258,11 @@ def test_released_notebooks_have_no_solution_or_hidden_test_and_validate(graded,
     course = graded[assignment]
     path = course.parent / "exercises" / assignment / f"{name}.ipynb"
     text = path.read_text()
-    for secret in ("BEGIN SOLUTION", "HIDDEN TESTS", "hidden_checks", "_offset(", "_kinetic", "_inertia", "_christoffel", "checks.items"):
+    for secret in ("BEGIN SOLUTION", "HIDDEN TESTS", "hidden_checks", "checks.items"):
         assert secret not in text
+    # the masters' private helpers, as names of their own (the rule block lists e.g. identify_ball_inertia)
+    for helper in ("_offset", "_kinetic", "_inertia", "_christoffel"):
+        assert not re.search(rf"(?<![\w.]){helper}\b", text), helper
     nbgrader(course, "validate", str(path))
 
 
