@@ -101,10 +101,11 @@ def test_a_late_twin_that_says_so_is_held_as_well_as_a_prompt_one(solution, tmp_
     prompt, _ = _xi_rms(SimRig(solution.robot, start, seed=2), solution, tmp_path)
     blind, _ = _xi_rms(_LateTwin(solution.robot, start, seed=2, declares=False), solution, tmp_path)
     told, arrays = _xi_rms(_LateTwin(solution.robot, start, seed=2), solution, tmp_path)
-    # Measured (seeds 0-3, these 3 s runs): prompt 0.11-0.12, one period late 0.27-0.29 (2.3-2.4x),
-    # late with the prediction 0.11-0.12 (1.00-1.05x). The bounds sit between those groups.
-    assert blind > 1.8 * prompt, (prompt, blind)
-    assert told < 1.25 * prompt, (prompt, told)
+    # Measured (seeds 0-3, these 3 s runs, the frame-bias estimator and q_xi = 30 of session 5): prompt
+    # 0.055-0.060, one period late 0.096-0.101 (1.64-1.76x), late with the prediction 0.056-0.057
+    # (0.94-1.03x); before them 0.11-0.12, 2.3-2.4x and 1.00-1.05x. The bounds sit between the groups.
+    assert blind > 1.4 * prompt, (prompt, blind)
+    assert told < 1.2 * prompt, (prompt, told)
     controlled = np.isfinite(arrays["phi_hat"])
     assert arrays["horizon"][controlled] == pytest.approx(solution.robot.params.actuator.control_period)
 

@@ -232,11 +232,15 @@ class StateEstimator:
         on the ntnu2021 twin with ``J_f`` 20 % low the old prediction biased
         ``phi`` across the camera's 9-18 ms latency and the ball slipped within
         1 s (docs/robustness.md). None: the plain model prediction.
+    initial_phi_d_std : float
+        Standard deviation of the prior ball speed (rad/s). The loop gives 0.2 with the
+        orbit's own speed as the prior: with 1.0 the first frames pulled phi_d 0.29 rad/s
+        off on a start 3 % off the orbit, and the feedback slipped the ball at 0.03 s.
     """
 
     def __init__(self, spec, frame_inertia=None, camera_accuracy=1e-4, ball_radius_guess=0.09,
                  theta_accel_std=30.0, phi_accel_std=15.0, latency=None, initial_phi_d=0.0, robot=None,
-                 frame_bias_std=None):
+                 frame_bias_std=None, initial_phi_d_std=1.0):
         self.robot = robot
         self._phi_dd = 0.0
         self.frame_bias_std = None if frame_bias_std is None or robot is None else float(frame_bias_std)
@@ -252,6 +256,7 @@ class StateEstimator:
         self.theta_accel_std = theta_accel_std
         self.phi_accel_std = phi_accel_std
         self.initial_phi_d = initial_phi_d if callable(initial_phi_d) else float(initial_phi_d)
+        self.initial_phi_d_var = float(initial_phi_d_std) ** 2
         self._theta = None
         self._phi = None
         self._time = None
@@ -320,7 +325,7 @@ class StateEstimator:
                 raw = frame_polar_angle(m.camera_x, m.camera_y, self._theta_at(capture))
                 if self._phi is None:
                     prior = self.initial_phi_d(raw) if callable(self.initial_phi_d) else self.initial_phi_d
-                    self._phi = KalmanCV(raw, prior, self.phi_var, 1.0, self.phi_accel_std)
+                    self._phi = KalmanCV(raw, prior, self.phi_var, self.initial_phi_d_var, self.phi_accel_std)
                 else:
                     if self.frame_bias_std is not None:
                         for dt, a in self._segments(self._phi_time, capture):

@@ -56,6 +56,8 @@ from .timing import CommandTiming
 #: a frame inertia 20 % off moves the bias by ~20 rad/s^2 within the orbit's 0.1 s fast phase.
 #: 30, 300 and 3000 all kept the ntnu2021 twin rolling; 300 is in the middle (docs/robustness.md).
 FRAME_BIAS_STD = 300.0
+#: Standard deviation (rad/s) of the estimator's prior ball speed when it is the orbit's own speed.
+ORBIT_PRIOR_STD = 0.2
 
 
 __all__ = ["RunReport", "run_loop", "resolve_controller", "orbit_start_state", "LOG_FIELDS", "load_log",
@@ -317,7 +319,9 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
             accuracy = math.hypot(sensors.camera_accuracy, 0.09 * abs(speed) * spread)
         options = dict(frame_inertia=robot.params.frame_inertia if robot is not None else None,
                        camera_accuracy=accuracy, theta_accel_std=5.0, phi_accel_std=5.0, initial_phi_d=prior,
-                       robot=robot, frame_bias_std=FRAME_BIAS_STD)
+                       robot=robot, frame_bias_std=FRAME_BIAS_STD,
+                       # The orbit's own speed is a prior worth trusting (a start near the orbit).
+                       initial_phi_d_std=ORBIT_PRIOR_STD if callable(prior) else 1.0)
         options.update(estimator_options or {})
         estimator = StateEstimator(spec, **options)
     limits = limits or SafetyLimits(torque_limit=spec.torque_limit)
