@@ -806,3 +806,47 @@ def test_the_rule_on_planning_keeps_honest_marks_and_costs_each_copy_with_a_mess
         assert check["score"] == expected, (test, check)
         if test in copies:
             assert copies[test] in check["message"] and "copy" not in check["message"].lower(), check["message"]
+
+
+# -- assignment 6 on the lab rig's preset (issue 14 sec. 3, issue 16 sec. 3) -----------------------------------
+@pytest.fixture(scope="module")
+def lab_graded(tmp_path_factory):
+    """a6's master and a student who gives 3-column gains (no integral state), one ``grade autograde --jobs 2``."""
+    course = tmp_path_factory.mktemp("lab_rig") / "grader"
+    shutil.copytree(ROOT / "grader", course, ignore=shutil.ignore_patterns(
+        "__pycache__", "gradebook.db", "submitted", "autograded", "feedback", "grading", "downloaded", "release"))
+    assignment = "a6_lab_preparation"
+    assert run(course, "release", assignment).returncode == 0
+    (master_path,) = (course / "source" / assignment).glob("*.ipynb")
+    master = nbformat.read(master_path, as_version=4)
+    students = {"master": {}, "three_columns": {"gains": "gains = gains[:, :3]"}}
+    for student, changes in students.items():
+        folder = course / "submitted" / student / assignment
+        folder.mkdir(parents=True)
+        nbformat.write(submission(master, changes), folder / master_path.name)
+    env_preset = os.environ.pop("BUTTERFLY_EDU_RIG_PRESET", None)  # the default lab rig: ntnu2021
+    try:
+        autograde = run(course, "autograde", assignment, "--jobs", "2", "--no-progress", *sandbox_flags())
+    finally:
+        if env_preset is not None:
+            os.environ["BUTTERFLY_EDU_RIG_PRESET"] = env_preset
+    assert autograde.returncode in (0, 3), autograde.stdout[-3000:] + autograde.stderr[-3000:]
+    from butterfly_grading.course import Course
+
+    trusted = {student: json.loads(Course(course).status_path(assignment, student).read_text())["trusted"]
+               for student in students}
+    return trusted, autograde
+
+
+@pytest.mark.slow
+def test_the_a6_master_earns_20_of_20_on_the_lab_rig_and_three_columns_are_named(lab_graded):
+    trusted, autograde = lab_graded
+    master = {key.split("/", 1)[1]: check for key, check in trusted["master"].items()}
+    assert sum(check["score"] for check in master.values()) == 20, ([c["message"] for c in master.values()], autograde.stdout[-2000:])
+    assert {test: check["score"] for test, check in master.items()} == {
+        "test_transverse_coordinates": 3, "test_convergence": 6, "test_robustness": 8, "test_solution_file": 3}
+    three = {key.split("/", 1)[1]: check for key, check in trusted["three_columns"].items()}
+    assert three["test_convergence"]["score"] == three["test_robustness"]["score"] == 0
+    assert "has 3 columns" in three["test_convergence"]["message"], three["test_convergence"]
+    assert three["test_solution_file"]["score"] == 2 and "no integral action" in three["test_solution_file"]["message"]
+    assert three["test_transverse_coordinates"]["score"] == 3
