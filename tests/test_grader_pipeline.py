@@ -212,6 +212,8 @@ def expected_fraction_lost(mistake, assignment):
     }
     if (SHORT[assignment], mistake.item) == ("a2", "K"):  # judged per body: translation 5, spin 1, frame 1 of 7
         return {"a2.missing_half": 1.0, "a2.missing_frame_inertia": 1 / 7, "a2.spin_relative_to_frame": 1 / 7}[mistake.id]
+    if mistake.id == "a5.mu_not_effective":  # mu enters the friction use only, not F_n/(m g): 3 of the 6 points
+        return 0.5
     if (SHORT[assignment], mistake.item) not in matrices:
         # one pair member of the degrees of freedom, one of the three transverse coordinates
         return {"degrees_of_freedom": 0.5, "transverse_coordinates": 1 / 3, "solution_file": 1 / 3}.get(mistake.item, 1.0)
