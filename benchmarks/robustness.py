@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import butterfly_edu as be  # noqa: E402
 from butterfly_edu.planning import nearly_level_constraint, periodic_orbit  # noqa: E402
-from butterfly_edu.rig.preflight import DEFAULT_CASES, CaseResult, preflight, wilson_interval  # noqa: E402
+from butterfly_edu.rig.preflight import DEFAULT_CASES, preflight, summarize_runs  # noqa: E402
 from butterfly_edu.solution import Solution  # noqa: E402
 from butterfly_edu.stabilization import OrbitalStabilizer  # noqa: E402
 
@@ -67,19 +67,7 @@ def solutions(speed=2.0, samples=300, old_c=REFERENCE_C, new_c=ROBUST_C):
 
 def summarize(runs):
     """Per-case :class:`CaseResult` of a list of run outcomes (as in ``PreflightResult.runs``)."""
-    results = []
-    for case in DEFAULT_CASES:
-        mine = sorted((r for r in runs if r["case"] == case.name), key=lambda r: r["seed"])
-        successes = sum(r["success"] for r in mine)
-        low, high = wilson_interval(successes, len(mine))
-        failures = {}
-        for r in mine:
-            if not r["success"]:
-                failures[r["kind"]] = failures.get(r["kind"], 0) + 1
-        first = next((f"seed {r['seed']}: {r['kind']}: {r['detail']}" for r in mine if not r["success"]), None)
-        results.append(CaseResult(case.name, len(mine), successes, successes / len(mine) if mine else 0.0, low,
-                                  high, first, failures))
-    return results
+    return summarize_runs(runs, DEFAULT_CASES)
 
 
 def _cell(result):

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Case", "CaseResult", "PreflightResult", "DEFAULT_CASES", "CASES", "preflight", "wilson_interval",
+__all__ = ["Case", "CaseResult", "PreflightResult", "DEFAULT_CASES", "CASES", "preflight", "summarize_runs", "wilson_interval",
            "perturbed_parameters", "run_seed", "BALL_INERTIA_RATIO_RANGE"]
 
 #: ``J_b / (m R^2)`` of the 2021 rig's ball: its logs put it at about 1.24, the preset has 1.97.
@@ -303,6 +303,31 @@ def _rig_parameters(rig_preset):
     return preset(str(rig_preset))
 
 
+def summarize_runs(outcomes, cases):
+    """Per-case :class:`CaseResult` of run outcomes (the dicts of ``PreflightResult.runs``), in the order of ``cases``.
+
+    Examples
+    --------
+    >>> runs = [{"case": "nominal", "seed": s, "success": s != 1, "kind": "slip", "detail": "at 1.0 s"} for s in range(3)]
+    >>> (result,) = summarize_runs(runs, [DEFAULT_CASES[0]])
+    >>> result.successes, result.runs, result.first_failure
+    (2, 3, 'seed 1: slip: at 1.0 s')
+    """
+    results = []
+    for case in cases:
+        runs = sorted((o for o in outcomes if o["case"] == case.name), key=lambda o: o["seed"])
+        successes = sum(o["success"] for o in runs)
+        low, high = wilson_interval(successes, len(runs))
+        failures: dict = {}
+        for o in runs:
+            if not o["success"]:
+                failures[o["kind"]] = failures.get(o["kind"], 0) + 1
+        first = next((f"seed {o['seed']}: {o['kind']}: {o['detail']}" for o in runs if not o["success"]), None)
+        results.append(CaseResult(case.name, len(runs), successes, successes / len(runs) if runs else 0.0, low, high,
+                                  first, failures))
+    return results
+
+
 def preflight(solution, rig_preset="ntnu2021", seeds=4, duration=20.0, processes=2, cases=None, base_seed=0,
               max_saturation=0.05, estimator_options=None):
     """Monte Carlo rehearsal of a solution over the rig's parameter uncertainty.
@@ -376,15 +401,4 @@ def preflight(solution, rig_preset="ntnu2021", seeds=4, duration=20.0, processes
     finally:
         _WORK.clear()
     wall = time.perf_counter() - started
-    results = []
-    for case in chosen:
-        runs = sorted((o for o in outcomes if o["case"] == case.name), key=lambda o: o["seed"])
-        successes = sum(o["success"] for o in runs)
-        low, high = wilson_interval(successes, len(runs))
-        failures = {}
-        for o in runs:
-            if not o["success"]:
-                failures[o["kind"]] = failures.get(o["kind"], 0) + 1
-        first = next((f"seed {o['seed']}: {o['kind']}: {o['detail']}" for o in runs if not o["success"]), None)
-        results.append(CaseResult(case.name, len(runs), successes, successes / len(runs), low, high, first, failures))
-    return PreflightResult(results, duration, seeds, wall, processes, outcomes)
+    return PreflightResult(summarize_runs(outcomes, chosen), duration, seeds, wall, processes, outcomes)
