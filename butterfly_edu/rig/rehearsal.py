@@ -209,8 +209,8 @@ def rehearse(controller, params, offset=(0.02, 0.0, 0.0, 0.1), duration=6.0, see
         def transverse_state(self, *x):
             return transverse(*x)
 
-    prior = orbit_speed_prior(controller, float(mean_speed) if mean_speed else math.sqrt(max(
-        -controller.transverse_state(0.0, 0.0, 0.0, 0.0)[0], 1e-12)))
+    # the fallback where the orbit gives no speed: the given mean speed, else the orbit's speed at the start
+    prior = orbit_speed_prior(controller, float(mean_speed) if mean_speed else orbit_speed_prior(controller, 1.0)(0.0))
     # lock-step, with a generous wall-clock deadline: a busy machine cannot stop the run
     report = run_loop(rig, Watched(), float(duration), deadline=1.0, handle_signals=False, initial_phi_d=prior)
     completed = bool(report.ok and rig.fall_reason is None)
