@@ -278,7 +278,7 @@ def _still_serves(emulator, solution, attempts=3):
     """A normal 0.3 s session right after an attack: the emulator is healthy.
 
     A session that a measured freeze of the machine stopped (this process's wake-up, or the
-    emulator's serving loop, late by more than the rig's 20 ms watchdog: see the soak below) is
+    emulator's serving loop, late by :data:`FREEZE` or more: see the soak below) is
     run again, ``attempts`` in all; one that stopped without such a freeze fails at once.
     """
     for _ in range(attempts):
@@ -594,8 +594,13 @@ SOAK_SESSIONS, SOAK_SECONDS = 20, 5.0
 #: emulator for 94 ms and the client for 27 ms within one 100 s soak; the rig's drive trips after
 #: 20 ms without a command, as it must, so such a session cannot complete on any protocol.
 SOAK_FREEZES_ALLOWED = 3
-#: A freeze longer than the rig's watchdog (20 ms) on either side explains a stopped session.
-FREEZE = 0.02
+#: The rig's drive trips after this long without a command (s), and the client's period (s).
+WATCHDOG, PERIOD = 0.02, 0.001
+#: A freeze on either side that leaves less than two periods of the watchdog explains a stopped
+#: session: a wake-up late by ``lateness`` leaves ``PERIOD + lateness`` between two commands, and
+#: delivery and the emulator's own sub-5 ms stalls (not subtracted from the silence) add up to one
+#: more period. Measured in CI: a client late by 18.9 ms tripped the 20 ms watchdog.
+FREEZE = WATCHDOG - 2 * PERIOD
 
 
 def _emulator_freezes(err):
@@ -627,8 +632,8 @@ def test_twenty_back_to_back_sessions_on_one_emulator(solution):
     """Run, stop and run again for minutes: every session on one ``rig emulate`` completes.
 
     A session that a measured freeze of this machine stopped (the client's own wake-up was late by
-    more than the rig's 20 ms watchdog, or the emulator reported its loop frozen that long during
-    the session) is run again at once; at most :data:`SOAK_FREEZES_ALLOWED` of them, and any
+    more than :data:`FREEZE`, within two periods of the rig's 20 ms watchdog, or the emulator
+    reported its loop frozen that long during the session) is run again at once; at most :data:`SOAK_FREEZES_ALLOWED` of them, and any
     session that stopped without such a freeze fails the test.
     """
     process, port = _emulate()
