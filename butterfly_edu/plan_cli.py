@@ -136,6 +136,10 @@ def plan_main(argv=None):
     speed.add_argument("--period", type=float, help="target time per half turn (s), > 0")
     parser.add_argument("--min-normal-force", type=float, default=0.2, help="F_n >= this * m g, in [0, 1]")
     parser.add_argument("--max-friction", type=float, default=0.7, help="|F_t| <= this * mu_eff F_n, in (0, 1]")
+    parser.add_argument("--nominal-ball", action="store_true",
+                        help="plan for the preset's own ball only; by default a preset whose ball inertia is "
+                             "uncertain (ntnu2021: J_b/(m R^2) 1.2-2.0 by its logs, 1.97 in the preset) is planned "
+                             "for the whole documented range, with the least friction use over it")
     parser.add_argument("--out", default="plan.json", help="the solution file to write (default plan.json)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     args = _parse(parser, argv)
@@ -153,7 +157,8 @@ def plan_main(argv=None):
         print(f"butterfly-edu plan: {error}", file=sys.stderr)
         return 2
 
-    from .planning import FAMILIES, PlanningError, PlanRequirements, feasible_speeds, plan_orbit
+    from .planning import (FAMILIES, PlanningError, PlanRequirements, documented_ball_inertia_range, feasible_speeds,
+                           plan_orbit, robust_requirements)
     from .robot import ButterflyRobot
     from .solution import Solution
 
@@ -166,6 +171,9 @@ def plan_main(argv=None):
     requirements = PlanRequirements(mean_speed=None if args.period else args.speed, period=args.period,
                                     min_normal_force_ratio=args.min_normal_force,
                                     max_friction_usage=args.max_friction)
+    ratio_range = None if args.nominal_ball else documented_ball_inertia_range(args.preset)
+    if ratio_range is not None:
+        requirements = robust_requirements(requirements, ratio_range)
     progress = _Progress(f"planning: {FAMILIES[args.family].display_name} constraints tried", not args.quiet)
     try:
         plan = plan_orbit(robot, args.family, requirements, progress=progress)
@@ -182,10 +190,42 @@ def plan_main(argv=None):
     solution.save(args.out)
     orbit = plan.orbit
     print(f"{args.family} constraint, parameters {np.round(plan.parameters, 5).tolist()} on {args.preset}")
-    print(f"mean speed {orbit.mean_speed:.3f} rad/s, {orbit.period:.3f} s per half turn\n")
+    print(f"mean speed {orbit.mean_speed:.3f} rad/s, {orbit.period:.3f} s per half turn")
+    if ratio_range is not None:
+        print(_robust_choice(plan, ratio_range, args.preset, robot))
+    print()
     print(margins_table(orbit.margins))
     print(f"\nwrote {args.out}")
     return 0
+
+
+def _robust_choice(plan, ratio_range, preset, robot):
+    """Why the planner chose these parameters: the worst friction use over the ball inertia range."""
+    params = robot.params
+    own = params.ball_inertia / (params.mass * params.rolling_radius**2)
+    worst_ratio, worst_use = max(plan.friction_use.items(), key=lambda item: item[1])
+    by_ratio = ", ".join(f"{_ratio_text(ratio)}: {use:.3f}" for ratio, use in plan.friction_use.items())
+    return "\n".join([
+        f"planned for ball inertia ratios {_ratio_text(ratio_range[0])}-{_ratio_text(ratio_range[1])}: "
+        f"{_parameter_text(plan)}, worst friction use {worst_use:.3f} (at ratio {_ratio_text(worst_ratio)}; "
+        f"at most {plan.requirements.max_friction_usage:g} allowed)",
+        f"  why: J_b/(m R^2) of {preset}'s ball is uncertain (documented range {_ratio_text(ratio_range[0])}-"
+        f"{_ratio_text(ratio_range[1])}, the preset's {own:.3g}); of the constraints that meet every requirement "
+        "at every ratio the planner took the one with the least worst friction use, since a light ball slips first",
+        f"  friction use by ratio: {by_ratio}",
+        "  (--nominal-ball plans for the preset's ball only)",
+    ])
+
+
+def _ratio_text(ratio):
+    """``2.0``, ``1.4``, ``1.97``: one decimal at least, as the range is documented."""
+    return f"{ratio:.1f}" if round(ratio, 1) == round(ratio, 6) else f"{ratio:.3g}"
+
+
+def _parameter_text(plan):
+    """``c = 0.0578`` for a one-parameter family, ``c = [0.1, 0.02]`` otherwise."""
+    values = np.round(plan.parameters, 5).tolist()
+    return f"c = {values[0]:g}" if len(values) == 1 else f"c = {values}"
 
 
 def _advice(speeds, family, preset):

@@ -23,7 +23,10 @@ True
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import weakref
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,6 +54,10 @@ __all__ = [
     "family_named",
     "feasible_speeds",
     "SPEED_SCAN",
+    "OBJECTIVES",
+    "BALL_INERTIA_POINTS",
+    "documented_ball_inertia_range",
+    "robust_requirements",
 ]
 
 
@@ -126,6 +133,33 @@ def fourier_constraint(coefficients, name=None, cosines=None):
     return vhc
 
 
+#: Per curve, the local geometry at the last few phi arrays asked (:func:`_points_at`).
+_POINTS = weakref.WeakKeyDictionary()
+_POINTS_KEPT = 6
+
+
+def _points_at(curve, phi):
+    """``curve.at_phi(phi)``, remembered for the last few phi arrays of each curve.
+
+    A nearly-level constraint asks for the same geometry three times per evaluation (Theta and its
+    two derivatives) and the planner asks for it on the same grid for every candidate and every
+    ball: the curve's evaluation was half of an orbit's cost. The key is the array's exact bytes.
+    """
+    phi = np.asarray(phi, dtype=float)
+    if phi.size < 16:  # scalars and short arrays: hashing would cost as much as evaluating
+        return curve.at_phi(phi)
+    kept = _POINTS.setdefault(curve, OrderedDict())
+    key = (phi.shape, hashlib.blake2b(phi.tobytes(), digest_size=16).digest())
+    point = kept.get(key)
+    if point is None:
+        point = kept[key] = curve.at_phi(phi.copy())
+        while len(kept) > _POINTS_KEPT:
+            kept.popitem(last=False)
+    else:
+        kept.move_to_end(key)
+    return point
+
+
 def tangent_angle(curve, phi):
     """Angle zeta of the ball-centre curve's tangent in frame coordinates, continuous in phi.
 
@@ -133,7 +167,7 @@ def tangent_angle(curve, phi):
     the branch with ``|zeta + phi| < pi``.
     """
     phi = np.asarray(phi, dtype=float)
-    tangent = curve.at_phi(phi).tangent
+    tangent = _points_at(curve, phi).tangent
     raw = np.arctan2(tangent[1], tangent[0])
     return -phi + np.remainder(raw + phi + np.pi, 2 * np.pi) - np.pi
 
@@ -161,13 +195,13 @@ def nearly_level_constraint(robot, c):
 
     def theta_1(phi):
         phi = np.asarray(phi, dtype=float)
-        point = curve.at_phi(phi)
+        point = _points_at(curve, phi)
         slope = c * np.sin(2 * phi)
         return 2 * c * np.cos(2 * phi) / (1 + slope**2) + point.curvature * point.s_phi
 
     def theta_2(phi):
         phi = np.asarray(phi, dtype=float)
-        point = curve.at_phi(phi)
+        point = _points_at(curve, phi)
         slope = c * np.sin(2 * phi)
         d_slope = 2 * c * np.cos(2 * phi)
         dd_slope = -4 * c * np.sin(2 * phi)
@@ -446,6 +480,13 @@ class PlanningError(ValueError):
     """No feasible orbit in the family; the message names the binding constraint and where."""
 
 
+#: The planner's objectives (:attr:`PlanRequirements.objective`).
+OBJECTIVES = {
+    "slack": "the largest smallest normalised slack of the requirements",
+    "friction": "the least friction use over the ball inertia ratios, every requirement met at each",
+}
+
+
 @dataclass(frozen=True)
 class PlanRequirements:
     """What a feasible orbit must satisfy.
@@ -475,6 +516,21 @@ class PlanRequirements:
         uncertain: the 2021 rig's logs put it near 1.24, its preset has 1.97).
         The orbit on such a ball is the one its own reduced dynamics give at
         the same mean speed. Empty by default.
+    objective : {"slack", "friction"}
+        What :func:`plan_orbit` maximises among the candidates: ``"slack"`` (default) the
+        smallest normalised slack of all requirements; ``"friction"`` the least friction use
+        over the robot's ball and every ``ball_inertia_ratios`` among the candidates that meet
+        every requirement (the smallest slack while none does). On a ball whose inertia is
+        uncertain the friction is what gives first (the light ball slips), and the smallest slack
+        also weighs alpha and the normal force: on ntnu2021 over ratios 1.2-2.0 it picks
+        c = 0.094, ``"friction"`` c = 0.056 (docs/robustness.md, session 5 and 6).
+
+    Examples
+    --------
+    >>> PlanRequirements(objective="fastest")
+    Traceback (most recent call last):
+    ...
+    butterfly_edu.planning.PlanningError: objective must be one of ['friction', 'slack'], got 'fastest'
     """
 
     mean_speed: float | None = 2.0
@@ -485,6 +541,22 @@ class PlanRequirements:
     min_speed_ratio: float = 0.25
     torque_limit: float | None = None
     ball_inertia_ratios: tuple = ()
+    objective: str = "slack"
+
+    def __post_init__(self):
+        if self.objective not in OBJECTIVES:
+            raise PlanningError(f"objective must be one of {sorted(OBJECTIVES)}, got {self.objective!r}")
+
+    def score(self, slacks):
+        """What the planner maximises for the slacks of one candidate (see ``objective``).
+
+        Negative exactly when some requirement is violated, so a feasible candidate always
+        scores above an infeasible one.
+        """
+        smallest = min(v[0] for v in slacks.values())
+        if self.objective == "slack" or smallest < 0:
+            return smallest
+        return slacks["friction"][0]
 
     def target_speed(self):
         if self.period is not None:
@@ -599,24 +671,60 @@ class Plan:
     orbit: PeriodicOrbit
     requirements: PlanRequirements
     slacks: dict
+    #: ``{J_b / (m R^2): max |F_t| / (mu_eff F_n)}`` of the robot's own ball and of every
+    #: ``requirements.ball_inertia_ratios``, each on its own orbit of the constraint.
+    friction_use: dict = field(default_factory=dict)
 
 
-def _evaluate(robot, family, parameters, speed, requirements):
+#: Time samples of the orbits a search only scores (their margins are on the phi grid).
+_SCORING_TIME_SAMPLES = 16
+
+
+def _ball_variants(robot, ratios):
+    """``{ratio: robot with that J_b / (m R^2)}``, built once per plan (each build fits the curve again)."""
+    params = robot.params
+    return {float(ratio): type(robot)(params.replace(ball_inertia=float(ratio) * params.mass * params.rolling_radius**2))
+            for ratio in ratios}
+
+
+def _own_ratio(robot):
+    params = robot.params
+    return float(params.ball_inertia / (params.mass * params.rolling_radius**2))
+
+
+def _evaluate(robot, family, parameters, speed, requirements, variants=None, friction_use=None,
+              feasibility_first=False, time_samples=1001):
+    """The orbit, the slacks (worst over the ball variants) and an error message, or None.
+
+    The margins are taken on the orbit's phi grid, so ``time_samples`` (of the returned orbit's
+    time series) does not change them: a search that only scores candidates asks for few.
+
+    ``friction_use``, a dict, receives each ball's largest friction use when given. With
+    ``feasibility_first`` the other balls are not tried once a requirement is violated: the
+    slacks are then those found so far, still negative, which is all a search that prefers any
+    feasible candidate to every infeasible one needs.
+    """
     try:
         vhc = FAMILIES[family](robot, parameters)
-        orbit = periodic_orbit(robot, vhc, mean_speed=speed)
+        orbit = periodic_orbit(robot, vhc, mean_speed=speed, time_samples=time_samples)
     except (NoPeriodicOrbitError, ValueError) as error:
         return None, {"orbit": (-1.0, float("nan"))}, str(error)
     slacks = requirements.slacks(orbit, robot)
-    params = robot.params
-    for ratio in requirements.ball_inertia_ratios:
+    if friction_use is not None:
+        friction_use[_own_ratio(robot)] = orbit.margins["max_friction_usage"]
+    if variants is None:
+        variants = _ball_variants(robot, requirements.ball_inertia_ratios)
+    for ratio, other in variants.items():
         # The same constraint with another ball: the worst slack of each requirement counts.
-        other = type(robot)(params.replace(ball_inertia=float(ratio) * params.mass * params.rolling_radius**2))
+        if feasibility_first and min(v[0] for v in slacks.values()) < 0:
+            break
         try:
-            other_slacks = requirements.slacks(periodic_orbit(other, vhc, mean_speed=speed), other)
+            other_orbit = periodic_orbit(other, vhc, mean_speed=speed, time_samples=_SCORING_TIME_SAMPLES)
         except (NoPeriodicOrbitError, ValueError) as error:
             return None, {"orbit": (-1.0, float("nan"))}, f"with J_b/(m R^2) = {ratio:g}: {error}"
-        for name, (slack, where) in other_slacks.items():
+        if friction_use is not None:
+            friction_use[ratio] = other_orbit.margins["max_friction_usage"]
+        for name, (slack, where) in requirements.slacks(other_orbit, other).items():
             if slack < slacks[name][0]:
                 slacks[name] = (slack, where)
     return orbit, slacks, None
@@ -677,11 +785,13 @@ def feasible_speeds(robot, family="nearly_level", requirements=None, speeds=None
     first = "sinusoidal" if family.harmonics else family.name
     speeds = SPEED_SCAN if speeds is None else np.sort(np.asarray(speeds, dtype=float))
     grid = np.linspace(family.bounds[0], family.bounds[1], scan)
+    variants = _ball_variants(robot, requirements.ball_inertia_ratios)
     found = []
     for done, speed in enumerate(speeds, 1):
         wanted = replace(requirements, mean_speed=float(speed), period=None)
         for c in grid:
-            orbit, slacks, _ = _evaluate(robot, first, (c,), float(speed), wanted)
+            orbit, slacks, _ = _evaluate(robot, first, (c,), float(speed), wanted, variants, feasibility_first=True,
+                                         time_samples=_SCORING_TIME_SAMPLES)
             if orbit is not None and min(v[0] for v in slacks.values()) >= 0:
                 found.append(float(speed))
                 break
@@ -695,8 +805,9 @@ def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, ter
 
     The orbit's speed is set to the target (these families are conservative:
     every orbit is periodic, see :func:`periodic_orbit`); the family's
-    parameters are chosen to maximise the smallest normalised slack of the
-    requirements. One-parameter families are scanned and then refined;
+    parameters are chosen to maximise the requirements' objective
+    (:attr:`PlanRequirements.objective`: by default the smallest normalised slack of the
+    requirements). One-parameter families are scanned and then refined;
     ``fourier`` starts from the best sinusoidal ``c_1`` and adds ``terms - 1``
     harmonics by Nelder-Mead.
 
@@ -734,8 +845,15 @@ def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, ter
     # A family with harmonics starts from the sinusoidal family's best first parameter.
     first = "sinusoidal" if FAMILIES[family].harmonics else family
 
+    variants = _ball_variants(robot, requirements.ball_inertia_ratios)
+
+    # The "friction" objective ranks every feasible candidate above every infeasible one.
+    feasibility_first = requirements.objective == "friction"
+
     def worst(parameters, family=family):
-        return min(v[0] for v in _evaluate(robot, family, parameters, speed, requirements)[1].values())
+        return requirements.score(_evaluate(robot, family, parameters, speed, requirements, variants,
+                                            feasibility_first=feasibility_first,
+                                            time_samples=_SCORING_TIME_SAMPLES)[1])
 
     grid = np.linspace(bounds[0], bounds[1], scan)
     scores = []
@@ -756,7 +874,8 @@ def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, ter
             parameters = tuple(float(v) for v in result.x)
         else:
             parameters = tuple(float(v) for v in start)
-    orbit, slacks, error = _evaluate(robot, family, parameters, speed, requirements)
+    friction_use = {}
+    orbit, slacks, error = _evaluate(robot, family, parameters, speed, requirements, variants, friction_use)
     if orbit is None or min(v[0] for v in slacks.values()) < 0:
         if orbit is None:
             raise PlanningError(f"no {family} constraint gives a periodic orbit at {speed:g} rad/s: {error}")
@@ -770,4 +889,60 @@ def plan_orbit(robot, family="nearly_level", requirements=None, bounds=None, ter
             f"{np.round(parameters, 5).tolist()} {_violation(name, orbit.margins, requirements, robot)}, "
             f"so they violate the {name} requirement at phi = {where:.3f} rad"
         )
-    return Plan(family, tuple(parameters), orbit, requirements, slacks)
+    return Plan(family, tuple(parameters), orbit, requirements, slacks, dict(sorted(friction_use.items())))
+
+
+#: How many ball inertia ratios, evenly spaced over a documented range with its ends,
+#: :func:`robust_requirements` asks a plan to meet (the friction use is not monotonic in the ratio
+#: for every constraint: on ntnu2021 c = 0.04 needs more at 1.6 than at 2.0).
+BALL_INERTIA_POINTS = 5
+
+
+def documented_ball_inertia_range(preset):
+    """The documented range of a preset's ball inertia ratio ``J_b / (m R^2)``, or None.
+
+    None when the preset's own value is trusted (icra2015). For ntnu2021 it is the range the
+    pre-flight's Monte Carlo draws from (:data:`butterfly_edu.rig.preflight.BALL_INERTIA_RATIO_RANGE`):
+    the rig's logs put the ratio near 1.24, the preset has 1.97 (docs/conventions.md).
+
+    Examples
+    --------
+    >>> documented_ball_inertia_range("ntnu2021"), documented_ball_inertia_range("icra2015")
+    ((1.2, 2.0), None)
+    """
+    if preset == "ntnu2021":
+        from .rig.preflight import BALL_INERTIA_RATIO_RANGE  # one range for the planner and the pre-flight
+
+        return tuple(float(v) for v in BALL_INERTIA_RATIO_RANGE)
+    return None
+
+
+def robust_requirements(requirements, ratio_range, points=BALL_INERTIA_POINTS):
+    """``requirements`` met over a whole range of ball inertia ratios, with the least friction use.
+
+    Parameters
+    ----------
+    requirements : PlanRequirements
+    ratio_range : (float, float)
+        ``(low, high)`` of ``J_b / (m R^2)``, e.g. :func:`documented_ball_inertia_range`'s.
+    points : int
+        Ratios checked, evenly spaced with both ends.
+
+    Returns
+    -------
+    PlanRequirements
+        With ``ball_inertia_ratios`` over the range and ``objective="friction"``.
+
+    Examples
+    --------
+    >>> robust = robust_requirements(PlanRequirements(mean_speed=2.0), (1.2, 2.0))
+    >>> [round(v, 2) for v in robust.ball_inertia_ratios], robust.objective
+    ([1.2, 1.4, 1.6, 1.8, 2.0], 'friction')
+    """
+    from dataclasses import replace
+
+    low, high = (float(v) for v in ratio_range)
+    if not (0 < low <= high and np.isfinite(high)):
+        raise PlanningError(f"a ball inertia range must be 0 < low <= high, got {ratio_range!r}")
+    ratios = tuple(float(v) for v in np.linspace(low, high, max(int(points), 2 if high > low else 1)))
+    return replace(requirements, ball_inertia_ratios=ratios, objective="friction")
