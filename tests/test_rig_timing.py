@@ -140,8 +140,11 @@ def test_orbit_speed_prior_is_the_orbits_speed(solution):
 
 @pytest.fixture(scope="module")
 def ntnu_reference():
-    """The lab's reference orbit (nearly level, c = 0.0096 as ``plan --preset ntnu2021 --speed 2.0``
-    prints) and its default controller, without the 1-3 min planner."""
+    """The ntnu2021 reference orbit (nearly level, c = 0.0096, as ``plan --preset ntnu2021 --speed 2.0
+    --nominal-ball`` prints: the preset's ball only; the plan command's default for ntnu2021 is now the
+    robust plan for ball inertia ratios 1.2-2.0, c ~ 0.056) and its default controller, without the
+    plan command. The test below is about this orbit: its start runs at 2.70 rad/s, far from the mean
+    speed; on the robust plan the old prior's start holds (checked in session 6)."""
     import butterfly_edu as be
     from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
     from butterfly_edu.solution import Solution
