@@ -17,7 +17,9 @@ in a class, and the ratio shows the steady cost per submission (the target is st
 Each row also gives the two parts of the time (nbgrader's run, whose kernel records the
 answers, and the re-check that scores them) and the CPU seconds of both variants (best of
 the runs, every process counted where :mod:`grading_measure` can): their ratio does not
-depend on what else the machine runs. The load average is printed before and after; the
+depend on what else the machine runs. The course copy's call-graph cache of the re-check is built
+before the timed runs (:func:`warm_graph_cache`), as any grading after the first one since the
+library changed finds it. The load average is printed before and after; the
 last line is the verdict (every assignment within the target by wall time).
 """
 from __future__ import annotations
@@ -69,7 +71,24 @@ def prepare(workdir, assignment, students=1):
             folder.mkdir(parents=True)
             nbformat.write(notebook, folder / f"{name}.ipynb")
             shutil.copyfile(course / "source" / assignment / "course_checks.py", folder / "course_checks.py")
+    warm_graph_cache(course)
     return course, trivial
+
+
+def warm_graph_cache(course):
+    """Build the course's call-graph cache, as the first grading after a library change leaves it.
+
+    Every later re-check reads it; without this the first timed run would pay the build (about 0.5 s
+    of CPU) and the second not, so best-of-runs would hide that difference instead of stating it.
+    """
+    from butterfly_grading.library_calls import call_graph, use_graph_cache
+    from butterfly_grading.rescore import graph_cache_folder
+
+    use_graph_cache(graph_cache_folder(course))
+    try:
+        call_graph()
+    finally:
+        use_graph_cache(None)
 
 
 def _nbgrader(course, *args):

@@ -50,7 +50,7 @@ from .course import STATE_DIRS, Course, GradingError, release, submission_scores
 from .kernel import KERNEL_NAME, client_arguments, grading_environment, install_grading_kernel
 from .options import Options
 from .protocol import records_path
-from .rescore import trusted_points, verify_batch, write_trusted_messages
+from .rescore import graph_cache_folder, trusted_points, verify_batch, write_trusted_messages
 from .results import AutogradeResult, EarlierSubmission, SubmissionResult
 from .verify import expected_items
 from .worker import ChannelError, Worker, kill_descendants
@@ -369,7 +369,8 @@ def autograde(course, assignment, students=None, options=None):
         results.sort(key=lambda r: r.student)
         # the trusted scores, always: nbgrader's in-kernel result is only a preview (options.verify is ignored)
         jobs = max(1, options.jobs)
-        results = verify_batch(template, results, max(300, 30 * -(-len(results) // jobs)), options.memory_mb, jobs)
+        results = verify_batch(template, results, max(300, 30 * -(-len(results) // jobs)), options.memory_mb, jobs,
+                               cache_folder=graph_cache_folder(course.root))  # the real course's: it outlives the copy
         return AutogradeResult(assignment, tuple(merge(course, assignment, results, reset_manual=options.reset_manual)))
     finally:
         for worker in workers:

@@ -92,8 +92,8 @@ import types
 from collections import namedtuple
 from pathlib import Path
 
-__all__ = ["LIBRARY", "MAX_RECORDED", "COURSE_MODULES", "CallRecorder", "install", "uninstall", "recorded_calls", "active_recorder", "snapshot",
-           "mark_test_cell", "call_answer", "derived_forbidden_set", "grouped_by_module",
+__all__ = ["LIBRARY", "MAX_RECORDED", "COURSE_MODULES", "CallRecorder", "install", "uninstall", "recorded_calls",
+           "active_recorder", "snapshot", "GRAPH_CACHE_FILE", "use_graph_cache", "source_digest", "mark_test_cell", "call_answer", "derived_forbidden_set", "grouped_by_module",
            "load_ipython_extension", "unload_ipython_extension", "call_graph", "forbidden_set", "reaching_path",
            "public_names",
            "Finding", "judge", "calls_from_record", "CallRecordError"]
@@ -900,10 +900,100 @@ def _merged(first, second):
     return merged
 
 
+#: The file, in a trusted cache folder (:func:`use_graph_cache`), that keeps the call graph between interpreters.
+GRAPH_CACHE_FILE = "library_call_graph.json"
+GRAPH_CACHE_FORMAT = 1
+_GRAPH_CACHE = {}
+
+
+def use_graph_cache(folder):
+    """Keep the call graph of the library in ``folder`` (None: never), for every later :func:`call_graph` here.
+
+    Building the graph parses the whole library (about 0.5 s of CPU, every fresh interpreter
+    of the trusted re-check). The file is keyed by :func:`source_digest` (the library's sources
+    and this module's own), and sealed by a digest of its content: a file with another key
+    (the library or this code changed), a broken seal, or any other form is ignored and
+    rewritten, so it can only ever hold the graph that parsing would give. It is trusted-side
+    data: the folder must be one no student code can write (the course's grading state, which
+    the sandbox never sees), never a submission's.
+    """
+    _GRAPH_CACHE["folder"] = Path(folder) if folder is not None else None
+    _call_graph_cached.cache_clear()
+    derived_forbidden_set.cache_clear()
+
+
+def source_digest(root=None):
+    """sha256 of what the call graph is derived from: every library source file (path and bytes) and this module."""
+    import hashlib
+
+    root = Path(root) if root else _library_root()
+    digest = hashlib.sha256(f"{GRAPH_CACHE_FORMAT} {sys.version}".encode())
+    digest.update(Path(__file__).read_bytes())
+    for path in sorted(root.rglob("*.py")):
+        if "__pycache__" in path.parts:
+            continue
+        digest.update(str(path.relative_to(root)).encode() + b"\0")
+        digest.update(path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def _graph_seal(key, edges):
+    import hashlib
+    import json
+
+    return hashlib.sha256((key + json.dumps(edges, sort_keys=True)).encode()).hexdigest()
+
+
+def _read_graph_cache(path, key):
+    """The graph in the cache file if it is this key's and intact, else None (never an error)."""
+    import json
+
+    try:
+        if path.stat().st_size > 20 * 2 ** 20:
+            return None
+        data = json.loads(path.read_text(encoding="utf-8"))
+        edges = data["edges"]
+        if (data.get("format") != GRAPH_CACHE_FORMAT or data.get("key") != key or not isinstance(edges, dict)
+                or data.get("seal") != _graph_seal(key, edges)):
+            return None
+        if not all(isinstance(n, str) and isinstance(c, list) and all(isinstance(x, str) for x in c)
+                   for n, c in edges.items()):
+            return None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return {name: frozenset(callees) for name, callees in edges.items()}
+
+
+def _write_graph_cache(path, key, graph):
+    """Write the cache file atomically (a concurrent re-check reads the old file or the new one, never half)."""
+    import json
+    import os
+    import tempfile
+
+    edges = {name: sorted(callees) for name, callees in sorted(graph.items())}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(prefix=".graph-", dir=path.parent)
+        with os.fdopen(handle, "w", encoding="utf-8") as out:
+            json.dump({"format": GRAPH_CACHE_FORMAT, "key": key, "seal": _graph_seal(key, edges), "edges": edges}, out)
+        os.replace(temporary, path)
+    except OSError:  # a read-only course still grades, it only builds the graph each time
+        pass
+
+
 @functools.lru_cache(maxsize=4)
 def _call_graph_cached(root):
+    folder = _GRAPH_CACHE.get("folder")
+    key = source_digest(root) if folder is not None else None
+    if folder is not None:
+        cached = _read_graph_cache(folder / GRAPH_CACHE_FILE, key)
+        if cached is not None:
+            return cached
     graph = _Graph(Path(root))
-    return {name: frozenset(graph.edges(name)) for name in graph.nodes}
+    edges = {name: frozenset(graph.edges(name)) for name in graph.nodes}
+    if folder is not None:
+        _write_graph_cache(folder / GRAPH_CACHE_FILE, key, edges)
+    return edges
 
 
 def call_graph(root=None):
@@ -911,7 +1001,8 @@ def call_graph(root=None):
 
     Callables are named as the recorder names them: ``butterfly_edu.reduced.alpha_beta_gamma``,
     ``butterfly_edu.reduced.ReducedDynamics.coefficients``, and a class's own name for its
-    construction (``butterfly_edu.robot.ButterflyRobot``).
+    construction (``butterfly_edu.robot.ButterflyRobot``). Read from the trusted cache of
+    :func:`use_graph_cache` when one is set and fresh.
     """
     return _call_graph_cached(str(Path(root) if root else _library_root()))
 

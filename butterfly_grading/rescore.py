@@ -33,18 +33,27 @@ import nbformat
 
 from .course import Course, GradingError, submission_scores
 from .kernel import grading_environment
-from .protocol import master_folder, records_path
+from .protocol import master_folder, records_path, state_folder
 from .results import ResultFormatError, ScoreChange, SubmissionResult, TrustedCheck, VerifyResult
 from .verify import NO_RECORD, expected_items
 
-__all__ = ["verify_batch", "compare", "trusted_points", "write_trusted_messages", "verify"]
+__all__ = ["graph_cache_folder", "verify_batch", "compare", "trusted_points", "write_trusted_messages", "verify"]
 
 
-def _run_verifier(course_root, manifest_file, timeout, memory_mb):
+def graph_cache_folder(course_root):
+    """Where the trusted re-check keeps the library's call graph: the course's grading state (``grading/cache``).
+
+    The sandbox never sees the course folder, so no student code can write there.
+    """
+    return state_folder(course_root) / "cache"
+
+
+def _run_verifier(course_root, manifest_file, timeout, memory_mb, cache_folder=None):
     """The verdicts of a batch (``verify --batch``) from a fresh interpreter, or raises GradingError.
 
     The interpreter runs the course's checks on the records: it never ran student code, its
-    memory is limited and its input is data parsed strictly (:mod:`.records`).
+    memory is limited and its input is data parsed strictly (:mod:`.records`). ``cache_folder``
+    (default: :func:`graph_cache_folder` of ``course_root``) keeps its call graph of the library.
     """
     def limits():
         import resource
@@ -56,8 +65,9 @@ def _run_verifier(course_root, manifest_file, timeout, memory_mb):
     env["PYTHONWARNINGS"] = "ignore"
     env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1])] + [p for p in [env.get("PYTHONPATH")] if p])
     try:
+        cache_folder = graph_cache_folder(course_root) if cache_folder is None else cache_folder
         result = subprocess.run([sys.executable, "-m", "butterfly_grading.verify", str(course_root), "--batch",
-                                 str(manifest_file)],
+                                 str(manifest_file), "--graph-cache", str(cache_folder)],
                                 capture_output=True, text=True, env=env, timeout=timeout, preexec_fn=limits,
                                 cwd=tempfile.gettempdir())
     except subprocess.TimeoutExpired as error:
@@ -83,7 +93,7 @@ def _checks_of(verdict):
             for grade_id, check in verdict.items()}
 
 
-def verify_batch(course_root, results, timeout, memory_mb, jobs=1, notebooks=None):
+def verify_batch(course_root, results, timeout, memory_mb, jobs=1, notebooks=None, cache_folder=None):
     """Score every result from its answer records in fresh interpreters; returns the results with ``trusted``.
 
     ``trusted`` becomes ``{"<notebook>/<grade_id>": TrustedCheck}`` for every hidden test of the
@@ -105,6 +115,9 @@ def verify_batch(course_root, results, timeout, memory_mb, jobs=1, notebooks=Non
         How many interpreters at a time.
     notebooks : dict, optional
         ``{assignment: [notebook, ...]}``; default: read from the masters.
+    cache_folder : Path, optional
+        The trusted folder of the call-graph cache; default: :func:`graph_cache_folder` of ``course_root``
+        (autograde passes the real course's, since it scores in a private copy).
 
     Returns
     -------
@@ -117,14 +130,14 @@ def verify_batch(course_root, results, timeout, memory_mb, jobs=1, notebooks=Non
     scored = list(results)
     with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(chunks))) as pool:
         done = pool.map(lambda item: _verify_chunk(course_root, [results[i] for i in item[1]], item[0], timeout,
-                                                   memory_mb, notebooks), enumerate(chunks))
+                                                   memory_mb, notebooks, cache_folder), enumerate(chunks))
         for chunk, chunk_results in zip(chunks, done):
             for position, result in zip(chunk, chunk_results):
                 scored[position] = result
     return scored
 
 
-def _verify_chunk(course_root, results, index, timeout, memory_mb, notebooks=None):
+def _verify_chunk(course_root, results, index, timeout, memory_mb, notebooks=None, cache_folder=None):
     course_root = Path(course_root)
     if notebooks is None:
         notebooks = {r.assignment: sorted(p.stem for p in master_folder(course_root, r.assignment).glob("*.ipynb"))
@@ -137,7 +150,7 @@ def _verify_chunk(course_root, results, index, timeout, memory_mb, notebooks=Non
     manifest_file = Path(tempfile.mkdtemp(prefix="butterfly-verify-")) / f"manifest-{index}.json"
     manifest_file.write_text(json.dumps(manifest))
     try:
-        verified = _run_verifier(course_root, manifest_file, timeout, memory_mb)
+        verified = _run_verifier(course_root, manifest_file, timeout, memory_mb, cache_folder)
     except GradingError as error:
         verified = {key: {"error": str(error)} for key in manifest}
     finally:

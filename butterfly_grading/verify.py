@@ -1,7 +1,7 @@
 """The trusted score: the course's checks run on the answer records, in a fresh interpreter.
 
     python -m butterfly_grading.verify COURSE RECORDS.json ASSIGNMENT NOTEBOOK [--module checks.items]
-    python -m butterfly_grading.verify COURSE --batch MANIFEST.json
+    python -m butterfly_grading.verify COURSE --batch MANIFEST.json [--graph-cache FOLDER]
         # MANIFEST: {"key": {"records": "records.json" or null, "assignment": ..., "notebook": ...}, ...}
 
 prints ``{grade_id: {"item", "score", "message"[, "note"]}}`` (batch: ``{key: {...}}``) as JSON.
@@ -17,6 +17,8 @@ The anti-copy rule is judged here, before an item's check: ``checks.items.forbid
 source) against the calls into ``butterfly_edu`` that the record says student code made
 (:func:`butterfly_grading.library_calls.judge`, test cells excluded). A hit scores 0 with a message
 naming the call and its cell and line; a record without recorded calls is scored and noted.
+With ``--graph-cache FOLDER`` the library's call graph is read from (or built once into) that
+trusted folder (:func:`butterfly_grading.library_calls.use_graph_cache`).
 
 Examples
 --------
@@ -37,7 +39,7 @@ import sys
 import tempfile
 import warnings
 
-from .library_calls import judge
+from .library_calls import judge, use_graph_cache
 from .records import RecordError, decode, library_calls_of
 from .protocol import CHECKS_MODULE, HIDDEN_CALLS_MODULE, hidden_item, master_folder, spec_path
 from .recorder import MAX_FILE_BYTES, input_key
@@ -226,6 +228,10 @@ def main(argv=None):
     if "--module" in argv:
         i = argv.index("--module")
         module = argv[i + 1]
+        del argv[i:i + 2]
+    if "--graph-cache" in argv:  # a trusted folder of the instructor's (rescore passes the course's grading state)
+        i = argv.index("--graph-cache")
+        use_graph_cache(argv[i + 1])
         del argv[i:i + 2]
     batch = "--batch" in argv
     if batch:
