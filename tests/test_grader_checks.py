@@ -335,18 +335,24 @@ def test_the_visible_coordinate_test_catches_a_sign_slip_and_a_missing_period_re
 
 
 def test_precomputed_references_are_fresh_and_equal_the_derivation():
-    """The srepr file that spares each grading kernel the derivation holds exactly the derived terms."""
+    """The file that spares each re-check the derivation is read (not derived again) and holds exactly the derived terms."""
     import json
 
     assert json.loads(ref.PRECOMPUTED_FILE.read_text())["key"] == ref.precomputed_key(), (
         "grader/checks/precomputed_references.json is stale: run python grader/build_sources.py")
     for terms in ref.PRECOMPUTED:
-        loaded, derived = vars(terms()), vars(terms.build())
+        stored = ref.stored_terms(terms.__name__)  # read from the file by the strict parser, not derived again
+        assert stored is not None, terms.__name__
+        loaded, derived = vars(stored), vars(terms.build())
         assert loaded.keys() == derived.keys()
         for name in derived:  # rebuilding distributes -1 over sums, so compare the difference
             difference = sp.expand(loaded[name] - derived[name])
             assert difference == (sp.zeros(*difference.shape) if hasattr(difference, "shape") else 0), (
                 terms.__name__, name)
+    # the non-polar curves' geometry: the stored values are the exact derivation's, to the last bit
+    for curve in (c for c in ref.HIDDEN_CURVES if not ref.is_polar(c)):
+        stored, derived = ref._stored_geometry(curve), ref._sympy_geometry(curve)
+        assert stored is not None and all(np.array_equal(stored[n], derived[n]) for n in derived), curve
 
 
 # -- fairness: hidden cases vary what the task leaves free ------------------------------------

@@ -109,12 +109,13 @@ def library_geometry(curve):
     """Tangent, normal, curvature, rho, ds/dp and world position on HIDDEN_P.
 
     Polar curves: from the library's numerics (``edge_geometry``, ``BallCurve``). Non-polar ones, which
-    the library cannot represent: the reference formulas above evaluated exactly by sympy;
+    the library cannot represent: the reference formulas above evaluated exactly by sympy (about 0.3 s
+    per curve, so the values are read from the precomputed file when it is fresh);
     ``tests/test_grader_checks.py`` proves those equal to closed forms (ellipse) and to finite
-    differences of the curve (egg).
+    differences of the curve (egg), and the stored values equal to the derivation.
     """
     if not is_polar(curve):
-        return _sympy_geometry(curve)
+        return _stored_geometry(curve) or _sympy_geometry(curve)
     from butterfly_edu.geometry import BallCurve, CosineSeries, edge_geometry  # scipy: only when needed
 
     profile = CosineSeries(curve)
@@ -128,6 +129,35 @@ def library_geometry(curve):
         "unit_tangent": edge.tangent, "outward_normal": edge.normal, "signed_curvature": edge.curvature,
         "ball_centre": point.rho, "centre_speed": point.s_p, "ball_position": world,
     }
+
+
+#: The quantities of :func:`library_geometry`, and which of them are 2-vectors.
+GEOMETRY_NAMES = ("unit_tangent", "outward_normal", "signed_curvature", "ball_centre", "centre_speed", "ball_position")
+VECTOR_NAMES = ("unit_tangent", "outward_normal", "ball_centre", "ball_position")
+
+
+def _stored_geometry(curve):
+    """The precomputed values of :func:`_sympy_geometry` for ``curve``, or None (no fresh, well-formed entry)."""
+    stored = _precomputed_section("curve_geometry").get(repr(curve))
+    if not isinstance(stored, dict) or set(stored) != set(GEOMETRY_NAMES):
+        return None
+    values = {}
+    for name in GEOMETRY_NAMES:
+        try:
+            value = np.array(stored[name], dtype=float)
+        except (TypeError, ValueError):
+            return None
+        shape = (2, len(HIDDEN_P)) if name in VECTOR_NAMES else (len(HIDDEN_P),)
+        if value.shape != shape or not np.all(np.isfinite(value)):
+            return None
+        values[name] = value
+    return values
+
+
+def curve_geometry_values():
+    """``{repr(curve): {name: nested list}}`` of every non-polar hidden curve, derived afresh (for the file)."""
+    return {repr(curve): {name: value.tolist() for name, value in _sympy_geometry(curve).items()}
+            for curve in HIDDEN_CURVES if not is_polar(curve)}
 
 
 def _sympy_geometry(curve):
@@ -163,9 +193,10 @@ def icra2015_lengths():
 
 
 # -- precomputed symbolic references ---------------------------------------------------------
-#: ``srepr`` of the symbolic references, written by ``build_sources.py``: every grading kernel
-#: would otherwise spend ~1 s deriving them again. Used only when its key matches this file,
-#: the library's symbolic module and sympy's version; otherwise the references are derived.
+#: The symbolic references (as record-format trees) and the exact values of the non-polar hidden curves' geometry,
+#: written by ``build_sources.py``: every grading kernel and re-check would otherwise spend ~1 s deriving
+#: them again. Used only when its key matches this file, the library's symbolic module and sympy's
+#: version; otherwise the references are derived.
 PRECOMPUTED_FILE = Path(__file__).with_name("precomputed_references.json")
 _PRECOMPUTED = {}
 
@@ -180,14 +211,35 @@ def precomputed_key():
     return digest.hexdigest()
 
 
-def _load_precomputed():
+def _precomputed_section(section):
+    """One section of the precomputed file (``terms``, ``curve_geometry``) if the file is fresh, else ``{}``."""
     if "data" not in _PRECOMPUTED:
         try:
             data = json.loads(PRECOMPUTED_FILE.read_text())
-            _PRECOMPUTED["data"] = data["terms"] if data.get("key") == precomputed_key() else {}
+            _PRECOMPUTED["data"] = data if isinstance(data, dict) and data.get("key") == precomputed_key() else {}
         except (OSError, ValueError, KeyError, TypeError):
             _PRECOMPUTED["data"] = {}
-    return _PRECOMPUTED["data"]
+    found = _PRECOMPUTED["data"].get(section)
+    return found if isinstance(found, dict) else {}
+
+
+def stored_terms(name):
+    """The precomputed namespace ``name`` from the file, or None (not fresh, not there, or not in the record format).
+
+    The file holds each sympy object as a tree of :mod:`butterfly_grading.records`, which its whitelist
+    parser rebuilds without evaluating any text (0.06 s for ``lecture_terms``, whose derivation takes 0.8 s).
+    """
+    stored = _precomputed_section("terms").get(name)
+    if not isinstance(stored, dict) or not stored:
+        return None
+    try:
+        from butterfly_grading.records import RecordError, decode
+    except ImportError:  # no strict parser here: derive, never evaluate the file's content
+        return None
+    try:
+        return SimpleNamespace(**{field: decode(tree, path=f"{name}.{field}") for field, tree in stored.items()})
+    except RecordError:
+        return None
 
 
 def precomputed(build):
@@ -195,18 +247,8 @@ def precomputed(build):
 
     @lru_cache(maxsize=None)
     def terms():
-        try:
-            from butterfly_grading.recorder import _safe_sympy  # only sympy calls, never arbitrary code
-        except ImportError:  # no safe loader of srepr text: derive (about 1 s), never evaluate the text
-            return build()
-
-        stored = _load_precomputed().get(build.__name__)
-        if stored:
-            try:
-                return SimpleNamespace(**{name: _safe_sympy(text) for name, text in stored.items()})
-            except (ValueError, SyntaxError, TypeError):
-                pass
-        return build()
+        stored = stored_terms(build.__name__)
+        return stored if stored is not None else build()
 
     terms.build = build
     terms.__doc__, terms.__name__ = build.__doc__, build.__name__
@@ -215,8 +257,11 @@ def precomputed(build):
 
 def write_precomputed(path=PRECOMPUTED_FILE):
     """Derive every precomputed reference afresh and write them (called by ``build_sources.py``)."""
-    terms = {f.__name__: {name: sp.srepr(value) for name, value in vars(f.build()).items()} for f in PRECOMPUTED}
-    Path(path).write_text(json.dumps({"key": precomputed_key(), "terms": terms}, indent=0, sort_keys=True) + "\n")
+    from butterfly_grading.records import encode
+
+    terms = {f.__name__: {name: encode(value) for name, value in vars(f.build()).items()} for f in PRECOMPUTED}
+    Path(path).write_text(json.dumps({"key": precomputed_key(), "terms": terms, "curve_geometry": curve_geometry_values()},
+                                     indent=0, sort_keys=True) + "\n")
     return Path(path)
 
 

@@ -10,6 +10,7 @@ plan at 2.5 rad/s or more, judged by all of them at once. The requirements' numb
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -34,23 +35,43 @@ FORCES = ("butterfly_edu.terms.contact_force_terms", "butterfly_edu.robot.Butter
 ORBIT_TOOL = ("butterfly_edu.planning.periodic_orbit",)
 
 
-def _requirements():
+@functools.lru_cache(maxsize=None)
+def _required():
+    """``PlanRequirements()``, read at the first a5 check: importing the planner (scipy's splines, about 0.5 s)
+    would otherwise be paid by every re-check of every assignment, since the registry loads all checks."""
     from butterfly_edu.planning import PlanRequirements
 
     return PlanRequirements()
 
 
-REQUIRED = _requirements()
-#: The requirements of assignment 5 (the defaults of butterfly_edu.planning.PlanRequirements).
-MIN_ALPHA_RATIO, MIN_NORMAL_FORCE_RATIO, MAX_FRICTION_USAGE, MIN_SPEED_RATIO = (
-    REQUIRED.min_alpha_ratio, REQUIRED.min_normal_force_ratio, REQUIRED.max_friction_usage, REQUIRED.min_speed_ratio)
+#: The module's lazy attributes (:func:`__getattr__`): the requirements and the messages that state their numbers.
+_LIMITS = {"MIN_ALPHA_RATIO": "min_alpha_ratio", "MIN_NORMAL_FORCE_RATIO": "min_normal_force_ratio",
+           "MAX_FRICTION_USAGE": "max_friction_usage", "MIN_SPEED_RATIO": "min_speed_ratio"}
+_MESSAGES = {
+    "NORMAL_FORCE_MESSAGE": lambda r: f"the frame does not press the ball hard enough: F_n falls below "
+                                      f"{r.min_normal_force_ratio:g} m g on the orbit",
+    "FRICTION_MESSAGE": lambda r: f"the ball would slip: |F_t| exceeds {r.max_friction_usage:g} mu_eff F_n somewhere "
+                                  "on the orbit",
+    "SPEED_MESSAGE": lambda r: f"the ball all but stops: phi_d falls below {r.min_speed_ratio:g} of the mean speed on "
+                               "the orbit",
+}
+
+
+def __getattr__(name):
+    """``REQUIRED``, ``MIN_ALPHA_RATIO``, ... and the messages naming them: ``PlanRequirements()``' defaults."""
+    if name == "REQUIRED":
+        return _required()
+    if name in _LIMITS:
+        return getattr(_required(), _LIMITS[name])
+    if name in _MESSAGES:
+        return _MESSAGES[name](_required())
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 ALPHA_MESSAGE = "alpha comes too close to zero on the orbit (the reduced dynamics are nearly singular)"
 CLOSURE_MESSAGE = ("the motion is not a closed orbit: after a half turn phi_d does not return to its start, "
                    "so the speed drifts from turn to turn")
-NORMAL_FORCE_MESSAGE = f"the frame does not press the ball hard enough: F_n falls below {MIN_NORMAL_FORCE_RATIO:g} m g on the orbit"
-FRICTION_MESSAGE = f"the ball would slip: |F_t| exceeds {MAX_FRICTION_USAGE:g} mu_eff F_n somewhere on the orbit"
 TORQUE_MESSAGE = "the motor cannot deliver the nominal torque: it exceeds the preset's torque limit"
-SPEED_MESSAGE = f"the ball all but stops: phi_d falls below {MIN_SPEED_RATIO:g} of the mean speed on the orbit"
 
 
 def _choice(servo_choice, name="servo_choice"):
@@ -107,24 +128,31 @@ def _describe_closure(m):
             "allowed")
 
 
-#: The six requirements: item, passes(motion), message, describe(motion). The order is the report's.
+#: The six requirements: item, passes(motion), message (text, or a function of the requirements), describe(motion).
+#: The order is the report's.
 REQUIREMENTS = (
     ("closure", _closure, CLOSURE_MESSAGE, _describe_closure),
-    ("alpha_margin", lambda m: m.margins["min_abs_alpha_ratio"] >= MIN_ALPHA_RATIO, ALPHA_MESSAGE,
-     lambda m: f"min |alpha| / max |alpha| = {m.margins['min_abs_alpha_ratio']:.3f}, at least {MIN_ALPHA_RATIO:g} "
-               "required"),
-    ("normal_force_margin", lambda m: m.margins["min_normal_force_ratio"] >= MIN_NORMAL_FORCE_RATIO,
-     NORMAL_FORCE_MESSAGE, lambda m: f"min F_n = {m.margins['min_normal_force_ratio']:.3f} m g at phi = "
-                                     f"{m.margins['min_normal_force_at']:.3f} rad"),
-    ("friction_margin", lambda m: m.margins["max_friction_usage"] <= MAX_FRICTION_USAGE, FRICTION_MESSAGE,
-     lambda m: f"max |F_t| / (mu_eff F_n) = {m.margins['max_friction_usage']:.3f} at phi = "
-               f"{m.margins['max_friction_usage_at']:.3f} rad"),
+    ("alpha_margin", lambda m: m.margins["min_abs_alpha_ratio"] >= _required().min_alpha_ratio, ALPHA_MESSAGE,
+     lambda m: f"min |alpha| / max |alpha| = {m.margins['min_abs_alpha_ratio']:.3f}, at least "
+               f"{_required().min_alpha_ratio:g} required"),
+    ("normal_force_margin", lambda m: m.margins["min_normal_force_ratio"] >= _required().min_normal_force_ratio,
+     _MESSAGES["NORMAL_FORCE_MESSAGE"], lambda m: f"min F_n = {m.margins['min_normal_force_ratio']:.3f} m g at phi = "
+                                                  f"{m.margins['min_normal_force_at']:.3f} rad"),
+    ("friction_margin", lambda m: m.margins["max_friction_usage"] <= _required().max_friction_usage,
+     _MESSAGES["FRICTION_MESSAGE"], lambda m: f"max |F_t| / (mu_eff F_n) = {m.margins['max_friction_usage']:.3f} at "
+                                              f"phi = {m.margins['max_friction_usage_at']:.3f} rad"),
     ("torque_margin", lambda m: m.margins["max_torque"] <= m.margins["torque_limit"], TORQUE_MESSAGE,
      lambda m: f"max |u| = {m.margins['max_torque']:.4f} N m, limit {m.margins['torque_limit']:.3f} N m"),
-    ("speed_margin", lambda m: m.margins["min_speed_ratio"] >= MIN_SPEED_RATIO, SPEED_MESSAGE,
+    ("speed_margin", lambda m: m.margins["min_speed_ratio"] >= _required().min_speed_ratio, _MESSAGES["SPEED_MESSAGE"],
      lambda m: f"min phi_d = {m.margins['min_speed_ratio']:.3f} of the mean speed at phi = "
-               f"{m.margins['min_speed_at']:.3f} rad, at least {MIN_SPEED_RATIO:g} required"),
+               f"{m.margins['min_speed_at']:.3f} rad, at least {_required().min_speed_ratio:g} required"),
 )
+
+
+def _message(message):
+    return message(_required()) if callable(message) else message
+
+
 _BY_NAME = {entry[0]: entry for entry in REQUIREMENTS}
 
 
@@ -140,7 +168,7 @@ def _margin_item(servo_choice, name):
     if passes(motion):
         print(f"✓ {name}: {describe(motion)}")
         return 1.0
-    print(f"✗ {message} ({describe(motion)})")
+    print(f"✗ {_message(message)} ({describe(motion)})")
     return 0.0
 
 
@@ -187,7 +215,7 @@ def check_fast_plan(fast_choice):
         return 0.0
     for name, passes, message, describe in REQUIREMENTS:
         if not passes(motion):
-            print(f"✗ fast_choice fails {name}: {message} ({describe(motion)})")
+            print(f"✗ fast_choice fails {name}: {_message(message)} ({describe(motion)})")
             return 0.0
     print(f"✓ fast_choice meets all {len(REQUIREMENTS)} requirements at {speed:g} rad/s")
     return 1.0
