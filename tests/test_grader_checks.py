@@ -355,6 +355,46 @@ def test_precomputed_references_are_fresh_and_equal_the_derivation():
         assert stored is not None and all(np.array_equal(stored[n], derived[n]) for n in derived), curve
 
 
+def test_evaluate_computes_what_lambdify_computes():
+    """core.evaluate (a walk of the tree with numpy) in place of lambdify's printed code: the same numbers.
+
+    On every a1 curve function's answer and catalogued mistake on every hidden curve, on the entries of
+    the symbolic references at the sampled points, and on the corners: a fractional power of a negative
+    number (complex, as Python's float power makes it), constants, a function lambdify must handle.
+    """
+    from checks.core import evaluate, sample_points
+
+    def compare(expression, symbols, points):
+        function = sp.lambdify(symbols, expression, modules=["numpy"], docstring_limit=0)
+        with np.errstate(all="ignore"):
+            printed = np.array([complex(function(*[point[s] for s in symbols])) for point in points])
+            walked = np.asarray(evaluate(expression, {s: np.array([point[s] for point in points], dtype=float)
+                                                      for s in symbols}), dtype=complex)
+        assert np.allclose(walked, printed, rtol=1e-12, atol=1e-300, equal_nan=True), (expression, walked, printed)
+
+    p = sp.Symbol("p", real=True)
+    R, theta, w = ref.exact(ref.HIDDEN_R), ref.exact(ref.HIDDEN_THETA), ref.exact(ref.HIDDEN_W)
+    arguments = {"unit_tangent": (), "outward_normal": (), "signed_curvature": (), "ball_centre": (R,),
+                 "centre_speed": (R,), "ball_position": (R, theta, w)}
+    for name, extra in arguments.items():
+        wrong = [m.produce(getattr(ref, name), None) for m in mistakes.for_item("a1", name)]
+        for function, curves in [(getattr(ref, name), ref.HIDDEN_CURVES)] + [(f, ref.HIDDEN_CURVES[2:]) for f in wrong]:
+            for curve in curves:  # (the mistakes on the two non-polar curves: lambdify costs 30 ms an expression)
+                answer = function(ref.symbolic_curve(curve, p), p, *extra)
+                for entry in (answer if isinstance(answer, sp.MatrixBase) else [answer]):
+                    compare(sp.sympify(entry), [p], [{p: v} for v in ref.HIDDEN_P])
+    for terms in ref.PRECOMPUTED:
+        for value in vars(terms()).values():
+            for entry in (value if isinstance(value, sp.MatrixBase) else [value]):
+                symbols = sorted(entry.free_symbols, key=str)
+                if symbols:
+                    compare(entry, symbols, sample_points(symbols))
+    x = sp.Symbol("x")
+    for expression in ((x - 3) ** sp.Rational(1, 3), sp.sqrt(x - 3), sp.Abs(x - 2) * sp.pi, sp.atan2(x, 2),
+                       x**2 / (x - 1) + sp.I * x, sp.exp(-x) * sp.log(x), 1 / sp.sqrt(x), sp.Integer(7)):
+        compare(expression, [x], [{x: v} for v in (0.5, 1.7, 4.0)])
+
+
 # -- fairness: hidden cases vary what the task leaves free ------------------------------------
 def test_annotated_locals_are_not_suspicious():
     from butterfly_grading.collect import patches_library

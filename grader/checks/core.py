@@ -137,11 +137,78 @@ def sample_points(symbols, samples=SAMPLES, seed=SEED):
     return points
 
 
+#: The sympy functions that :func:`evaluate` computes with numpy, as ``lambdify(..., "numpy")`` prints them.
+_NUMPY_FUNCTIONS = {sp.sin: np.sin, sp.cos: np.cos, sp.tan: np.tan, sp.exp: np.exp, sp.log: np.log,
+                    sp.asin: np.arcsin, sp.acos: np.arccos, sp.atan: np.arctan, sp.sinh: np.sinh,
+                    sp.cosh: np.cosh, sp.tanh: np.tanh, sp.Abs: np.abs}
+
+
+class _Unsupported(Exception):
+    pass
+
+
+def _walk(expression, values):
+    if expression in values:
+        return values[expression]
+    if not expression.free_symbols:
+        if expression.is_Integer:
+            return int(expression)
+        value = complex(expression)
+        return value.real if value.imag == 0 else value
+    if expression.is_Add or expression.is_Mul:
+        terms = [_walk(a, values) for a in expression.args]
+        out = terms[0]
+        for term in terms[1:]:
+            out = out + term if expression.is_Add else out * term
+        return out
+    if expression.is_Pow:
+        base, exponent = (_walk(a, values) for a in expression.args)
+        if isinstance(exponent, float) and exponent == 0.5:
+            return np.sqrt(base)  # as lambdify prints it (numpy's sqrt, not a float power)
+        if isinstance(exponent, float) and exponent == -0.5:
+            return 1 / np.sqrt(base)
+        if not isinstance(exponent, int) and np.isrealobj(base) and np.any(np.asarray(base) < 0):
+            # lambdify's code raises Python floats to the power: a negative base gives a complex number, not nan
+            return np.asarray(base, dtype=complex) ** exponent
+        return base**exponent
+    function = _NUMPY_FUNCTIONS.get(expression.func)
+    if function is not None and len(expression.args) == 1:
+        return function(_walk(expression.args[0], values))
+    raise _Unsupported(type(expression).__name__)
+
+
+def evaluate(expression, values):
+    """``expression`` with ``values`` (``{symbol: float array}``, all of one shape), computed by numpy.
+
+    The same arithmetic as ``sp.lambdify(symbols, expression, "numpy")`` called on each point's
+    floats (a non-integer power of a negative number is complex, as Python makes it), without
+    printing and compiling code (lambdify's printing cost most of a re-check's scoring:
+    0.87 s against 0.06 s for a1's 24 recorded expressions); a node outside the common functions
+    falls back on lambdify. The result has the arrays' shape (a constant is broadcast).
+
+    Examples
+    --------
+    >>> x = sp.Symbol("x")
+    >>> evaluate(sp.sqrt(x) + sp.sin(x)**2 / 3, {x: np.array([0.5, 2.0])}).round(6).tolist()
+    [0.783723, 1.689821]
+    >>> evaluate(sp.Integer(2), {x: np.zeros(3)}).tolist()
+    [2, 2, 2]
+    """
+    shape = np.shape(next(iter(values.values()))) if values else ()
+    try:
+        result = _walk(expression, values)
+    except _Unsupported:
+        symbols = list(values)
+        function = sp.lambdify(symbols, expression, modules=["numpy"], docstring_limit=0)
+        result = function(*[values[s] for s in symbols])
+    return np.broadcast_to(np.asarray(result), shape) if np.ndim(result) == 0 else np.asarray(result)
+
+
 def numeric_values(expression, symbols, points):
     """``expression`` at each point (complex allowed, so sqrt of a negative shows up)."""
-    function = sp.lambdify(list(symbols), expression, modules=["numpy"], docstring_limit=0)
     with np.errstate(all="ignore"):
-        return np.array([complex(function(*[point[s] for s in symbols])) for point in points])
+        values = {s: np.array([float(point[s]) for point in points]) for s in symbols}
+        return np.asarray(evaluate(expression, values), dtype=complex).reshape(len(points))
 
 
 def relative_error(a, b, symbols, points):

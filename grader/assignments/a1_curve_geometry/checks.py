@@ -11,7 +11,7 @@ import sympy as sp
 
 from checks import reference as ref
 from checks.common import _first_matching_mistake, item
-from checks.core import AnswerError, as_expression, as_matrix
+from checks.core import AnswerError, as_expression, as_matrix, evaluate
 
 
 #: The library functions that compute this assignment's curve geometry: calling anything that reaches them
@@ -34,9 +34,13 @@ def _evaluate_curve_function(function, name, args_for, shape):
         extra = sorted(str(s) for s in expression.free_symbols if s != p)
         if extra:
             raise AnswerError(f"{name}(...) depends on {', '.join(extra)}; it may use only its arguments")
-        f = sp.lambdify(p, expression, modules=["numpy"], docstring_limit=0)
-        values = np.array([np.asarray(f(v), dtype=complex).reshape(shape) for v in ref.HIDDEN_P])
-        results.append(np.moveaxis(values, 0, -1))
+        points = {p: np.array(ref.HIDDEN_P, dtype=float)}
+        if shape == ():
+            values = np.asarray(evaluate(expression, points), dtype=complex)
+        else:
+            values = np.array([evaluate(entry, points) for entry in expression], dtype=complex).reshape(
+                shape + (len(ref.HIDDEN_P),))
+        results.append(values)
     return results
 
 
