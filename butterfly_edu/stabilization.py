@@ -63,6 +63,7 @@ __all__ = [
     "with_integral_of_y",
     "monodromy",
     "default_weights",
+    "design_orbit",
     "OrbitalStabilizer",
     "equilibrium_lqr",
     "EquilibriumController",
@@ -302,6 +303,34 @@ def periodic_lqr_gains(linearization, Q=None, R=10.0):
     return np.einsum("nji,njk->nik", linearization.B, P)[:, 0, :] / R, P, sweeps
 
 
+def design_orbit(robot, orbit, ball_inertia_ratio):
+    """The orbit of ``orbit``'s constraint on ``robot`` with another ball inertia: what a design for that ball tracks.
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    orbit : PeriodicOrbit
+        Planned on ``robot``; a conservative one keeps its mean speed.
+    ball_inertia_ratio : float
+        ``J_b / (m R^2)`` of the design ball (``R`` the robot's rolling radius), > 0.
+
+    Returns
+    -------
+    (ButterflyRobot, PeriodicOrbit)
+        The design robot and its orbit.
+    """
+    from .planning import periodic_orbit
+    from .robot import ButterflyRobot
+
+    ratio = float(ball_inertia_ratio)
+    if not (math.isfinite(ratio) and ratio > 0):
+        raise ValueError(f"ball_inertia_ratio must be a finite number > 0, got {ball_inertia_ratio!r}")
+    params = robot.params
+    light = ButterflyRobot(params.replace(ball_inertia=ratio * params.mass * params.rolling_radius**2))
+    speed = orbit.mean_speed if orbit.conservative else None
+    return light, periodic_orbit(light, orbit.vhc, mean_speed=speed, phi_period=orbit.phi_period)
+
+
 class OrbitalStabilizer:
     """``u = u_pfl(v) + u_friction``, ``v = -K(phi) (xi, y, y_d[, z])``: the orbit's feedback law.
 
@@ -374,7 +403,7 @@ class OrbitalStabilizer:
 
     @classmethod
     def design(cls, robot, orbit, Q=None, R=10.0, samples=400, torque_limit="preset", integral=True,
-               friction_feedforward=True, integral_limit=DEFAULT_INTEGRAL_LIMIT):
+               friction_feedforward=True, integral_limit=DEFAULT_INTEGRAL_LIMIT, ball_inertia_ratio=None):
         """Linearize, solve the periodic Riccati equation and tabulate K on a phi grid.
 
         Parameters
@@ -393,8 +422,30 @@ class OrbitalStabilizer:
             Add the robot's axle friction (its ``actuator.coulomb_friction`` and
             ``viscous_friction``) to the torque.
         integral_limit : float or None
+        ball_inertia_ratio : float, optional
+            Design for a ball of this inertia ratio ``J_b / (m R^2)`` instead of the robot's
+            (:func:`design_orbit`): the same constraint's orbit on that ball (the same mean speed)
+            gives the tables ``Y`` and the gains. The partial feedback linearization keeps
+            ``robot``, as a solution file rebuilds it. For a ball whose inertia is uncertain: on
+            the 2021 twin, designed for 1.6 (the middle of its 1.2-2.0) the lightest balls held
+            where the preset's ball (1.97) lost them (docs/robustness.md, "Session 6"). Its ``Y``
+            table is not the preset ball's orbit, which ``rig check`` compares it with.
+
+        Examples
+        --------
+        >>> import butterfly_edu as be
+        >>> from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
+        >>> robot = be.ButterflyRobot.preset("ntnu2021")
+        >>> orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.06), mean_speed=2.0)
+        >>> light = OrbitalStabilizer.design(robot, orbit, samples=60, integral=False, ball_inertia_ratio=1.6)
+        >>> light.robot is robot, bool(light.Y.min() < orbit.Y.min())  # a lighter ball is slower at the waist
+        (True, True)
         """
-        linearization = transverse_linearization(robot, orbit, samples)
+        if ball_inertia_ratio is not None:
+            model, orbit = design_orbit(robot, orbit, ball_inertia_ratio)
+            linearization = transverse_linearization(model, orbit, samples)
+        else:
+            linearization = transverse_linearization(robot, orbit, samples)
         if integral:
             linearization = with_integral_of_y(linearization)
         gains_tau, P, sweeps = periodic_lqr_gains(linearization, Q, R)
@@ -408,6 +459,7 @@ class OrbitalStabilizer:
         controller.Q = default_weights(linearization.states) if Q is None else np.asarray(Q, dtype=float)
         controller.R = R
         controller.gains_tau = gains_tau
+        controller.design_ball_inertia_ratio = None if ball_inertia_ratio is None else float(ball_inertia_ratio)
         return controller
 
     @classmethod

@@ -5,7 +5,7 @@ import pytest
 
 import butterfly_edu as be
 from butterfly_edu.planning import PlanRequirements, plan_orbit
-from butterfly_edu.stabilization import OrbitalStabilizer, equilibrium_lqr, periodic_riccati
+from butterfly_edu.stabilization import OrbitalStabilizer, equilibrium_lqr, periodic_riccati, transverse_linearization
 
 ROBOT = be.ButterflyRobot()
 
@@ -245,3 +245,42 @@ def test_friction_feedforward_adds_the_identified_friction(ntnu_orbit):
     state = (0.1, 0.3, 1.5, 2.0)
     assert with_ff.torque(*state) - without.torque(*state) == pytest.approx(
         actuator.coulomb_friction + actuator.viscous_friction * 1.5, rel=1e-9)
+
+
+def test_design_for_another_ball_tracks_that_balls_orbit(ntnu_orbit):
+    """``ball_inertia_ratio``: the tables are the orbit of a ball of that inertia, the law keeps the robot's model.
+
+    Independent of the planner: the controller's ``Y`` table solves the light ball's reduced dynamics
+    ``alpha Y'/2 + beta Y + gamma = 0`` (its own ``alpha_beta_gamma``, a spline derivative of the
+    table) and not the preset ball's, at the orbit's mean speed; the gains, mapped by phi onto the
+    linearization of the lightest ball of the 2021 range (1.2), have Floquet multipliers inside the
+    unit circle there.
+    """
+    from scipy.interpolate import CubicSpline
+
+    from butterfly_edu.reduced import alpha_beta_gamma
+    from butterfly_edu.stabilization import design_orbit, monodromy
+
+    # The 3-state design: the same tables and wiring, without the integral mode's slow Riccati sweeps (14 s).
+    controller = OrbitalStabilizer.design(NTNU, ntnu_orbit, samples=80, integral=False, ball_inertia_ratio=1.6)
+    assert controller.robot is NTNU and controller.design_ball_inertia_ratio == 1.6
+    period = controller.phi_period
+    closed_phi = np.append(controller.phi, period)
+    spline = CubicSpline(closed_phi, np.append(controller.Y, controller.Y[0]), bc_type="periodic")
+    phi = np.linspace(0.0, period, 37, endpoint=False)
+    params = NTNU.params
+    residuals = {}
+    for ratio in (1.6, params.ball_inertia / (params.mass * params.rolling_radius**2)):
+        ball = be.ButterflyRobot(params.replace(ball_inertia=ratio * params.mass * params.rolling_radius**2))
+        alpha, beta, gamma = alpha_beta_gamma(ball, ntnu_orbit.vhc, phi)
+        residual = alpha * spline(phi, 1) / 2 + beta * spline(phi) + gamma
+        residuals[ratio] = np.max(np.abs(residual)) / np.max(np.abs(gamma))
+    light, preset_ball = residuals.values()
+    assert light < 0.08 and preset_ball > 10 * light, residuals
+    mean_speed = period / np.trapezoid(1.0 / np.sqrt(spline(np.linspace(0, period, 2001))), np.linspace(0, period, 2001))
+    assert abs(mean_speed - ntnu_orbit.mean_speed) < 1e-3 * ntnu_orbit.mean_speed
+    gains = CubicSpline(closed_phi, np.vstack([controller.gains, controller.gains[:1]]), bc_type="periodic")
+    model, orbit = design_orbit(NTNU, ntnu_orbit, 1.2)
+    lin = transverse_linearization(model, orbit, samples=80)
+    multipliers = np.abs(np.linalg.eigvals(monodromy(lin, gains(np.mod(lin.phi, period)))))
+    assert multipliers.max() < 0.999, multipliers
