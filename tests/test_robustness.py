@@ -186,13 +186,14 @@ def test_frame_bias_estimator_follows_a_light_frame():
 @pytest.fixture(scope="module")
 def ntnu_robust_solution():
     """The new set-up of benchmarks/robustness.py: nearly level c = 0.06 (friction use <= 0.26 for every
-    ball inertia ratio 1.2-2.0) at 2 rad/s, the default design (4 states, friction feedforward)."""
+    ball inertia ratio 1.2-2.0) at 2 rad/s, the default design (4 states, friction feedforward) for a
+    ball of inertia ratio 1.6, the middle of the rig's range (session 6)."""
     from butterfly_edu.planning import nearly_level_constraint, periodic_orbit
 
     robot = be.ButterflyRobot.preset("ntnu2021")
     orbit = periodic_orbit(robot, nearly_level_constraint(robot, 0.06), mean_speed=2.0)
     return Solution.from_orbit(robot, "nearly_level", (0.06,), orbit,
-                               OrbitalStabilizer.design(robot, orbit, samples=200))
+                               OrbitalStabilizer.design(robot, orbit, samples=200, ball_inertia_ratio=1.6))
 
 
 SUITE_SEEDS, SUITE_DURATION = 3, 10.0
