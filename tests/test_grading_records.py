@@ -303,7 +303,34 @@ def test_answer_specs_are_up_to_date():
     fresh = json.loads(done.stdout)
     for folder in folders:
         committed = json.loads(protocol.spec_path(GRADER, folder).read_text())
-        assert committed == fresh[folder], f"{folder}: the answer spec is stale; run python grader/build_sources.py"
+        assert _same_spec(committed, fresh[folder]), f"{folder}: the answer spec is stale; run python grader/build_sources.py"
+
+
+def _same_spec(committed, fresh, rel=1e-9):
+    """Equal specs, numbers written as text within ``rel``: a4's hidden inputs come from numerical
+    solves whose last digits differ between machines (CI measured 4e-15 relative), not a stale spec."""
+    if isinstance(committed, dict) and isinstance(fresh, dict):
+        return set(committed) == set(fresh) and all(_same_spec(committed[k], fresh[k], rel) for k in committed)
+    if isinstance(committed, list) and isinstance(fresh, list):
+        return len(committed) == len(fresh) and all(_same_spec(a, b, rel) for a, b in zip(committed, fresh))
+    if isinstance(committed, str) and isinstance(fresh, str) and committed != fresh:
+        try:
+            a, b = float(committed), float(fresh)
+        except ValueError:
+            return False
+        return abs(a - b) <= rel * max(abs(a), abs(b))
+    return committed == fresh
+
+
+def test_same_spec_tolerates_only_float_noise():
+    spec = {"items": {"x": {"answer": [{"float": "1.5738114783946466"}, {"int": "2"}]}}}
+    noisy = {"items": {"x": {"answer": [{"float": "1.5738114783946469"}, {"int": "2"}]}}}
+    assert _same_spec(spec, noisy)
+    assert not _same_spec(spec, {"items": {"x": {"answer": [{"float": "1.5738"}, {"int": "2"}]}}})
+    assert not _same_spec(spec, {"items": {"x": {"answer": [{"float": "1.5738114783946466"}, {"int": "3"}]}}})
+    assert not _same_spec(spec, {"items": {"x": {"answer": [{"float": "1.5738114783946466"}]}}})
+    assert not _same_spec({"data": ["1.0", "nan"]}, {"data": ["1.0", "2.0"]}) and _same_spec({"a": "nan"}, {"a": "nan"})
+    assert not _same_spec({"str": "a4"}, {"str": "a5"})
 
 
 def test_the_kernel_sees_only_the_public_files():
