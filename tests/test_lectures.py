@@ -180,8 +180,39 @@ def test_notebook_runs_within_the_time_limit_alone(name, monkeypatch):
     """Each lecture runs top to bottom in under 30 s in fast mode (run alone, after the parallel part)."""
     monkeypatch.setenv("BUTTERFLY_EDU_FAST", "1")
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
-    _, elapsed = _execute(name)
-    assert elapsed < TIME_LIMIT, f"{name} took {elapsed:.1f} s in fast mode (limit {TIME_LIMIT:g} s)"
+    notebook, elapsed = _execute(name)
+    # The kernel's own time stamps (input received to reply sent): on these VMs a reply now and then
+    # reaches the client minutes late with both sides idle (seen: 312 s for a 15 s run), which is the
+    # transport's stall, not the lecture's time (lectures/export_slides.py retries for the same reason).
+    working = _kernel_seconds(notebook)
+    assert working > 0, f"{name}: nbclient recorded no cell timing"
+    assert working < TIME_LIMIT, (f"{name} took {working:.1f} s of kernel time in fast mode (limit {TIME_LIMIT:g} s; "
+                                  f"{elapsed:.1f} s wall)")
+
+
+def _kernel_seconds(notebook):
+    """Seconds between each code cell's input and its reply, by the kernel's clock (nbclient records them)."""
+    from datetime import datetime
+
+    total = 0.0
+    for cell in notebook.cells:
+        timing = cell.get("metadata", {}).get("execution", {})
+        if cell.cell_type == "code" and "iopub.execute_input" in timing and "shell.execute_reply" in timing:
+            start, end = (datetime.fromisoformat(timing[key].replace("Z", "+00:00"))
+                          for key in ("iopub.execute_input", "shell.execute_reply"))
+            total += (end - start).total_seconds()
+    return total
+
+
+def test_kernel_seconds_add_each_cells_input_to_reply():
+    import nbformat
+
+    cell = nbformat.v4.new_code_cell("1")
+    cell.metadata["execution"] = {"iopub.execute_input": "2026-12-25T10:00:00.000000Z",
+                                  "shell.execute_reply": "2026-12-25T10:00:02.500000Z"}
+    untimed = nbformat.v4.new_code_cell("2")
+    notebook = nbformat.v4.new_notebook(cells=[cell, cell, untimed, nbformat.v4.new_markdown_cell("x")])
+    assert _kernel_seconds(notebook) == pytest.approx(5.0)
 
 
 def test_notebooks_convert_to_slides(tmp_path):
