@@ -93,7 +93,8 @@ from collections import namedtuple
 from pathlib import Path
 
 __all__ = ["LIBRARY", "MAX_RECORDED", "COURSE_MODULES", "CallRecorder", "install", "uninstall", "recorded_calls",
-           "active_recorder", "snapshot", "GRAPH_CACHE_FILE", "use_graph_cache", "source_digest", "mark_test_cell", "call_answer", "derived_forbidden_set", "grouped_by_module",
+           "active_recorder", "snapshot", "GRAPH_CACHE_FILE", "use_graph_cache", "source_digest", "mark_test_cell",
+           "call_answer", "derived_forbidden_set", "grouped_by_module",
            "load_ipython_extension", "unload_ipython_extension", "call_graph", "forbidden_set", "reaching_path",
            "public_names",
            "Finding", "judge", "calls_from_record", "CallRecordError"]
@@ -913,9 +914,9 @@ def use_graph_cache(folder):
     of the trusted re-check). The file is keyed by :func:`source_digest` (the library's sources
     and this module's own), and sealed by a digest of its content: a file with another key
     (the library or this code changed), a broken seal, or any other form is ignored and
-    rewritten, so it can only ever hold the graph that parsing would give. It is trusted-side
-    data: the folder must be one no student code can write (the course's grading state, which
-    the sandbox never sees), never a submission's.
+    rewritten. The seal catches a stale or damaged file, not a forged one (it has no secret), so
+    the folder must be one no student code can write (the course's grading state, which the
+    sandbox never sees), never a submission's.
     """
     _GRAPH_CACHE["folder"] = Path(folder) if folder is not None else None
     _call_graph_cached.cache_clear()
