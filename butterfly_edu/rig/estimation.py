@@ -143,20 +143,24 @@ class KalmanBias:
         self.position += dt * self.velocity + 0.5 * dt * dt * total
         self.velocity += dt * total
         h = 0.5 * dt * dt
-        F = ((1.0, dt, h), (0.0, 1.0, dt), (0.0, 0.0, 1.0))
-        P = self.P
-        FP = [[sum(F[i][k] * P[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
-        new = [[sum(FP[i][k] * F[j][k] for k in range(3)) for j in range(3)] for i in range(3)]
+        # F P F^T with F = [[1, dt, h], [0, 1, dt], [0, 0, 1]], written out (the loop's hottest
+        # arithmetic): the products with F's ones and zeros dropped, the sums in the order of the
+        # plain matrix product, so the result is the same to the last bit.
+        P0, P1, P2 = self.P
+        a0 = P0[0] + dt * P1[0] + h * P2[0]  # row 0 of F P
+        a1 = P0[1] + dt * P1[1] + h * P2[1]
+        a2 = P0[2] + dt * P1[2] + h * P2[2]
+        b1 = P1[1] + dt * P2[1]  # row 1 of F P (its first entry is not needed)
+        b2 = P1[2] + dt * P2[2]
         q, qb = self.q, self.q_bias
         # White acceleration noise q (on position/velocity) and the bias's random walk qb.
-        new[0][0] += q * dt**4 / 4 + qb * dt**5 / 20
-        new[0][1] += q * dt**3 / 2 + qb * dt**4 / 8
-        new[1][1] += q * dt * dt + qb * dt**3 / 3
-        new[0][2] += qb * dt**3 / 6
-        new[1][2] += qb * dt * dt / 2
-        new[2][2] += qb * dt
-        new[1][0], new[2][0], new[2][1] = new[0][1], new[0][2], new[1][2]
-        self.P = new
+        n00 = a0 + dt * a1 + h * a2 + (q * dt**4 / 4 + qb * dt**5 / 20)
+        n01 = a1 + dt * a2 + (q * dt**3 / 2 + qb * dt**4 / 8)
+        n02 = a2 + qb * dt**3 / 6
+        n11 = b1 + dt * b2 + (q * dt * dt + qb * dt**3 / 3)
+        n12 = b2 + qb * dt * dt / 2
+        n22 = P2[2] + qb * dt
+        self.P = [[n00, n01, n02], [n01, n11, n12], [n02, n12, n22]]
 
     def update(self, measured_position, variance):
         """Correct with a position measurement of the given variance."""

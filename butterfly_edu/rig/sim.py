@@ -119,6 +119,7 @@ class SimRig(Rig):
             raise RigError(f"initial_state must be 4 finite numbers (theta, phi, theta_d, phi_d), got {initial_state!r}")
         point = self.robot.curve.at_phi(float(state[1]))
         self._y = [float(state[0]), float(point.p), float(state[2]), float(state[3] * point.s_phi / point.s_p)]
+        self._state = None  # the true state in phi, once per step (see state)
         self._current = 0.0
         self._command = 0.0
         self.time = 0.0
@@ -135,11 +136,13 @@ class SimRig(Rig):
     @property
     def state(self):
         """True ``(theta, phi, theta_d, phi_d)`` (phi frozen after a fall)."""
-        theta, p, theta_d, p_d = self._y
-        rho_x, rho_y, tau_x, tau_y, _, s_p, _ = self.robot.curve.terms_at_p_scalar(p)
-        phi = p + math.remainder(math.atan2(rho_x, rho_y) - p, 2 * math.pi)
-        c = tau_x * rho_y - tau_y * rho_x
-        return theta, phi, theta_d, p_d * s_p * c / (rho_x * rho_x + rho_y * rho_y)
+        if self._state is None:  # computed once per step: the loop and its watchers ask several times
+            theta, p, theta_d, p_d = self._y
+            rho_x, rho_y, tau_x, tau_y, _, s_p, _ = self.robot.curve.terms_at_p_scalar(p)
+            phi = p + math.remainder(math.atan2(rho_x, rho_y) - p, 2 * math.pi)
+            c = tau_x * rho_y - tau_y * rho_x
+            self._state = (theta, phi, theta_d, p_d * s_p * c / (rho_x * rho_x + rho_y * rho_y))
+        return self._state
 
     @property
     def commanded_torque(self):
@@ -222,16 +225,19 @@ class SimRig(Rig):
             # Exact first-order current loop under a held command.
             return u + (i0 - u) * math.exp(-offset / T) if T > 0 else u
 
-        def accel(theta, p, theta_d, p_d, offset):
+        # The motor torque at the stages' times (0, h/2, h/2, h): one exponential each, not per call.
+        torque_start, torque_half, torque_end = motor(0.0), motor(0.5 * h), motor(h)
+
+        def accel(theta, p, theta_d, p_d, torque):
             ramp = theta_d / COULOMB_SMOOTHING
             sign = 1.0 if ramp > 1.0 else (-1.0 if ramp < -1.0 else ramp)
-            net = motor(offset) - coulomb * sign - viscous * theta_d
+            net = torque - coulomb * sign - viscous * theta_d
             if ball_on:
                 return rhs(theta, p, theta_d, p_d, net)
             return net / J_f, 0.0, None
 
         theta, p, theta_d, p_d = self._y
-        a1, b1, geometry = accel(theta, p, theta_d, p_d, 0.0)
+        a1, b1, geometry = accel(theta, p, theta_d, p_d, torque_start)
         if ball_on:
             rho_x, rho_y, tau_x, tau_y, kappa, s_p = geometry
             F_n, F_t = contact_force_terms(theta, theta_d, a1, s_p * p_d, rho_x, rho_y, tau_x, tau_y, kappa,
@@ -241,11 +247,11 @@ class SimRig(Rig):
                 self._step(h)
                 return
         half = 0.5 * h
-        a2, b2, _ = accel(theta + half * theta_d, p + half * p_d, theta_d + half * a1, p_d + half * b1, half)
+        a2, b2, _ = accel(theta + half * theta_d, p + half * p_d, theta_d + half * a1, p_d + half * b1, torque_half)
         a3, b3, _ = accel(theta + half * (theta_d + half * a1), p + half * (p_d + half * b1),
-                          theta_d + half * a2, p_d + half * b2, half)
+                          theta_d + half * a2, p_d + half * b2, torque_half)
         a4, b4, _ = accel(theta + h * (theta_d + half * a2), p + h * (p_d + half * b2),
-                          theta_d + h * a3, p_d + h * b3, h)
+                          theta_d + h * a3, p_d + h * b3, torque_end)
         sixth = h / 6.0
         self._y = [
             theta + h * theta_d + h * sixth * (a1 + a2 + a3),
@@ -253,7 +259,8 @@ class SimRig(Rig):
             theta_d + sixth * (a1 + 2 * a2 + 2 * a3 + a4),
             p_d + sixth * (b1 + 2 * b2 + 2 * b3 + b4),
         ]
-        self._current = motor(h)
+        self._state = None
+        self._current = torque_end
         self.time += h
         self._capture_camera()
 
@@ -265,3 +272,4 @@ class SimRig(Rig):
                             f"(F_n = {F_n:.4g} N, F_t = {F_t:.4g} N, mu_eff F_n = {self._mu_eff * F_n:.4g} N)")
         self._faults |= int(Fault.SLIP if reason == "slip" else Fault.CONTACT_LOST)
         self._y[3] = 0.0
+        self._state = None
