@@ -346,6 +346,31 @@ def _edge_terms(r, r1, r2, r3, sin_p, cos_p, sqrt):
     return r * sin_p, r * cos_p, t_x, t_y, kappa, kappa_p, speed, speed_p
 
 
+def _ball_terms(sin_p, cos_p, r, r1, r2, R, sqrt):
+    """``(rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi)`` from the edge's ``sin p, cos p, r, r', r''``.
+
+    Closed forms in the polar basis (``rho . tau = r r'/|delta'|``, ``tau x rho = r^2/|delta'| + R``),
+    on floats (``math.sqrt``) or arrays (``np.sqrt``): :meth:`BallCurve.terms_at_phi` and its
+    scalar twin share them.
+    """
+    r_sq = r * r
+    r1_sq = r1 * r1
+    inverse_speed = 1.0 / sqrt(r_sq + r1_sq)  # 1 / |delta'|
+    delta_x, delta_y = r * sin_p, r * cos_p
+    t_x = (r1 * sin_p + delta_y) * inverse_speed
+    t_y = (r1 * cos_p - delta_x) * inverse_speed
+    kappa_edge = (r_sq + 2.0 * r1_sq - r * r2) * (inverse_speed * inverse_speed * inverse_speed)
+    kappa = kappa_edge / (1.0 + R * kappa_edge)
+    rho_x = delta_x - R * t_y
+    rho_y = delta_y + R * t_x
+    delta_dot_n = r_sq * inverse_speed
+    c = delta_dot_n + R  # tau x rho, which is also rho . n
+    rho_sq = r_sq + R * (2.0 * delta_dot_n + R)
+    s_phi = rho_sq / c
+    s_phiphi = rho_sq * (r * r1 * inverse_speed) * (2.0 * c - rho_sq * kappa) / (c * c * c)
+    return rho_x, rho_y, t_x, t_y, kappa, s_phi, s_phiphi
+
+
 def edge_geometry(profile: PolarProfile, p: ArrayLike) -> EdgePoint:
     """Tangent, outward normal and signed curvature of the edge at p.
 
@@ -534,6 +559,9 @@ class BallCurve:
         # Newton from the guess: two steps reach rounding (a 1e-16 tolerance would never stop early)
         exact = self._newton_p_from_phi(inside, self._newton_p_from_phi(inside, guess, np.inf), np.inf)
         self._first_guess_error = float(np.max(np.abs(guess - exact)))
+        # The same coefficients as Python floats, one tuple per interval: a scalar lookup then
+        # indexes a list (numpy's scalar indexing costs more than the whole polynomial).
+        self._q_rows = self._q_table.T.tolist()
         self._tabulate_edge_of_phi(p, p_phi, p_phiphi, inside, exact)
 
     def _tabulate_edge_of_phi(self, p, p_phi, p_phiphi, inside, exact):
@@ -542,6 +570,7 @@ class BallCurve:
         # five table lookups instead of the inversion, two sines and the profile's series at every
         # point. Used only where the tables agree with the exact evaluation to _EDGE_TABLE_TOLERANCE.
         self._edge_tables = None
+        self._edge_rows = None
         self.edge_table_error = np.inf
         try:
             r = self.profile.derivatives_up_to(p, 4)
@@ -567,6 +596,8 @@ class BallCurve:
         self.edge_table_error = float(max(errors))
         if self.edge_table_error <= _EDGE_TABLE_TOLERANCE:
             self._edge_tables = tables
+            # interval -> the 30 coefficients of (sin p, cos p, r, r', r''), for terms_at_phi_scalar
+            self._edge_rows = np.concatenate(tables).T.tolist()
 
     def _table_index(self, phi):
         """Interval index (within one turn) and fraction in [0, 1) of phi on the uniform phi grid."""
@@ -575,6 +606,12 @@ class BallCurve:
         index = whole.astype(np.intp)
         index &= _GRID - 1  # _GRID is a power of two: a bit mask is the mod, also for negative turns
         return index, x - whole
+
+    def _table_index_scalar(self, phi):
+        """:meth:`_table_index` of one float phi (the same operations, so the same result)."""
+        x = (phi - self._uniform_phi0) * (1.0 / self._uniform_step)
+        whole = math.floor(x)
+        return whole & (_GRID - 1), x - whole
 
     def _first_guess_p(self, phi):
         """p at phi (any turn) from the quintic Hermite table of ``p - phi``, to ``_first_guess_error``."""
@@ -648,7 +685,11 @@ class BallCurve:
     def _p_from_phi_scalar(self, phi, tolerance):
         turns = math.floor((phi - self._table_phi[0]) / (2 * math.pi))
         reduced = phi - 2 * math.pi * turns
-        p = float(np.interp(reduced, self._table_phi, self._table_p))
+        # The quintic Hermite guess (as in p_from_phi): Newton's first step is already below 1e-14
+        # on the presets, where the linear guess took three or four.
+        index, t = self._table_index_scalar(reduced)
+        c0, c1, c2, c3, c4, c5 = self._q_rows[index]
+        p = reduced + (((((c5 * t + c4) * t + c3) * t + c2) * t + c1) * t + c0)
         for _ in range(20):
             rho_x, rho_y, t_x, t_y, _, s_p, _ = self.terms_at_p_scalar(p)
             residual = math.remainder(math.atan2(rho_x, rho_y) - reduced, 2 * math.pi)
@@ -722,26 +763,29 @@ class BallCurve:
             sin_p, cos_p, r, r1, r2 = (_horner(table, index, fraction) for table in self._edge_tables)
         else:
             r, r1, r2, _, sin_p, cos_p = self.profile.derivatives_and_trig(self.p_from_phi(phi))
-        R = self.rolling_radius
-        r_sq = r * r
-        r1_sq = r1 * r1
-        inverse_speed = 1.0 / np.sqrt(r_sq + r1_sq)  # 1 / |delta'|
-        delta_x, delta_y = r * sin_p, r * cos_p
-        t_x = (r1 * sin_p + delta_y) * inverse_speed
-        t_y = (r1 * cos_p - delta_x) * inverse_speed
-        kappa_edge = (r_sq + 2.0 * r1_sq - r * r2) * (inverse_speed * inverse_speed * inverse_speed)
-        kappa = kappa_edge / (1.0 + R * kappa_edge)
-        rho_x = delta_x - R * t_y
-        rho_y = delta_y + R * t_x
-        delta_dot_n = r_sq * inverse_speed
-        c = delta_dot_n + R  # tau x rho, which is also rho . n
-        rho_sq = r_sq + R * (2.0 * delta_dot_n + R)
-        s_phi = rho_sq / c
-        s_phiphi = rho_sq * (r * r1 * inverse_speed) * (2.0 * c - rho_sq * kappa) / (c * c * c)
-        return rho_x, rho_y, t_x, t_y, kappa, s_phi, s_phiphi
+        return _ball_terms(sin_p, cos_p, r, r1, r2, self.rolling_radius, np.sqrt)
 
     def terms_at_phi_scalar(self, phi: float) -> tuple[float, float, float, float, float, float, float]:
-        """``(rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi)`` at one float phi."""
+        """``(rho_x, rho_y, tau_x, tau_y, kappa, s_phi, s_phiphi)`` at one float phi.
+
+        The same evaluation as :meth:`terms_at_phi` on one float (the tables where they are in
+        use, with the same operations, so the two agree to the last bit), in plain floats: the
+        path of the controllers, the estimator and the reduced-dynamics integrator.
+
+        Examples
+        --------
+        >>> curve = BallCurve(Butterfly(), 0.01085)
+        >>> curve.terms_at_phi_scalar(0.3) == tuple(float(v[0]) for v in curve.terms_at_phi(np.array([0.3])))
+        True
+        """
+        rows = self._edge_rows
+        if rows is not None:
+            index, t = self._table_index_scalar(phi)
+            row = rows[index]
+            # Horner's rule on each of the five quintics, in the order _horner uses.
+            sin_p, cos_p, r, r1, r2 = (((((row[k + 5] * t + row[k + 4]) * t + row[k + 3]) * t + row[k + 2]) * t
+                                        + row[k + 1]) * t + row[k] for k in (0, 6, 12, 18, 24))
+            return _ball_terms(sin_p, cos_p, r, r1, r2, self.rolling_radius, math.sqrt)
         rho_x, rho_y, t_x, t_y, kappa, s_p, _ = self.terms_at_p_scalar(self._p_from_phi_scalar(phi, 1e-14))
         rho_sq = rho_x * rho_x + rho_y * rho_y
         c = t_x * rho_y - t_y * rho_x

@@ -487,6 +487,37 @@ def test_terms_at_phi_fall_back_to_the_exact_path_where_the_tables_are_not_exact
         _assert_terms_close(curve.terms_at_phi(phi), expected, 1e-13, f"degree-{profile.spline()[2]} spline")
 
 
+def test_terms_at_phi_scalar_is_the_array_path_to_the_last_bit(icra_curve):
+    """The controllers' and the estimator's scalar terms_at_phi_scalar reads the same phi tables
+    with the same operations as terms_at_phi (whose error against the exact evaluation the two
+    tests above bound): equal bit for bit at 3000 phi over six turns, on both presets."""
+    from butterfly_edu import preset
+
+    params = preset("ntnu2021")
+    phi = np.random.default_rng(7).uniform(-6 * np.pi, 6 * np.pi, 3000)
+    for curve in (icra_curve, BallCurve(params.shape, params.rolling_radius)):
+        assert curve.edge_table_error < 1e-13
+        scalar = np.array([curve.terms_at_phi_scalar(float(x)) for x in phi]).T
+        assert np.array_equal(scalar, np.array(curve.terms_at_phi(phi)))
+
+
+def test_terms_at_phi_scalar_without_tables_inverts_phi_exactly(sampled_icra):
+    """Without phi tables (a quintic spline, whose fourth derivative jumps) the scalar path inverts
+    phi -> p by Newton's method from the quintic Hermite guess: the seven terms against at_phi's
+    array inversion and closed forms, and p against phi_from_p, to rounding."""
+    q = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    curve = BallCurve(SampledContour(*_delta(q), smoothing=0.0), R_ICRA)
+    assert curve.edge_table_error > 1e-13
+    phi = np.linspace(-4.0, 4.0, 97)
+    point = curve.at_phi(phi)
+    expected = (point.rho[0], point.rho[1], point.tangent[0], point.tangent[1], point.curvature,
+                point.s_phi, point.s_phiphi)
+    scalar = np.array([curve.terms_at_phi_scalar(float(x)) for x in phi]).T
+    _assert_terms_close(scalar, expected, 1e-13, "scalar, no tables")
+    p = np.array([curve.p_from_phi(float(x)) for x in phi])
+    assert np.max(np.abs(curve.phi_from_p(p) - phi)) < 1e-13
+
+
 def test_p_from_phi_inverts_phi_from_p_over_many_turns(icra_curve):
     """The p table holds the periodic part of p(phi): far turns (|phi| up to 60) invert to 1e-13."""
     p = np.linspace(-60.0, 60.0, 20001)
