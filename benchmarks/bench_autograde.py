@@ -17,9 +17,10 @@ in a class, and the ratio shows the steady cost per submission (the target is st
 Each row also gives the two parts of the time (nbgrader's run, whose kernel records the
 answers, and the re-check that scores them) and the CPU seconds of both variants (best of
 the runs, every process counted where :mod:`grading_measure` can): their ratio does not
-depend on what else the machine runs. The course copy's call-graph cache of the re-check is built
-before the timed runs (:func:`warm_graph_cache`), as any grading after the first one since the
-library changed finds it. The load average is printed before and after; the
+depend on what else the machine runs. The course copy's caches of the re-check (the library's call
+graph, and the references the checks compute from hidden inputs alone) are built before the timed
+runs (:func:`warm_caches`: one untimed grading of the master), as any grading after the first one
+since the library changed finds them. The load average is printed before and after; the
 last line is the verdict (every assignment within the target by wall time).
 """
 from __future__ import annotations
@@ -71,7 +72,7 @@ def prepare(workdir, assignment, students=1):
             folder.mkdir(parents=True)
             nbformat.write(notebook, folder / f"{name}.ipynb")
             shutil.copyfile(course / "source" / assignment / "course_checks.py", folder / "course_checks.py")
-    warm_graph_cache(course)
+    warm_caches(course, assignment)
     return course, trivial
 
 
@@ -89,6 +90,20 @@ def warm_graph_cache(course):
         call_graph()
     finally:
         use_graph_cache(None)
+
+
+def warm_caches(course, assignment):
+    """Build the course's re-check caches, as the first grading after a library change leaves them.
+
+    The call graph (:func:`warm_graph_cache`), then one untimed grading of the master and its
+    re-check: it writes the values the checks compute from hidden inputs alone
+    (``checks/hidden_values.py``, about 2 s of CPU for a4 when they are missing).
+    """
+    from butterfly_grading.rescore import verify
+
+    warm_graph_cache(course)
+    _nbgrader(course, "autograde", assignment, "--force")
+    verify(course, assignment)
 
 
 def _nbgrader(course, *args):

@@ -17,7 +17,8 @@ What a course (a folder, ``grader/`` in this repository) must provide:
       and never raises for a wrong answer;
     * ``checks.hidden_calls`` (:data:`HIDDEN_CALLS_MODULE`, optional): ``prepare()`` (build
       the hidden inputs) and ``encode_call(args)`` (the record form of one call's arguments),
-      for answers that are functions;
+      for answers that are functions; optionally ``use_cache(folder)``, the trusted folder
+      (the course's grading state) where the checks may keep what they compute from hidden inputs;
     * ``checks.items.forbidden_of(item)`` (optional): the anti-copy rule, the set of qualified
       names of ``butterfly_edu`` callables whose call by student code costs the item; the trusted
       re-check judges the calls each answer record carries against it (:mod:`.library_calls`).

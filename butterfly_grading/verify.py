@@ -18,7 +18,8 @@ source) against the calls into ``butterfly_edu`` that the record says student co
 (:func:`butterfly_grading.library_calls.judge`, test cells excluded). A hit scores 0 with a message
 naming the call and its cell and line; a record without recorded calls is scored and noted.
 With ``--graph-cache FOLDER`` the library's call graph is read from (or built once into) that
-trusted folder (:func:`butterfly_grading.library_calls.use_graph_cache`).
+trusted folder (:func:`butterfly_grading.library_calls.use_graph_cache`), and so are the checks' values
+computed from hidden inputs alone, when the course's ``checks.hidden_calls`` has ``use_cache(folder)``.
 
 Examples
 --------
@@ -50,6 +51,8 @@ NO_RECORD = "no answer recorded"
 #: Note of an item with an anti-copy rule whose record carries no library calls (the kernel did not record).
 NOT_JUDGED = "the library calls were not recorded: the rule of the first cell was not judged"
 MAX_MESSAGE = 2000
+#: The trusted cache folder of ``--graph-cache`` (None: none), handed to the course's checks when they load.
+_CACHE = {"folder": None}
 
 
 class Replay:
@@ -163,6 +166,8 @@ def _course_checks(course, module):
     except ImportError:
         return checks, None, None
     calls.prepare()
+    if _CACHE["folder"] is not None and hasattr(calls, "use_cache"):
+        calls.use_cache(_CACHE["folder"])
     return checks, calls, calls.encode_call
 
 
@@ -232,6 +237,7 @@ def main(argv=None):
     if "--graph-cache" in argv:  # a trusted folder of the instructor's (rescore passes the course's grading state)
         i = argv.index("--graph-cache")
         use_graph_cache(argv[i + 1])
+        _CACHE["folder"] = argv[i + 1]
         del argv[i:i + 2]
     batch = "--batch" in argv
     if batch:

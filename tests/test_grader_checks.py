@@ -355,6 +355,93 @@ def test_precomputed_references_are_fresh_and_equal_the_derivation():
         assert stored is not None and all(np.array_equal(stored[n], derived[n]) for n in derived), curve
 
 
+def test_the_hidden_values_cache_is_read_when_fresh_and_ignored_when_stale_edited_or_malformed(tmp_path):
+    """checks.hidden_values keeps a value in its trusted folder and gives it back exactly (no recomputation);
+    a file with another key, a broken seal or a wrong form is ignored, the value computed and the file rewritten."""
+    import json
+
+    from checks import hidden_values
+
+    def never():
+        raise AssertionError("computed again although the cache holds it")
+
+    kept = (np.array([[0.1, 1 / 3]]), {"m": 3e-3, "zeros": [np.float64(2.5)]})
+    try:
+        hidden_values.use_cache(tmp_path)
+        assert hidden_values.value("test pair", lambda: kept) is kept
+        file = tmp_path / hidden_values.CACHE_NAME
+        assert file.is_file()
+        hidden_values.use_cache(None)  # a fresh interpreter: nothing in memory
+        hidden_values.use_cache(tmp_path)
+        found = hidden_values.value("test pair", never)
+        assert np.array_equal(found[0], kept[0]) and found[0].shape == (1, 2) and found[1] == {"m": 3e-3, "zeros": [2.5]}
+        good = json.loads(file.read_text())
+        edited = dict(good, entries={"test pair": {"float": 1.0}})
+        for broken in (dict(good, key="0" * 64), edited, {"entries": good["entries"]}, "not json"):
+            file.write_text(broken if isinstance(broken, str) else json.dumps(broken))
+            hidden_values.use_cache(None)
+            hidden_values.use_cache(tmp_path)
+            assert hidden_values.value("test pair", lambda: 7.0) == 7.0, broken if isinstance(broken, str) else "bad file"
+            assert json.loads(file.read_text())["key"] == hidden_values.cache_key()  # rewritten, sealed again
+    finally:
+        hidden_values.use_cache(None)
+
+
+def test_a4_references_from_the_cache_equal_the_librarys_and_build_no_robot(tmp_path):
+    """What a4's checks take from the cache is the library's own result; a re-check that finds it builds nothing."""
+    from checks import hidden_values
+
+    a4 = items.ASSIGNMENT_CHECKS["a4"]
+    key, phi0, phi_d0, t_final = a4.INTEGRAL_CASES[1]
+    robot, vhc = ref.hidden_robots()[key]
+    library = robot.reduced_dynamics(vhc)
+    fresh = library.integrate(phi0, phi_d0, t_final, t_eval=np.linspace(0.0, t_final, 4)).y
+    try:
+        hidden_values.use_cache(tmp_path)
+        computed = ref.reference_solution(key, phi0, phi_d0, t_final, samples=4)
+        hidden_values.use_cache(None)
+        hidden_values.use_cache(tmp_path)
+        case = ref._hidden_case(key)
+        case._reduced = case._functions = None
+        stored = ref.reference_solution(key, phi0, phi_d0, t_final, samples=4)
+        assert case._reduced is None, "the stored solution was computed again"
+        (alpha, _, _), _ = ref.reduced_functions(key)
+        assert case._reduced is None  # the callables are built at their first call only
+        assert np.allclose(alpha(np.array([0.3, 1.2])), library.coefficients(np.array([0.3, 1.2]))[0], rtol=1e-14)
+    finally:
+        hidden_values.use_cache(None)
+    assert np.array_equal(stored, computed) and np.allclose(stored, fresh, rtol=1e-12, atol=0)
+    # the hidden inputs along it are those states to PATH_DIGITS digits: the same on every machine
+    on_path = a4._on_path(key, phi0, phi_d0, t_final)
+    assert np.allclose(on_path, fresh, rtol=10.0 ** (1 - a4.PATH_DIGITS), atol=0) and not np.array_equal(on_path, fresh)
+
+
+def test_integrate_reduced_on_the_hidden_horizons_passes_tight_solvers_and_fails_default_tolerances(capsys):
+    """The hidden horizons are short (cheap for every student's kernel) but still far apart: a tight DOP853 earns
+    the points, solve_ivp's defaults (the fairness set's mistake) miss by more than 100x the tolerance, and the
+    catalogued mistake loses them too."""
+    from scipy.integrate import solve_ivp
+
+    a4 = items.ASSIGNMENT_CHECKS["a4"]
+
+    def solver(**options):
+        def integrate_reduced(alpha, beta, gamma, phi0, phi_d0, t_final):
+            run = solve_ivp(lambda t, x: [x[1], -(beta(x[0]) * x[1] ** 2 + gamma(x[0])) / alpha(x[0])], (0.0, t_final),
+                            [phi0, phi_d0], **options)
+            return run.y[0, -1], run.y[1, -1]
+        return integrate_reduced
+
+    tight, defaults = solver(method="DOP853", rtol=1e-11, atol=1e-12), solver()
+    assert a4.check_integrate_reduced(tight) == 1.5  # the points of the item
+    assert a4.check_integrate_reduced(defaults) == 0.0
+    for case in a4.MOTION_CASES:
+        right, loose = a4._final_state(tight, *case), a4._final_state(defaults, *case)
+        assert np.max(np.abs(loose - right) / np.abs(right)) > 100 * 1e-6, case
+    for mistake in mistakes.for_item("a4", "integrate_reduced"):
+        assert a4.check_integrate_reduced(mistake.produce(None, None)) == 0.0, mistake.id
+    capsys.readouterr()
+
+
 def test_evaluate_computes_what_lambdify_computes():
     """core.evaluate (a walk of the tree with numpy) in place of lambdify's printed code: the same numbers.
 

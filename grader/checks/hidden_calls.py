@@ -22,10 +22,10 @@ import math
 
 import numpy as np
 
-from . import items
+from . import hidden_values, items
 from . import reference as ref
 
-__all__ = ["prepare", "derive", "write_specs", "REFERENCE_FUNCTIONS", "encode_call"]
+__all__ = ["prepare", "use_cache", "derive", "write_specs", "REFERENCE_FUNCTIONS", "encode_call"]
 
 _PREPARED = []
 
@@ -39,10 +39,13 @@ def _constraint_family(vhc):
 
 
 def _case_description(key):
-    robot, vhc = ref.hidden_robots()[key]
-    family, parameters = _constraint_family(vhc)
-    return {"robot": json.loads(json.dumps(robot.params.to_dict())), "family": family,
-            "parameters": parameters}
+    """The description of a hidden case that the kernel rebuilds (kept by :mod:`checks.hidden_values`)."""
+    def describe():
+        robot, vhc = ref.hidden_robots()[key]
+        family, parameters = _constraint_family(vhc)
+        return {"robot": json.loads(json.dumps(robot.params.to_dict())), "family": family, "parameters": parameters}
+
+    return json.loads(hidden_values.value(f"description {key}", lambda: json.dumps(describe(), sort_keys=True)))
 
 
 def prepare():
@@ -64,6 +67,11 @@ def prepare():
 
     ref.reduced_functions = tagged
     _PREPARED.append(original)
+
+
+def use_cache(folder):
+    """Keep the references computed from hidden inputs in the trusted ``folder`` (:mod:`checks.hidden_values`)."""
+    hidden_values.use_cache(folder)
 
 
 def encode_call(args):

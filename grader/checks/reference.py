@@ -29,6 +29,8 @@ from butterfly_edu.symbolic import (
     rotation,
 )
 
+from . import hidden_values
+
 J = sp.Matrix([[0, -1], [1, 0]])
 
 # -- assignment 1: curve geometry, as functions of a parametrised curve -----------------
@@ -441,7 +443,14 @@ REDUCED_PHI = (0.1, 0.8, 1.9, 2.6, 4.0, 5.5)
 
 
 def reduced_data(key):
-    """``(values by symbol name, (alpha, beta, gamma) from the library)`` on REDUCED_PHI for one hidden case."""
+    """``(values by symbol name, (alpha, beta, gamma) from the library)`` on REDUCED_PHI for one hidden case.
+
+    Kept by :mod:`checks.hidden_values` (the same numbers for every record).
+    """
+    return hidden_values.value(f"reduced_data {key} {REDUCED_PHI}", lambda: _reduced_data(key))
+
+
+def _reduced_data(key):
     robot, vhc = hidden_robots()[key]
     phi = np.array(REDUCED_PHI)
     point = robot.curve.at_phi(phi)
@@ -455,14 +464,93 @@ def reduced_data(key):
         "zeta": np.arctan2(tau[1], tau[0]), "kappa": point.curvature, "s_phi": point.s_phi,
         "s_phiphi": point.s_phiphi, "Theta": Theta, "Theta_1": Theta_1, "Theta_2": Theta_2,
     }
-    return values, robot.alpha_beta_gamma(vhc, phi)
+    return values, tuple(robot.alpha_beta_gamma(vhc, phi))
+
+
+class _HiddenCase:
+    """The library's reduced dynamics of one hidden case, built at its first use (the planner's import is 0.75 s)."""
+
+    def __init__(self, key):
+        self.key = key
+        self._reduced = None
+        self._functions = None
+
+    @property
+    def reduced(self):
+        if self._reduced is None:
+            robot, vhc = hidden_robots()[self.key]
+            self._reduced = robot.reduced_dynamics(vhc)
+        return self._reduced
+
+    @property
+    def functions(self):
+        if self._functions is None:
+            self._functions = self.reduced.coefficient_functions()
+        return self._functions
+
+
+@lru_cache(maxsize=None)
+def _hidden_case(key):
+    return _HiddenCase(key)
+
+
+class _Coefficient:
+    """alpha, beta or gamma (``index`` 0, 1, 2) of a hidden case: the library's vectorised callable, built when called.
+
+    A re-check that finds the references in :mod:`checks.hidden_values` only passes these to the
+    replay of a student's function, which encodes them by their description and never calls them.
+    """
+
+    def __init__(self, case, index):
+        self._built, self._index = case, index  # (``case`` and ``record_as`` are hidden_calls' tags)
+
+    def __call__(self, phi):
+        return self._built.functions[self._index](phi)
+
+
+class _LazyReduced:
+    """The case's ``ReducedDynamics``, built at the first attribute read."""
+
+    def __init__(self, case):
+        self._case = case
+
+    def __getattr__(self, name):
+        return getattr(self._case.reduced, name)
 
 
 def reduced_functions(key):
-    """Vectorised callables alpha(phi), beta(phi), gamma(phi) of one hidden case, from the library."""
-    robot, vhc = hidden_robots()[key]
-    reduced = robot.reduced_dynamics(vhc)
-    return reduced.coefficient_functions(), reduced
+    """Vectorised callables alpha(phi), beta(phi), gamma(phi) of one hidden case, and its reduced dynamics.
+
+    Both are the library's, built at their first use.
+    """
+    case = _hidden_case(key)
+    return tuple(_Coefficient(case, index) for index in range(3)), _LazyReduced(case)
+
+
+def reference_alpha_zeros(key, phi_min, phi_max):
+    """The library's zeros of alpha in ``[phi_min, phi_max]`` for one hidden case (kept by :mod:`checks.hidden_values`)."""
+    return hidden_values.value(f"alpha_zeros {key} {phi_min!r} {phi_max!r}",
+                               lambda: _hidden_case(key).reduced.alpha_zeros(phi_min, phi_max))
+
+
+def reference_solution(key, phi0, phi_d0, t_final, samples):
+    """``(phi, phi_d)`` of the library's solution at ``samples`` times evenly from 0 to ``t_final`` (samples = 1:
+    at ``t_final`` only), shape (2, samples); kept by :mod:`checks.hidden_values`."""
+    def solve():
+        reduced = _hidden_case(key).reduced
+        if samples == 1:
+            return reduced.integrate(phi0, phi_d0, t_final).y[:, -1:]
+        return reduced.integrate(phi0, phi_d0, t_final, t_eval=np.linspace(0.0, t_final, samples)).y
+
+    return hidden_values.value(f"solution {key} {phi0!r} {phi_d0!r} {t_final!r} {samples}", solve)
+
+
+def reference_integral(key, phi, phi_d, phi0):
+    """The library's integral of motion at the points ``(phi, phi_d)`` (kept by :mod:`checks.hidden_values`)."""
+    phi, phi_d = np.asarray(phi, dtype=float), np.asarray(phi_d, dtype=float)
+    name = f"integral {key} {phi.tolist()!r} {phi_d.tolist()!r} {phi0!r}"
+    return hidden_values.value(name, lambda: np.asarray(_hidden_case(key).reduced.integral_of_motion(phi, phi_d, phi0),
+                                                        dtype=float))
 
 
 # -- assignments 5 and 6: the rig the students plan for --------------------------------------

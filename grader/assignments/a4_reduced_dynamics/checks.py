@@ -131,7 +131,7 @@ def check_alpha_zeros(alpha_zeros):
     if not callable(alpha_zeros):
         raise AnswerError(f"alpha_zeros must be a function of (alpha, phi_min, phi_max), got a {type(alpha_zeros).__name__}")
     answers = [_zeros_of(alpha_zeros, *case) for case in ZERO_CASES]
-    expected = [ref.reduced_functions(key)[1].alpha_zeros(lo, hi) for key, lo, hi in ZERO_CASES]
+    expected = [ref.reference_alpha_zeros(key, lo, hi) for key, lo, hi in ZERO_CASES]
     wrong = [k for k, (a, e) in enumerate(zip(answers, expected)) if not _same_zeros(a, e)]
     if not wrong:
         print(f"✓ alpha_zeros finds the zeros of alpha on {len(ZERO_CASES)} hidden servo constraints")
@@ -144,8 +144,11 @@ def check_alpha_zeros(alpha_zeros):
     return 0.0
 
 
-#: (case, phi0, phi_d0, t_final) of the reduced-dynamics solutions.
-MOTION_CASES = (("icra2015_level", 0.2, 1.6, 1.5), ("rig_fourier", 0.0, 2.0, 1.0))
+#: (case, phi0, phi_d0, t_final) of the reduced-dynamics solutions. The nearly level constraint's coefficients cost
+#: the library about 0.7 ms per phi (its Theta follows the curve's tangent), so its horizon is 0.75 s (1.5 s until
+#: session 7: half the kernel's work of the item); solve_ivp's default tolerances still miss there by ~3e-3, thousands
+#: of times the 1e-6 asked (tests/test_grader_checks.py).
+MOTION_CASES = (("icra2015_level", 0.2, 1.6, 0.75), ("rig_fourier", 0.0, 2.0, 1.0))
 
 
 def _final_state(function, key, phi0, phi_d0, t_final):
@@ -165,10 +168,7 @@ def check_integrate_reduced(integrate_reduced):
     if not callable(integrate_reduced):
         raise AnswerError("integrate_reduced must be a function of (alpha, beta, gamma, phi0, phi_d0, t_final)")
     answers = [_final_state(integrate_reduced, *case) for case in MOTION_CASES]
-    expected = []
-    for key, phi0, phi_d0, t_final in MOTION_CASES:
-        _, reduced = ref.reduced_functions(key)
-        expected.append(reduced.integrate(phi0, phi_d0, t_final).y[:, -1])
+    expected = [ref.reference_solution(*case, samples=1)[:, -1] for case in MOTION_CASES]
     if all(np.allclose(a, e, rtol=1e-6, atol=1e-8) for a, e in zip(answers, expected)):
         print(f"✓ integrate_reduced follows the reduced dynamics of {len(MOTION_CASES)} hidden servo constraints")
         return 1.0
@@ -181,11 +181,22 @@ def check_integrate_reduced(integrate_reduced):
 
 #: (case, phi0, phi_d0, t_final) along which I must be constant, and random (phi, phi_d) for the values.
 INTEGRAL_CASES = (("icra2015_level", 0.2, 1.6, 1.2), ("rig_fourier", 0.0, 2.0, 0.8))
+#: Significant digits of the states along a solution, hidden inputs of integral_of_motion: a numerical solve's
+#: last digits differ between machines (CI: 4e-15 relative), these do not, so the answer spec regenerates the same
+#: and the re-check looks up the inputs that the kernel was given. 1e-10 off the solution is far within the 1e-6
+#: to which I must be constant.
+PATH_DIGITS = 10
+
+
+def _on_path(key, phi0, phi_d0, t_final):
+    """The states ``(phi, phi_d)`` at 4 times along the library's solution, to :data:`PATH_DIGITS` digits."""
+    path = ref.reference_solution(key, phi0, phi_d0, t_final, samples=4)
+    return np.array([[float(format(v, f".{PATH_DIGITS}g")) for v in row] for row in path])
 
 
 def _integral_values(function, key, phi0, phi_d0, t_final):
-    (alpha, beta, gamma), reduced = ref.reduced_functions(key)
-    path = reduced.integrate(phi0, phi_d0, t_final, t_eval=np.linspace(0.0, t_final, 4))
+    (alpha, beta, gamma), _ = ref.reduced_functions(key)
+    path = _on_path(key, phi0, phi_d0, t_final)
     rng = np.random.default_rng(20150526)
     random_phi = phi0 + rng.uniform(0.1, 2.0, 3)
     random_phi_d = rng.uniform(0.5, 3.0, 3)
@@ -194,9 +205,9 @@ def _integral_values(function, key, phi0, phi_d0, t_final):
         value = function(alpha, beta, gamma, phi0, float(phi), float(phi_d))
         return float(np.asarray(value, dtype=float).reshape(()))
 
-    along = np.array([integral(a, b) for a, b in zip(*path.y)])
+    along = np.array([integral(a, b) for a, b in zip(*path)])
     at_random = np.array([integral(a, b) for a, b in zip(random_phi, random_phi_d)])
-    return along, at_random, reduced.integral_of_motion(random_phi, random_phi_d, phi0)
+    return along, at_random, ref.reference_integral(key, random_phi, random_phi_d, phi0)
 
 
 @item("a4", "integral_of_motion", 3.5, computes=REDUCED)
