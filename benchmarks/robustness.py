@@ -25,8 +25,10 @@ the same start, noise and parameters for both set-ups (paired).
 
 ``--cases`` runs some cases only, ``--base-seed`` starts at another seed, ``--design-ratio`` changes
 the new controller's design ball (``preset``: the preset's, as before session 6), and
-``--estimator-model preset`` gives the loop's estimator the lab preset's model instead of the twin's
-own (perturbed) one, which :func:`~butterfly_edu.rig.preflight.preflight` (and so ``rig check``) uses.
+``--estimator-model preset`` gives the loop's estimator the lab preset's own ball instead of the lab
+model that :func:`~butterfly_edu.rig.preflight.preflight` (and so ``rig check``) gives it by default:
+the preset with the controller's design ball (``Solution.lab_model``). Since session 7 no run gives the
+estimator the twin's own (perturbed) parameters; every table before session 7 did (docs/robustness.md).
 
 The seeds run in chunks of ``--chunk``; after each chunk the cumulative table (rate, 95 % Wilson
 interval, first failure) is printed as Markdown, and ``--out`` (JSON) gets every run so far, so an
@@ -125,9 +127,9 @@ def main(argv=None):
     parser.add_argument("--design-ratio", default=str(DESIGN_RATIO),
                         help="the new controller's design ball inertia ratio J_b/(m R^2), or 'preset' for the "
                              f"preset's ball (1.97); default {DESIGN_RATIO}")
-    parser.add_argument("--estimator-model", choices=["twin", "preset"], default="twin",
-                        help="the model the loop's estimator uses: the twin's own (perturbed) parameters, "
-                             "as rig check does, or the lab preset's, as on the real rig")
+    parser.add_argument("--estimator-model", choices=["lab", "preset"], default="lab",
+                        help="the model the loop's estimator uses: the lab's (the preset with the controller's "
+                             "design ball), as rig check and rig run do, or the preset's own ball")
     args = parser.parse_args(argv)
     try:
         design_ratio = None if args.design_ratio == "preset" else float(args.design_ratio)
@@ -149,7 +151,7 @@ def main(argv=None):
         robot = preset_robot()
         preset_model = {"robot": robot, "frame_inertia": robot.params.frame_inertia}
     print(f"plans: old nearly_level c = {args.old_c:.6g}, new c = {args.new_c:.6g} (designed for a ball of ratio "
-          f"{design_ratio or 'of the preset'}), {args.speed} rad/s, estimator on the {args.estimator_model}'s model "
+          f"{design_ratio or 'of the preset'}), {args.speed} rad/s, estimator on the {args.estimator_model} model "
           f"(designed in {time.perf_counter() - started:.0f} s); {args.seeds} seeds x {args.duration:g} s per case",
           flush=True)
     runs = {"old": [], "new": []}

@@ -139,7 +139,8 @@ def plan_main(argv=None):
     parser.add_argument("--nominal-ball", action="store_true",
                         help="plan for the preset's own ball only; by default a preset whose ball inertia is "
                              "uncertain (ntnu2021: J_b/(m R^2) 1.2-2.0 by its logs, 1.97 in the preset) is planned "
-                             "for the whole documented range, with the least friction use over it")
+                             "for the whole documented range, with the least friction use over it, and its controller "
+                             "is designed for the middle of the range (1.6)")
     parser.add_argument("--out", default="plan.json", help="the solution file to write (default plan.json)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     args = _parse(parser, argv)
@@ -186,13 +187,18 @@ def plan_main(argv=None):
         print(f"butterfly-edu plan: {_advice(speeds, args.family, args.preset)}", file=sys.stderr)
         return 1
     progress.close()
-    solution = Solution.from_plan(robot, plan)
+    # A ball of uncertain inertia: the controller is designed for the middle of its documented range
+    # (docs/robustness.md, sessions 6-7), and the file records that ball.
+    design_ratio = None if ratio_range is None else round(0.5 * (ratio_range[0] + ratio_range[1]), 12)
+    solution = Solution.from_plan(robot, plan, ball_inertia_ratio=design_ratio)
     solution.save(args.out)
     orbit = plan.orbit
     print(f"{args.family} constraint, parameters {np.round(plan.parameters, 5).tolist()} on {args.preset}")
     print(f"mean speed {orbit.mean_speed:.3f} rad/s, {orbit.period:.3f} s per half turn")
     if ratio_range is not None:
         print(_robust_choice(plan, ratio_range, args.preset, robot))
+        print(f"controller designed for a ball of inertia ratio {_ratio_text(design_ratio)}, the middle of the "
+              "documented range (recorded in the file)")
     print()
     print(margins_table(orbit.margins))
     print(f"\nwrote {args.out}")

@@ -31,13 +31,15 @@ from .geometry import GeometryError
 from .parameters import ParameterError, RobotParameters
 from .planning import FAMILIES
 from .robot import ButterflyRobot
-from .stabilization import OrbitalStabilizer
+from .stabilization import OrbitalStabilizer, design_ball_robot
 from .untrusted import MiB, UntrustedFileError, find_non_finite, read_bounded
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "Solution", "SolutionFileError", "load_solution"]
 
 SCHEMA = "butterfly-edu/solution"
-SCHEMA_VERSION = 1
+#: Version 2 adds ``controller.design_ball_inertia_ratio``; version 1 files load as designed for the preset's ball.
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 
 class SolutionFileError(ValueError):
@@ -132,10 +134,36 @@ class Solution:
         """The servo constraint rebuilt from its family and parameters."""
         return FAMILIES[self.family](self.robot, self.constraint_parameters)
 
+    def lab_model(self, rig_params=None):
+        """The model the controller side uses on the lab rig: the rig's preset with the design ball.
+
+        The loop's estimator takes it (:func:`~butterfly_edu.rig.loop.run_loop`), never a twin's
+        true (perturbed) parameters: on the real rig nothing else is known.
+
+        Parameters
+        ----------
+        rig_params : RobotParameters, optional
+            The lab rig's preset (a course setting); default the file's own parameters, which
+            ``rig check`` requires to equal the rig's.
+
+        Returns
+        -------
+        ButterflyRobot
+            Those parameters with the ball inertia of the controller's
+            ``design_ball_inertia_ratio`` when it records one, else the preset's ball.
+        """
+        robot = self.robot if rig_params is None else ButterflyRobot(rig_params)
+        return design_ball_robot(robot, getattr(self.controller, "design_ball_inertia_ratio", None))
+
     @classmethod
-    def from_plan(cls, robot, plan, samples=400, Q=None, R=10.0):
-        """Design the orbital stabilizer for a :class:`~butterfly_edu.planning.Plan` and bundle both."""
-        controller = OrbitalStabilizer.design(robot, plan.orbit, Q=Q, R=R, samples=samples)
+    def from_plan(cls, robot, plan, samples=400, Q=None, R=10.0, ball_inertia_ratio=None):
+        """Design the orbital stabilizer for a :class:`~butterfly_edu.planning.Plan` and bundle both.
+
+        ``ball_inertia_ratio`` designs for a ball of that ``J_b / (m R^2)``
+        (:meth:`OrbitalStabilizer.design`); the file records it.
+        """
+        controller = OrbitalStabilizer.design(robot, plan.orbit, Q=Q, R=R, samples=samples,
+                                              ball_inertia_ratio=ball_inertia_ratio)
         return cls.from_orbit(robot, plan.family, plan.parameters, plan.orbit, controller)
 
     @classmethod
@@ -180,6 +208,7 @@ class Solution:
                 "torque_limit": c.torque_limit,
                 "integral_limit": getattr(c, "integral_limit", None),
                 "friction_feedforward": list(getattr(c, "friction_feedforward", (0.0, 0.0))),
+                "design_ball_inertia_ratio": getattr(c, "design_ball_inertia_ratio", None),
             },
             "margins": {k: float(v) for k, v in self.margins.items()},
         }
@@ -234,8 +263,9 @@ def load_solution(path):
         raise SolutionFileError(f"{path}: not a butterfly-edu solution file (schema {schema!r:.60})")
     reader = _Reader(path, data)
     version = reader.get("version")
-    if version != SCHEMA_VERSION:
-        raise SolutionFileError(f"{path}: schema version {version!r:.40}; this package reads version {SCHEMA_VERSION}")
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        raise SolutionFileError(f"{path}: schema version {version!r:.40}; this package reads versions "
+                                f"{', '.join(map(str, READABLE_VERSIONS))}")
     bad = find_non_finite(data)
     if bad is not None:
         raise reader.error(bad, "must be a finite number, got NaN or infinity")
@@ -314,6 +344,15 @@ def _solution_from(reader):
         if feedforward.size != 2 or np.any(feedforward < 0) or np.any(feedforward > 1e3):
             raise reader.error("controller.friction_feedforward", "must be [coulomb, viscous], each in [0, 1e3]")
         extras["friction_feedforward"] = tuple(float(v) for v in feedforward)
+    design_ratio = None
+    if controller_data.get("design_ball_inertia_ratio") is not None:
+        from .rig.preflight import BALL_INERTIA_RATIO_RANGE  # the documented range of the lab rig's ball
+
+        design_ratio = reader.get("controller.design_ball_inertia_ratio", "number")
+        low, high = BALL_INERTIA_RATIO_RANGE
+        if not low <= design_ratio <= high:
+            raise reader.error("controller.design_ball_inertia_ratio",
+                               f"is {design_ratio!r}; it must lie in the documented range {low:g}-{high:g}")
     orbit_phi = reader.get("orbit.phi", "array", MAX_ORBIT_SAMPLES, ndim=1)
     orbit_Y = reader.get("orbit.Y", "array", MAX_ORBIT_SAMPLES, ndim=1)
     if orbit_phi.shape != orbit_Y.shape or orbit_phi.size < MIN_CONTROLLER_ROWS:
@@ -329,4 +368,5 @@ def _solution_from(reader):
                                        tables["Theta_2"], tables["Y"], limit, **extras)
     except (ValueError, ArithmeticError, IndexError) as error:
         raise reader.error("controller", f"cannot be built ({error})") from None
+    controller.design_ball_inertia_ratio = design_ratio
     return Solution(robot, family, constraint_parameters, orbit_phi, orbit_Y, phi_period, period, controller, margins)

@@ -63,6 +63,7 @@ __all__ = [
     "with_integral_of_y",
     "monodromy",
     "default_weights",
+    "design_ball_robot",
     "design_orbit",
     "OrbitalStabilizer",
     "equilibrium_lqr",
@@ -303,6 +304,41 @@ def periodic_lqr_gains(linearization, Q=None, R=10.0):
     return np.einsum("nji,njk->nik", linearization.B, P)[:, 0, :] / R, P, sweeps
 
 
+def design_ball_robot(robot, ball_inertia_ratio):
+    """``robot`` with a ball of inertia ratio ``J_b / (m R^2)`` (``R`` its rolling radius); itself for None.
+
+    The model a controller designed for that ball assumes: :func:`design_orbit` plans on it,
+    and the loop's estimator on the lab rig uses it (:meth:`butterfly_edu.solution.Solution.lab_model`).
+
+    Parameters
+    ----------
+    robot : ButterflyRobot
+    ball_inertia_ratio : float or None
+        Finite and > 0; None keeps the robot's own ball.
+
+    Returns
+    -------
+    ButterflyRobot
+
+    Examples
+    --------
+    >>> import butterfly_edu as be
+    >>> robot = be.ButterflyRobot.preset("ntnu2021")
+    >>> p = design_ball_robot(robot, 1.6).params
+    >>> round(p.ball_inertia / (p.mass * p.rolling_radius**2), 12), design_ball_robot(robot, None) is robot
+    (1.6, True)
+    """
+    from .robot import ButterflyRobot
+
+    if ball_inertia_ratio is None:
+        return robot
+    ratio = float(ball_inertia_ratio)
+    if not (math.isfinite(ratio) and ratio > 0):
+        raise ValueError(f"ball_inertia_ratio must be a finite number > 0, got {ball_inertia_ratio!r}")
+    params = robot.params
+    return ButterflyRobot(params.replace(ball_inertia=ratio * params.mass * params.rolling_radius**2))
+
+
 def design_orbit(robot, orbit, ball_inertia_ratio):
     """The orbit of ``orbit``'s constraint on ``robot`` with another ball inertia: what a design for that ball tracks.
 
@@ -320,13 +356,8 @@ def design_orbit(robot, orbit, ball_inertia_ratio):
         The design robot and its orbit.
     """
     from .planning import periodic_orbit
-    from .robot import ButterflyRobot
 
-    ratio = float(ball_inertia_ratio)
-    if not (math.isfinite(ratio) and ratio > 0):
-        raise ValueError(f"ball_inertia_ratio must be a finite number > 0, got {ball_inertia_ratio!r}")
-    params = robot.params
-    light = ButterflyRobot(params.replace(ball_inertia=ratio * params.mass * params.rolling_radius**2))
+    light = design_ball_robot(robot, ball_inertia_ratio)
     speed = orbit.mean_speed if orbit.conservative else None
     return light, periodic_orbit(light, orbit.vhc, mean_speed=speed, phi_period=orbit.phi_period)
 
@@ -383,6 +414,8 @@ class OrbitalStabilizer:
         coulomb, viscous = (float(v) for v in friction_feedforward)
         self.friction_feedforward = (coulomb, viscous)
         self.has_integral = self.gains.shape[1] == 4
+        # The ball the tables were designed for (None: the robot's own); design() and a solution file set it.
+        self.design_ball_inertia_ratio = None
         self._step = self.phi[1] - self.phi[0]
         n = self.phi.size
         gains4 = self.gains if self.has_integral else np.column_stack([self.gains, np.zeros(n)])
@@ -428,8 +461,9 @@ class OrbitalStabilizer:
             gives the tables ``Y`` and the gains. The partial feedback linearization keeps
             ``robot``, as a solution file rebuilds it. For a ball whose inertia is uncertain: on
             the 2021 twin, designed for 1.6 (the middle of its 1.2-2.0) the lightest balls held
-            where the preset's ball (1.97) lost them (docs/robustness.md, "Session 6"). Its ``Y``
-            table is not the preset ball's orbit, which ``rig check`` compares it with.
+            where the preset's ball (1.97) lost them (docs/robustness.md, "Session 6"). Kept as
+            ``design_ball_inertia_ratio``: a solution file records it, ``rig check`` compares the
+            ``Y`` table with that ball's orbit, and the loop's estimator uses that ball.
 
         Examples
         --------

@@ -15,11 +15,17 @@ from butterfly_edu.stabilization import OrbitalStabilizer, transverse_linearizat
 def quick_controller(monkeypatch):
     """The plan command with a fixed-gain controller: the periodic Riccati design takes ~40 s and does
     not enter the orbit these tests check."""
+    asked = []
+
     def design(cls, robot, orbit, *args, **kwargs):
+        asked.append(kwargs.get("ball_inertia_ratio"))
         linearization = transverse_linearization(robot, orbit, samples=40)
-        return cls.from_gains(robot, orbit, linearization, np.tile([0.0, 10.0, 3.0], (40, 1)))
+        controller = cls.from_gains(robot, orbit, linearization, np.tile([0.0, 10.0, 3.0], (40, 1)))
+        controller.design_ball_inertia_ratio = kwargs.get("ball_inertia_ratio")
+        return controller
 
     monkeypatch.setattr(OrbitalStabilizer, "design", classmethod(design))
+    return asked
 
 
 def _friction_use(robot, c, mean_speed):
@@ -54,6 +60,9 @@ def test_ntnu2021_plan_holds_the_friction_for_every_ball_of_its_range(tmp_path, 
     assert float(said.group(1)) == pytest.approx(c, abs=1e-5)
     # The printed worst is over 5 ratios and the preset's: at least what the three here need.
     assert float(said.group(2)) >= max(uses.values()) - 1e-3
+    # The controller is designed for the middle of the documented range, and the file says so.
+    assert quick_controller == [1.6] and solution.controller.design_ball_inertia_ratio == 1.6
+    assert "designed for a ball of inertia ratio 1.6" in printed
 
 
 @pytest.mark.parametrize("preset, argv", [("icra2015", []), ("ntnu2021", ["--nominal-ball"])])
@@ -75,5 +84,6 @@ def test_a_trusted_ball_gets_the_reference_plan(tmp_path, quick_controller, caps
     out = tmp_path / "plan.json"
     assert plan_main(["--preset", preset, "--speed", "2.0", "--out", str(out), "--quiet", *argv]) == 0
     assert "planned for ball inertia ratios" not in capsys.readouterr().out
+    assert quick_controller == [None] and load_solution(out).controller.design_ball_inertia_ratio is None
     assert asked == [PlanRequirements(mean_speed=2.0)]
     assert load_solution(out).constraint_parameters == pytest.approx(planned[0].parameters, abs=1e-12)

@@ -62,7 +62,7 @@ def _broken(path, tmp_path, edit, name="broken.json"):
 
 
 @pytest.mark.parametrize("edit, message", [
-    (lambda d: d.update(version=SCHEMA_VERSION + 1), "schema version 2; this package reads version 1"),
+    (lambda d: d.update(version=SCHEMA_VERSION + 1), "schema version 3; this package reads versions 1, 2"),
     (lambda d: d.update(schema="something/else"), "not a butterfly-edu solution file"),
     (lambda d: d["controller"].pop("gains"), "field 'controller.gains' is missing"),
     (lambda d: d["controller"]["gains"][3].__setitem__(1, None), "field 'controller.gains' has a non-finite value at index [3, 1]"),

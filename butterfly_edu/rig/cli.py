@@ -231,14 +231,24 @@ def parameter_mismatch(file_params, rig_params, tolerance=PARAMETER_TOLERANCE):
 def recompute_plan(solution, robot):
     """The orbit of the file's constraint on ``robot``, and where the controller's tables disagree with it.
 
+    A controller that records a design ball (``design_ball_inertia_ratio``, inside
+    :data:`~butterfly_edu.rig.preflight.BALL_INERTIA_RATIO_RANGE`) is compared with the orbit of
+    that ball on ``robot`` (:func:`~butterfly_edu.stabilization.design_orbit`, recomputed here);
+    any other ``Y`` table is refused.
+
     Returns
     -------
     (orbit, problem) : PeriodicOrbit, str or None
+        ``orbit`` is the constraint's orbit on ``robot`` itself (its margins are the plan's);
         ``problem`` names the table and the phi of the largest disagreement.
     """
+    import math
+
     import numpy as np
 
     from ..planning import FAMILIES, periodic_orbit
+    from ..stabilization import design_orbit
+    from .preflight import BALL_INERTIA_RATIO_RANGE
 
     vhc = FAMILIES[solution.family](robot, solution.constraint_parameters)
     try:
@@ -251,8 +261,15 @@ def recompute_plan(solution, robot):
         return orbit, (f"orbit.mean_speed {solution.mean_speed:.6g} rad/s is not the constraint's orbit on the rig "
                        f"({orbit.mean_speed:.6g} rad/s)")
     c = solution.controller
+    tracked, ratio = orbit, getattr(c, "design_ball_inertia_ratio", None)
+    if ratio is not None:
+        low, high = BALL_INERTIA_RATIO_RANGE
+        if not (isinstance(ratio, (int, float)) and math.isfinite(ratio) and low <= ratio <= high):
+            return orbit, (f"controller.design_ball_inertia_ratio {ratio!r} is outside the rig's documented range "
+                           f"{low:g}-{high:g}")
+        tracked = design_orbit(robot, orbit, ratio)[1]
     Theta = orbit.vhc.derivatives(c.phi)[0]
-    Y = orbit.Y_spline()(np.mod(c.phi, orbit.phi_period))
+    Y = tracked.Y_spline()(np.mod(c.phi, tracked.phi_period))
     for name, table, reference, tolerance in (("Theta", c.Theta, Theta, 1e-6 + 0 * Theta),
                                               ("Y", c.Y, Y, 1e-6 + 1e-4 * np.abs(Y))):
         error = np.abs(table - reference)
@@ -439,8 +456,9 @@ def _run(args):
         sys.stdout.write(f"\r{status_line(info)}   ")
         sys.stdout.flush()
 
+    # The estimator's model is the lab's (the file's preset, checked above for a real rig, with its design ball).
     report = run_loop(rig, args.solution, args.duration, rate=args.rate, log_path=args.log, deadline=args.deadline,
-                      status_callback=status)
+                      status_callback=status, model=solution.lab_model())
     print()
     print(report.summary())
     return 0 if report.ok else 1

@@ -60,8 +60,8 @@ FRAME_BIAS_STD = 300.0
 ORBIT_PRIOR_STD = 0.2
 
 
-__all__ = ["RunReport", "run_loop", "resolve_controller", "orbit_start_state", "LOG_FIELDS", "load_log",
-           "orbit_speed_prior", "FRAME_BIAS_STD"]
+__all__ = ["RunReport", "run_loop", "resolve_controller", "controller_model", "orbit_start_state", "LOG_FIELDS",
+           "load_log", "orbit_speed_prior", "FRAME_BIAS_STD"]
 
 #: Per-cycle arrays of a run log, with their meaning.
 LOG_FIELDS = {
@@ -175,6 +175,40 @@ def resolve_controller(solution_or_controller):
                     f"callable, got {type(item).__name__}")
 
 
+def controller_model(model=None, solution=None, controller=None, rig=None):
+    """The model of the rig that the controller side (the loop's estimator) uses, or None.
+
+    One rule for every run, on the twin as on the real rig: an explicit ``model``; else the
+    solution's :meth:`~butterfly_edu.solution.Solution.lab_model` (its preset with the design
+    ball); else a controller's ``robot`` with its ``design_ball_inertia_ratio``; else (a bare
+    callable, no model of its own) ``rig.robot``. A twin's true parameters are never taken when
+    the solution or controller has a model: a Monte Carlo twin is perturbed, the lab's model is not.
+
+    Parameters
+    ----------
+    model : ButterflyRobot or RobotParameters, optional
+    solution : Solution, optional
+    controller : object, optional
+    rig : Rig, optional
+
+    Returns
+    -------
+    ButterflyRobot or None
+    """
+    from ..parameters import RobotParameters
+    from ..robot import ButterflyRobot
+    from ..stabilization import design_ball_robot
+
+    if model is not None:
+        return ButterflyRobot(model) if isinstance(model, RobotParameters) else model
+    if solution is not None:
+        return solution.lab_model()
+    robot = getattr(controller, "robot", None)
+    if isinstance(robot, ButterflyRobot):
+        return design_ball_robot(robot, getattr(controller, "design_ball_inertia_ratio", None))
+    return getattr(rig, "robot", None)
+
+
 def orbit_start_state(solution, phi=0.0):
     """``(theta, phi, theta_d, phi_d)`` on the planned orbit at ``phi`` of a Solution or an OrbitalStabilizer.
 
@@ -248,7 +282,7 @@ class _Interrupts:
 
 def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, deadline=None, limits=None,
              estimator=None, status_callback=None, status_interval=0.1, handle_signals=True, initial_phi_d=None,
-             estimator_options=None):
+             estimator_options=None, model=None):
     """Run a controller on a rig for ``duration`` seconds at ``rate`` Hz.
 
     Parameters
@@ -256,8 +290,9 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     rig : Rig
         Opened here if it is not open yet (and then closed at the end). Its
         declared capabilities (:class:`~butterfly_edu.rig.base.Rig`) are used
-        as they are: ``robot`` for the estimator, ``state`` logged when
-        ``has_true_state``, ``fall_reason`` kept in the report.
+        as they are: ``state`` logged when ``has_true_state``, ``fall_reason``
+        kept in the report. A twin's ``robot`` (its true, perhaps perturbed,
+        parameters) is not the estimator's model: see ``model``.
     solution_or_controller : path, Solution, controller or callable
         See :func:`resolve_controller`; called with the estimated
         ``(theta, phi, theta_d, phi_d)``. A controller with a ``reset()``
@@ -287,6 +322,12 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     estimator_options : dict, optional
         Keyword arguments of the default estimator's :class:`StateEstimator` to override,
         e.g. ``{"frame_bias_std": None}`` for the estimator before issue 14's frame-bias state.
+    model : ButterflyRobot or RobotParameters, optional
+        The controller side's model of the rig, which the default estimator uses
+        (:func:`controller_model`): default the solution's lab model
+        (:meth:`~butterfly_edu.solution.Solution.lab_model`: its preset with the design
+        ball), else the controller's own robot with its design ball; only a bare
+        callable, which declares no model, falls back to the rig's ``robot``.
 
     Returns
     -------
@@ -305,7 +346,7 @@ def run_loop(rig, solution_or_controller, duration, rate=1000.0, log_path=None, 
     cycles = int(round(duration * rate))
     realtime = spec.realtime
     if estimator is None:
-        robot = rig.robot if rig.robot is not None else (solution.robot if solution is not None else None)
+        robot = controller_model(model, solution, controller, rig)
         prior = initial_phi_d if initial_phi_d is not None else (solution.mean_speed if solution is not None else 0.0)
         if initial_phi_d is None and hasattr(controller, "transverse_state"):
             prior = orbit_speed_prior(controller, prior)

@@ -236,6 +236,9 @@ def run_seed(solution, rig_params, case, seed, duration, max_saturation=0.05, es
 
     The start is on the planned orbit at a random phi, 0-0.01 rad off in theta
     and up to 3 % off in phi_d. The controller's integral state is reset first.
+    The twin has the drawn parameters; the loop's estimator has the lab's model,
+    ``solution.lab_model(rig_params)`` (the unperturbed preset with the design
+    ball), as on the real rig, which does not tell the controller its true ball.
 
     Returns
     -------
@@ -275,7 +278,7 @@ def run_seed(solution, rig_params, case, seed, duration, max_saturation=0.05, es
     # Lock-step: a generous wall-clock deadline, so a busy machine cannot change the outcome.
     report = run_loop(rig, Watched(), duration, deadline=1.0, handle_signals=False,
                       initial_phi_d=orbit_speed_prior(controller, solution.mean_speed),
-                      estimator_options=estimator_options)
+                      estimator_options=estimator_options, model=solution.lab_model(rig_params))
     kind, detail = _failure_kind(report, rig, lowest[0], report.saturation_share, max_saturation)
     return {"case": case.name, "seed": int(seed), "success": kind is None, "kind": kind, "detail": detail,
             "draw": draw, "saturation": float(report.saturation_share), "min_phi_d": float(lowest[0]),

@@ -178,6 +178,7 @@ def rehearse(controller, params, offset=(0.02, 0.0, 0.0, 0.1), duration=6.0, see
     Rehearsal
     """
     from ..robot import ButterflyRobot
+    from ..stabilization import design_ball_robot
     from .loop import orbit_speed_prior, orbit_start_state, run_loop
     from .sim import SimRig
 
@@ -212,7 +213,10 @@ def rehearse(controller, params, offset=(0.02, 0.0, 0.0, 0.1), duration=6.0, see
     # the fallback where the orbit gives no speed: the given mean speed, else the orbit's speed at the start
     prior = orbit_speed_prior(controller, float(mean_speed) if mean_speed else orbit_speed_prior(controller, 1.0)(0.0))
     # lock-step, with a generous wall-clock deadline: a busy machine cannot stop the run
-    report = run_loop(rig, Watched(), float(duration), deadline=1.0, handle_signals=False, initial_phi_d=prior)
+    # The estimator has the lab's model (the preset with the controller's design ball), not the twin's.
+    model = design_ball_robot(ButterflyRobot(params), getattr(controller, "design_ball_inertia_ratio", None))
+    report = run_loop(rig, Watched(), float(duration), deadline=1.0, handle_signals=False, initial_phi_d=prior,
+                      model=model)
     completed = bool(report.ok and rig.fall_reason is None)
     reason = rig.fall_reason if rig.fall_reason is not None else report.reason
     error = watched["error"] if (watched["late"] and completed) else math.inf
