@@ -204,8 +204,9 @@ def test_monte_carlo_new_controller_against_old(ntnu_robust_solution, ntnu_old_s
     """Reduced Monte Carlo on the ntnu2021 twin (its camera, estimated velocities), every case, both set-ups.
 
     The full version (>= 50 seeds x 60 s) is benchmarks/robustness.py. Lock-step and seeded, so the
-    outcome does not depend on the machine. The new set-up (robust plan, 4-state design, frame-bias
-    estimator) holds every case in every seed; the old one (reference plan, 3-state design, no
+    outcome does not depend on the machine. The estimator has the lab's model (the preset with the
+    controller's design ball), never the twin's drawn parameters (session 7). The new set-up (robust plan,
+    4-state design for a ball of ratio 1.6, frame-bias estimator) holds every case in every seed; the old one (reference plan, 3-state design, no
     friction feedforward, the estimator without the bias state) fails some, and the report names a
     failure kind for every failed run.
     """
