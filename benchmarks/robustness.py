@@ -120,7 +120,8 @@ def main(argv=None):
     parser.add_argument("--old-c", type=float, default=REFERENCE_C, help="the old set-up's nearly-level c")
     parser.add_argument("--new-c", type=float, default=ROBUST_C, help="the new set-up's nearly-level c")
     parser.add_argument("--out", default=None, help="JSON file of every run so far (rewritten after each chunk)")
-    parser.add_argument("--quick", action="store_true", help="a smoke run: 1 seed x 2 s per case")
+    parser.add_argument("--quick", action="store_true",
+                        help="a smoke run: coarse tables (60 samples), 1 seed x 1 s, nominal and light-ball cases only")
     parser.add_argument("--cases", default=None,
                         help="comma-separated case names to run (default every case), e.g. 'J_f -20 %%,ball inertia 1.2-2.0'")
     parser.add_argument("--base-seed", type=int, default=0, help="the first seed")
@@ -142,10 +143,13 @@ def main(argv=None):
         if unknown:
             parser.error(f"--cases: unknown case(s) {unknown}; known cases are {list(CASES)}")
         cases = [CASES[name] for name in names]
-    if args.quick:
-        args.seeds, args.duration, args.chunk = 1, 2.0, 1
+    samples = 300
+    if args.quick:  # the suite's smoke run: the script's every path, not its numbers
+        args.seeds, args.duration, args.chunk, samples = 1, 1.0, 1, 60
+        if not args.cases:
+            cases = [CASES["nominal"], CASES["ball inertia 1.2-2.0"]]
     started = time.perf_counter()
-    setups = solutions(args.speed, old_c=args.old_c, new_c=args.new_c, design_ratio=design_ratio)
+    setups = solutions(args.speed, samples=samples, old_c=args.old_c, new_c=args.new_c, design_ratio=design_ratio)
     preset_model = {}
     if args.estimator_model == "preset":
         robot = preset_robot()

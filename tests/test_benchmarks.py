@@ -71,6 +71,7 @@ def test_cli_help_benchmark_runs_in_quick_mode_and_every_help_answers():
     ("bench_widgets.py", "median"),
     ("bench_rig.py", "UDP loop 1 kHz"),
     ("robustness.py", "goal >= 95 % in every case"),
+    ("bench_twin.py", "closed loop, icra2015 nominal seed 0"),
 ])
 def test_benchmark_scripts_run_in_quick_mode(script, expected):
     """Each benchmark script has a --quick smoke mode: it runs and prints its table (numbers not asserted)."""
