@@ -156,7 +156,7 @@ def value(name, compute):
         try:
             _MEMORY[name] = found = _decode(entries[name])
             return found
-        except (ValueError, TypeError, AttributeError, KeyError):
+        except (ValueError, TypeError, AttributeError, KeyError, StopIteration):
             pass  # a malformed entry (the seal held: written by another version of this module): computed again
     computed = compute()
     entries[name] = _encode(computed)
